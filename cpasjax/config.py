@@ -1,0 +1,435 @@
+"""Typed configuration: the reference file (vehicle, aero, chute, lines, ramp, window) as a pytree
+``System``, per-flight ``Conditions`` (paper Table 1 plus the day-of-flight tables) and the fitted
+``Params``. Units: inputs are imperial as in the files; ``System`` and ``Conditions`` hold the
+state-equation units (ft, slug, lbf, s, rad) with the unit in every field name.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .errors import DataError
+from .physics import atmosphere, lines
+from .physics.aero import AeroTable
+
+G_FPS2 = 32.174
+LBM_PER_SLUG = 32.174
+IN_PER_FT = 12.0
+
+
+def load_reference(path=None) -> dict[str, Any]:
+    """The reference configuration (package data copy of cpas_reference.json) as a dict."""
+    if path is None:
+        text = resources.files("cpasjax").joinpath("data/cpas_reference.json").read_text()
+        name = "cpasjax/data/cpas_reference.json"
+    else:
+        with open(path) as fh:
+            text = fh.read()
+        name = str(path)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataError(name, None, f"invalid JSON ({exc.msg}, line {exc.lineno})", "JSON") from None
+
+
+def _pt_ft(p_in):
+    return jnp.asarray(np.asarray(p_in, dtype=float) / IN_PER_FT)
+
+
+# ----------------------------------------------------------------------------------------------
+# Parameters
+# ----------------------------------------------------------------------------------------------
+
+PARAM_NAMES = (
+    "cds_ft2",
+    "n_fill",
+    "expopen",
+    "ck",
+    "t_inflation_s",
+    "cmq_wake",
+    "cmq",
+    "wake_distance_in",
+    "kcm_ptv",
+)
+PARAM_UNITS = {
+    "cds_ft2": "ft^2",
+    "n_fill": "nd",
+    "expopen": "nd",
+    "ck": "nd",
+    "t_inflation_s": "s (t-RC)",
+    "cmq_wake": "nd",
+    "cmq": "nd",
+    "wake_distance_in": "in",
+    "kcm_ptv": "nd",
+}
+
+
+class Params(eqx.Module):
+    """Per-flight fitted parameters (MODEL.md Sec. 9). Every leaf is a float array (vmappable)."""
+
+    cds_ft2: Any
+    n_fill: Any
+    expopen: Any
+    ck: Any
+    t_inflation_s: Any
+    cmq_wake: Any
+    cmq: Any
+    wake_distance_in: Any
+    kcm_ptv: Any
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: float(getattr(self, k)) for k in PARAM_NAMES}
+
+    def replace(self, **kw) -> Params:
+        for k in kw:
+            if k not in PARAM_NAMES:
+                raise KeyError(f"unknown parameter {k!r}; expected one of {', '.join(PARAM_NAMES)}")
+        vals = {k: kw.get(k, getattr(self, k)) for k in PARAM_NAMES}
+        return Params(**{k: jnp.asarray(v, dtype=float) for k, v in vals.items()})
+
+    @staticmethod
+    def from_dict(d: dict[str, float], base: Params, source: str = "parameters") -> Params:
+        out = {}
+        for k, v in d.items():
+            if k not in PARAM_NAMES:
+                raise DataError(
+                    source, k, "unknown parameter name", "one of " + ", ".join(PARAM_NAMES)
+                )
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise DataError(source, k, f"value {v!r} is not a finite number", "a number")
+            out[k] = v
+        return base.replace(**out)
+
+
+# ----------------------------------------------------------------------------------------------
+# System (reference file)
+# ----------------------------------------------------------------------------------------------
+
+
+class LineSpec(eqx.Module):
+    """One line (whole-line constants in ft units; per-segment values derive from n_lumped)."""
+
+    length_ft: float
+    a_lbf_per_ft2: float
+    b_lbf_per_ft: float
+    c_lbf_s_per_ft: float
+    mass_lbm: float
+    n_lumped: int = eqx.field(static=True)
+    n_parallel: int = eqx.field(static=True)
+
+
+def _line_spec(d: dict) -> LineSpec:
+    a_in, b_in = lines.nonlinear_coefficients(
+        d["rated_load_lbf"], d["max_deflection_in"], d["n_exponent_nd"]
+    )
+    ref = d["damping_reference"]
+    k_ref = lines.nonlinear_stiffness(a_in, b_in, ref["deflection_in"])
+    zeta = lines.damping_ratio(lines.log_decrement(ref["alpha_per_s"]))
+    c_in = lines.damping_coefficient_lbf_s_per_in(zeta, k_ref, ref["attached_mass_lbm"], G_FPS2)
+    return LineSpec(
+        length_ft=float(d["length_ft"]),
+        a_lbf_per_ft2=float(a_in * IN_PER_FT**2),
+        b_lbf_per_ft=float(b_in * IN_PER_FT),
+        c_lbf_s_per_ft=float(c_in * IN_PER_FT),
+        mass_lbm=float(d["mass_lbm"]),
+        n_lumped=int(d["lumped_masses_nd"]),
+        n_parallel=int(d["n_parallel_nd"]),
+    )
+
+
+def _table(d: dict) -> AeroTable:
+    return AeroTable(
+        alpha_deg=jnp.asarray(d["alpha_deg"], dtype=float),
+        ca_nd=jnp.asarray(d["ca_nd"], dtype=float),
+        cn_nd=jnp.asarray(d["cn_nd"], dtype=float),
+        cm_nd=jnp.asarray(d["cm_nd"], dtype=float),
+    )
+
+
+class System(eqx.Module):
+    """Everything fixed by the reference file. Points are body-frame [x, z] in ft from the CPSS
+    origin (aft, bottom, centre of the platform)."""
+
+    g_fps2: float
+    sref_ft2: float
+    lref_ft: float
+    mated_aero: AeroTable
+    ptv_aero: AeroTable
+    cpss_aero: AeroTable
+    mated_mrc_ft: Any
+    ptv_mass_slug: float
+    ptv_iyy_slug_ft2: float
+    ptv_cg_ft: Any
+    cpss_cg_ft: Any
+    platform_length_ft: float
+    aft_corner_ft: Any
+    fwd_corner_ft: Any
+    eftc_ft: Any
+    backstop_attach_ft: Any
+    confluence_stowed_ft: Any
+    chute_mass_slug: float
+    chute_d0_ft: float
+    chute_cp_from_confluence_ft: float
+    t_k_s: float
+    extraction_line: LineSpec
+    kevlar_line: LineSpec
+    sling_line: LineSpec
+    lumped_damping_ratio: float
+    epjd_mass_slug: float
+    confluence_mass_slug: float
+    contact_k_lbf_per_ft: float
+    contact_c_lbf_s_per_ft: float
+    friction_mu: float
+    friction_v_ref_fps: float
+    ramp_edge_from_ac_cg_ft: Any
+    cpss_origin_from_edge_ft: float
+    window_open_s: float
+    window_close_s: float
+    pitch_box_deg: Any
+    rate_box_dps: Any
+    separation_lag_s: float
+    programmer_distance_ft: float
+    handover_duration_s: float
+    release_fraction_of_weight: float
+
+    @staticmethod
+    def from_reference(ref: dict | None = None) -> System:
+        ref = load_reference() if ref is None else ref
+        mp, geo, aero = ref["mass_properties"], ref["geometry"], ref["aerodynamics"]
+        ch, ramp, logic = ref["extraction_parachute"], ref["ramp"], ref["separation_logic"]
+        ln = ref["lines"]
+        return System(
+            g_fps2=float(ref["constants"]["g_fps2"]),
+            sref_ft2=float(aero["sref_ft2"]),
+            lref_ft=float(aero["lref_ft"]),
+            mated_aero=_table(aero["mated"]),
+            ptv_aero=_table(aero["ptv_alone"]),
+            cpss_aero=_table(aero["cpss_alone"]),
+            mated_mrc_ft=_pt_ft(geo["mated_aero_mrc_in"]),
+            ptv_mass_slug=mp["ptv_mass_lbm"] / LBM_PER_SLUG,
+            ptv_iyy_slug_ft2=mp["ptv_iyy_lbm_in2"] / LBM_PER_SLUG / IN_PER_FT**2,
+            ptv_cg_ft=_pt_ft(mp["ptv_cg_in"]),
+            cpss_cg_ft=_pt_ft(mp["cpss_cg_in"]),
+            platform_length_ft=geo["platform_length_in"] / IN_PER_FT,
+            aft_corner_ft=_pt_ft(geo["platform_aft_bottom_corner_in"]),
+            fwd_corner_ft=_pt_ft(geo["platform_forward_bottom_corner_in"]),
+            eftc_ft=_pt_ft(geo["eftc_extraction_attach_in"]),
+            backstop_attach_ft=_pt_ft(geo["backstop_sling_attach_in"]),
+            confluence_stowed_ft=_pt_ft(geo["confluence_stowed_on_shelf_in"]),
+            chute_mass_slug=ch["total_mass_lbm"] / LBM_PER_SLUG,
+            chute_d0_ft=float(ch["nominal_diameter_D0_ft"]),
+            chute_cp_from_confluence_ft=float(ch["geometry_eqs_23_26"]["cp_from_confluence_ft"]),
+            t_k_s=float(ch["t_k_s"]),
+            extraction_line=_line_spec(ln["extraction_line"]),
+            kevlar_line=_line_spec(ln["reposition_deployment_line"]),
+            sling_line=_line_spec(ln["backstop_bottom_slings"]),
+            lumped_damping_ratio=0.3,
+            epjd_mass_slug=ref["hardware_masses"]["epjd_mass_lbm"] / LBM_PER_SLUG,
+            confluence_mass_slug=ref["hardware_masses"]["confluence_6to2_mass_lbm"] / LBM_PER_SLUG,
+            contact_k_lbf_per_ft=ramp["contact_stiffness_lbf_per_in"] * IN_PER_FT,
+            contact_c_lbf_s_per_ft=ramp["contact_damping_lbf_s_per_in"] * IN_PER_FT,
+            friction_mu=float(ramp["roller_friction_coefficient_nd"]),
+            friction_v_ref_fps=0.5,
+            ramp_edge_from_ac_cg_ft=jnp.asarray(
+                ref["aircraft"]["ramp_edge_from_aircraft_cg_ft"], dtype=float
+            ),
+            cpss_origin_from_edge_ft=float(
+                ref["aircraft"]["cpss_origin_initial_from_ramp_edge_along_deck_ft"]
+            ),
+            window_open_s=float(logic["window_open_t_rc_s"]),
+            window_close_s=float(logic["window_close_t_rc_s"]),
+            pitch_box_deg=jnp.asarray(logic["pitch_box_deg"], dtype=float),
+            rate_box_dps=jnp.asarray(logic["pitch_rate_box_dps"], dtype=float),
+            separation_lag_s=float(logic["separation_lag_s"]),
+            programmer_distance_ft=float(logic["programmer_deploy_separation_distance_ft"]),
+            handover_duration_s=1.2,
+            release_fraction_of_weight=0.5,
+        )
+
+
+# ----------------------------------------------------------------------------------------------
+# Conditions (per flight)
+# ----------------------------------------------------------------------------------------------
+
+CONFIGURATIONS = ("standard", "backstop_reposition")
+
+
+class Conditions(eqx.Module):
+    """Per-flight initial conditions and environment (paper Table 1 + day-of-flight tables).
+
+    ``configuration`` is static (it changes the bodies and lines); everything else is a float array,
+    so a batch of conditions of one configuration can be vmapped.
+    """
+
+    altitude_ft: Any
+    velocity_fps: Any
+    ramp_angle_deg: Any
+    mated_mass_lbm: Any
+    mated_iyy_lbm_in2: Any
+    density_alt_ft: Any
+    density_slug_per_ft3: Any
+    ac_rate_t_rc_s: Any
+    ac_rate_dps: Any
+    bag_strip_s: Any
+    configuration: str = eqx.field(static=True, default="standard")
+
+    def mated_mass_slug(self):
+        return self.mated_mass_lbm / LBM_PER_SLUG
+
+    def density(self, alt_ft):
+        return jnp.interp(alt_ft, self.density_alt_ft, self.density_slug_per_ft3)
+
+    def aircraft_rate_rps(self, t_s):
+        q = jnp.interp(t_s, self.ac_rate_t_rc_s, self.ac_rate_dps, left=0.0, right=0.0)
+        return jnp.radians(q)
+
+
+def standard_density_table(alt_lo_ft=0.0, alt_hi_ft=60000.0, step_ft=250.0):
+    alt = np.arange(alt_lo_ft, alt_hi_ft + step_ft, step_ft)
+    rho = np.asarray(atmosphere.density_slug_per_ft3(jnp.asarray(alt)))
+    return alt, rho
+
+
+def conditions_from_table1(
+    ref: dict,
+    test_id: str,
+    *,
+    density_table=None,
+    aircraft_rate=None,
+    bag_strip_s: float = -2.5,
+) -> Conditions:
+    """Conditions for a reference test (Table 1 row) with optional day-of-flight tables."""
+    if test_id not in ref["tests"]:
+        raise DataError(
+            "cpas_reference.json", f"tests.{test_id}", "unknown test id", ", ".join(ref["tests"])
+        )
+    t = ref["tests"][test_id]
+    return make_conditions(
+        ref,
+        altitude_ft=t["altitude_ft"],
+        velocity_fps=t["velocity_fps"],
+        ramp_angle_deg=t["ramp_angle_deg"],
+        mated_mass_lbm=t["mated_mass_lbm"],
+        mated_iyy_lbm_in2=t["mated_iyy_lbm_in2"],
+        configuration=t["configuration"],
+        density_table=density_table,
+        aircraft_rate=aircraft_rate,
+        bag_strip_s=bag_strip_s,
+    )
+
+
+def mean_aircraft_rate(ref: dict, altitude_ft: float, first_motion_s: float, factor: float = 1.0):
+    """Prediction profile (REF aircraft.pitch_rate): mean profile x factor, anchored at first motion.
+
+    Returned on the t-RC axis of a flight whose first motion is at ``first_motion_s``.
+    """
+    prof = ref["aircraft"]["mean_pitch_rate_profile"]
+    anchor = prof["first_motion_anchor_t_rc_s"]["35kft" if altitude_ft > 30000.0 else "25kft"]
+    t = np.asarray(prof["t_rc_s"], dtype=float) - anchor + first_motion_s
+    q = np.asarray(prof["q_dps"], dtype=float) * factor
+    keep = t >= first_motion_s
+    t = np.concatenate([[first_motion_s - 1e-6], t[keep]])
+    q = np.concatenate([[0.0], np.interp(t[1:], t[keep], q[keep])])
+    return t, q
+
+
+def make_conditions(
+    ref: dict,
+    *,
+    altitude_ft,
+    velocity_fps,
+    ramp_angle_deg,
+    mated_mass_lbm,
+    mated_iyy_lbm_in2,
+    configuration="standard",
+    density_table=None,
+    aircraft_rate=None,
+    bag_strip_s=-2.5,
+) -> Conditions:
+    if configuration not in CONFIGURATIONS:
+        raise DataError(
+            "conditions", "configuration", f"{configuration!r} is not known", " or ".join(CONFIGURATIONS)
+        )
+    if density_table is None:
+        alt, rho = standard_density_table()
+    else:
+        alt, rho = (np.asarray(x, dtype=float) for x in density_table)
+    if aircraft_rate is None:
+        t_rate, q_rate = mean_aircraft_rate(ref, float(altitude_ft), bag_strip_s + 0.3)
+    else:
+        t_rate, q_rate = (np.asarray(x, dtype=float) for x in aircraft_rate)
+    f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
+    return Conditions(
+        altitude_ft=f(altitude_ft),
+        velocity_fps=f(velocity_fps),
+        ramp_angle_deg=f(ramp_angle_deg),
+        mated_mass_lbm=f(mated_mass_lbm),
+        mated_iyy_lbm_in2=f(mated_iyy_lbm_in2),
+        density_alt_ft=f(alt),
+        density_slug_per_ft3=f(rho),
+        ac_rate_t_rc_s=f(t_rate),
+        ac_rate_dps=f(q_rate),
+        bag_strip_s=f(bag_strip_s),
+        configuration=configuration,
+    )
+
+
+def nominal_params(ref: dict, altitude_ft: float, test_id: str | None = None, bag_strip_s=-2.5):
+    """Reference nominal parameters: inflation nominals by altitude band, Table 2 aero if known."""
+    ch = ref["extraction_parachute"]["nominal_35kft" if altitude_ft > 30000.0 else "nominal_25kft"]
+    t2 = ref["tests"].get(test_id) if test_id else None
+    if t2 is None:  # mean of Table 2 when the test is not one of the seven
+        rows = list(ref["tests"].values())
+        mean = lambda k: float(np.mean([r[k] for r in rows]))  # noqa: E731
+        aero = {k: mean(k) for k in rows[0] if k.startswith("table2_")}
+    else:
+        aero = {k: t2[k] for k in t2 if k.startswith("table2_")}
+    f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
+    return Params(
+        cds_ft2=f(ch["cds_ft2"]),
+        n_fill=f(ch["n_fill_constant_nd"]),
+        expopen=f(ch["expopen_nd"]),
+        ck=f(ch["ck_nd"]),
+        t_inflation_s=f(bag_strip_s),
+        cmq_wake=f(aero["table2_mated_cmq_wake_nd"]),
+        cmq=f(aero["table2_mated_cmq_nd"]),
+        wake_distance_in=f(aero["table2_wake_distance_in"]),
+        kcm_ptv=f(aero["table2_kcm_ptv_nd"]),
+    )
+
+
+@dataclass(frozen=True)
+class MassSplit:
+    """Mated / PTV / CPSS mass properties in slug, slug ft^2 and body-frame ft."""
+
+    mated_mass_slug: Any
+    mated_iyy_slug_ft2: Any
+    mated_cg_ft: Any
+    ptv_mass_slug: Any
+    ptv_iyy_slug_ft2: Any
+    ptv_cg_ft: Any
+    cpss_mass_slug: Any
+    cpss_iyy_slug_ft2: Any
+    cpss_cg_ft: Any
+
+
+def mass_split(system: System, cond: Conditions) -> MassSplit:
+    """MODEL.md Sec. 2: PTV fixed; CPSS = Table 1 - PTV; CPSS Iyy by the parallel-axis rule."""
+    m = cond.mated_mass_lbm / LBM_PER_SLUG
+    iyy = cond.mated_iyy_lbm_in2 / LBM_PER_SLUG / IN_PER_FT**2
+    m_p = system.ptv_mass_slug
+    m_c = m - m_p
+    cg = (m_p * system.ptv_cg_ft + m_c * system.cpss_cg_ft) / m
+    d_p = system.ptv_cg_ft - cg
+    d_c = system.cpss_cg_ft - cg
+    iyy_c = iyy - system.ptv_iyy_slug_ft2 - m_p * jnp.sum(d_p**2) - m_c * jnp.sum(d_c**2)
+    return MassSplit(m, iyy, cg, m_p, system.ptv_iyy_slug_ft2, system.ptv_cg_ft, m_c, iyy_c,
+                     system.cpss_cg_ft)

@@ -1,0 +1,285 @@
+"""State equations of every phase (MODEL.md Secs. 3-8), pure ``f(t, y, args)``.
+
+Earth frame x forward (flight direction), z down, ft. Body frame as MODEL.md Sec. 1; body-to-earth
+rotation R(theta) = [[cos, sin], [-sin, cos]]. Planar moment of F at r (relative to the CG):
+M = r_z F_x - r_x F_z (nose-up positive).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ..config import Conditions, Params, System, mass_split
+from ..physics.aero import body_aero, effective_cmq, wake_blend
+from ..physics.inflation import drag_area_ft2
+from ..physics.lines import segment_tension_lbf, smooth_relu
+from .network import Network
+
+PHASE_KINDS = ("locked", "deck", "free_mated", "separated")
+
+
+class State(eqx.Module):
+    """Bodies (leading axis = body), line nodes, aircraft pitch."""
+
+    body_pos_ft: Any  # (nb, 2) CG position, earth
+    body_theta_rad: Any  # (nb,)
+    body_vel_fps: Any  # (nb, 2)
+    body_q_rps: Any  # (nb,)
+    node_pos_ft: Any  # (nn, 2)
+    node_vel_fps: Any  # (nn, 2)
+    theta_ac_rad: Any  # ()
+
+
+class Context(eqx.Module):
+    """Times and aircraft placement fixed at the start of the run (traced values)."""
+
+    t_start_s: Any  # simulation start = inflation start, flight t-RC axis
+    t_rc_s: Any  # simulated ramp clear (nan before it is known)
+    ac_x0_ft: Any  # aircraft CG x at t_start
+    ac_z_ft: Any  # aircraft CG z (constant)
+
+
+class Effects(eqx.Module):
+    """Optional extra terms (off = zeros). Filled by the close-the-loop module."""
+
+    pitch_moment_lbf_ft: Any = 0.0
+
+    def body_moment(self, t, kind):
+        return self.pitch_moment_lbf_ft
+
+
+@dataclass(frozen=True)
+class PhaseSpec:
+    kind: str
+    network: Network
+    n_bodies: int
+
+    def __hash__(self):
+        return hash((self.kind, id(self.network), self.n_bodies))
+
+
+def rot(theta):
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    return jnp.stack([jnp.stack([c, s], -1), jnp.stack([-s, c], -1)], -2)
+
+
+def cross_q(q, r):
+    """Velocity of offset r (earth) on a body pitching at q: q x r = q (r_z, -r_x)."""
+    return q[..., None] * jnp.stack([r[..., 1], -r[..., 0]], -1)
+
+
+def moment(r, f):
+    return r[..., 1] * f[..., 0] - r[..., 0] * f[..., 1]
+
+
+def body_axes(theta):
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    ex = jnp.stack([c, -s], -1)
+    ez = jnp.stack([s, c], -1)
+    return ex, ez
+
+
+def _gate(x, width):
+    return 0.5 * (1.0 + jnp.tanh(x / width))
+
+
+def aircraft(t, y: State, cond: Conditions, system: System, ctx: Context, rate_on: bool):
+    v0 = cond.velocity_fps
+    q_ac = cond.aircraft_rate_rps(t) if rate_on else jnp.zeros_like(t)
+    ac = jnp.stack([ctx.ac_x0_ft + v0 * (t - ctx.t_start_s), ctx.ac_z_ft])
+    off = rot(y.theta_ac_rad) @ system.ramp_edge_from_ac_cg_ft
+    edge = ac + off
+    v_edge = jnp.stack([v0, 0.0]) + cross_q(q_ac, off)
+    e_deck = jnp.stack([jnp.cos(y.theta_ac_rad), -jnp.sin(y.theta_ac_rad)])
+    n_deck = jnp.stack([jnp.sin(y.theta_ac_rad), jnp.cos(y.theta_ac_rad)])
+    return q_ac, edge, v_edge, e_deck, n_deck
+
+
+def body_props(spec: PhaseSpec, system: System, cond: Conditions):
+    ms = mass_split(system, cond)
+    if spec.n_bodies == 1:
+        mass = jnp.stack([ms.mated_mass_slug])
+        iyy = jnp.stack([ms.mated_iyy_slug_ft2])
+        cg = ms.mated_cg_ft[None]
+    else:
+        mass = jnp.stack([ms.ptv_mass_slug, ms.cpss_mass_slug])
+        iyy = jnp.stack([ms.ptv_iyy_slug_ft2, ms.cpss_iyy_slug_ft2])
+        cg = jnp.stack([ms.ptv_cg_ft, ms.cpss_cg_ft])
+    return mass, iyy, cg
+
+
+def body_point(y: State, cg_ft, body, point_ft):
+    """Earth position and velocity of body-frame point(s) ``point_ft`` on body index ``body``."""
+    R = rot(y.body_theta_rad[body])
+    rel = jnp.einsum("...ij,...j->...i", R, point_ft - cg_ft[body])
+    r = y.body_pos_ft[body] + rel
+    v = y.body_vel_fps[body] + cross_q(y.body_q_rps[body], rel)
+    return r, v, rel
+
+
+def evaluate(spec: PhaseSpec, t, y: State, params: Params, cond: Conditions, system: System,
+             ctx: Context, effects: Effects | None = None):
+    """Time derivative of ``y`` and auxiliary outputs (forces, tensions, signals)."""
+    net = spec.network
+    g = system.g_fps2
+    mass, iyy, cg = body_props(spec, system, cond)
+    q_ac, edge, v_edge, e_deck, n_deck = aircraft(
+        t, y, cond, system, ctx, rate_on=spec.kind != "locked"
+    )
+
+    # --- lines --------------------------------------------------------------------------------
+    ab = jnp.asarray(net.attach_body)
+    r_att, v_att, rel_att = body_point(y, cg, ab, jnp.asarray(net.attach_point_ft))
+    p_aug = jnp.concatenate([y.node_pos_ft, r_att], 0)
+    v_aug = jnp.concatenate([y.node_vel_fps, v_att], 0)
+    inc = jnp.asarray(net.incidence)
+    d = inc @ p_aug
+    dv = inc @ v_aug
+    length = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
+    u = d / length[:, None]
+    delta = length - jnp.asarray(net.seg_l0_ft)
+    delta_rate = jnp.sum(dv * u, -1)
+    tension = segment_tension_lbf(
+        delta, delta_rate, jnp.asarray(net.seg_a_lbf_per_ft2), jnp.asarray(net.seg_b_lbf_per_ft),
+        jnp.asarray(net.seg_c_lbf_s_per_ft),
+    )  # Eqs. 15, 21
+    f_aug = -(inc.T @ (tension[:, None] * u))
+    f_nodes = f_aug[: net.n_nodes] - jnp.asarray(net.damping) @ v_aug
+    f_att = f_aug[net.n_nodes :]
+
+    # --- chute drag (Eqs. 27-31) ---------------------------------------------------------------
+    k = net.drag_node
+    v_c = y.node_vel_fps[k]
+    speed_c = jnp.sqrt(jnp.sum(v_c * v_c) + 1e-12)
+    rho_c = cond.density(-y.node_pos_ft[k, 1])
+    cds = drag_area_ft2(
+        t - params.t_inflation_s, params.cds_ft2, params.n_fill, params.expopen, params.ck,
+        system.chute_d0_ft, cond.velocity_fps, system.t_k_s,
+    )
+    drag = -0.5 * rho_c * speed_c * cds * v_c
+    f_nodes = f_nodes + drag * (jnp.arange(net.n_nodes) == k)[:, None]
+    node_mass = jnp.asarray(net.node_mass_slug)
+    a_nodes = f_nodes / node_mass[:, None] + jnp.array([0.0, g])
+
+    # --- bodies ---------------------------------------------------------------------------------
+    nb = spec.n_bodies
+    sel = (jnp.asarray(net.attach_body)[None, :] == jnp.arange(nb)[:, None]).astype(float)
+    f_body = sel @ f_att
+    m_body = sel @ moment(rel_att, f_att)
+    aux = {
+        "tension_lbf": tension,
+        "cds_ft2": cds,
+        "edge_ft": edge,
+        "v_edge_fps": v_edge,
+        "e_deck": e_deck,
+        "q_ac_rps": q_ac,
+        "qd": jnp.zeros(()),
+        "alpha_deg": jnp.zeros(nb),
+    }
+    ex, ez = body_axes(y.body_theta_rad)
+
+    if spec.kind == "deck":
+        fc, mc = _ramp_contacts(y, system, cg, edge, v_edge, e_deck, n_deck, q_ac)
+        f_body = f_body + fc
+        m_body = m_body + mc
+    if spec.kind in ("free_mated", "separated"):
+        if nb == 1:
+            mrc = system.mated_mrc_ft[None]
+            tables = (system.mated_aero,)
+            cm_scale = (1.0,)
+        else:
+            mrc = cg  # PTV and CPSS aero about their own CGs
+            tables = (system.ptv_aero, system.cpss_aero)
+            cm_scale = (params.kcm_ptv, 1.0)
+        r_mrc, v_mrc, rel_mrc = body_point(y, cg, jnp.arange(nb), mrc)
+        alphas = []
+        for i in range(nb):
+            v_b = jnp.stack([jnp.dot(v_mrc[i], ex[i]), jnp.dot(v_mrc[i], ez[i])])
+            rho = cond.density(-r_mrc[i, 1])
+            if nb == 1:
+                d_wake = edge[0] - r_mrc[i, 0]
+                qd = wake_blend(d_wake, params.wake_distance_in / 12.0)
+                cmq = effective_cmq(qd, params.cmq_wake, params.cmq)  # Eq. 8 blended (MODEL 5)
+                aux["qd"] = qd
+            else:
+                cmq = 0.0
+            f_b, m_mrc, alpha, _ = body_aero(
+                tables[i], v_b, rho, system.sref_ft2, system.lref_ft, y.body_q_rps[i], cmq,
+                cm_scale[i],
+            )
+            f_e = f_b[0] * ex[i] + f_b[1] * ez[i]
+            f_body = f_body.at[i].add(f_e)
+            m_body = m_body.at[i].add(m_mrc + moment(rel_mrc[i], f_e))
+            alphas.append(alpha)
+        aux["alpha_deg"] = jnp.stack(alphas)
+    if effects is not None:
+        m_body = m_body.at[0].add(effects.body_moment(t, spec.kind))
+
+    if spec.kind == "locked":
+        a_body = jnp.zeros((nb, 2))
+        dq = jnp.zeros(nb)
+        dtheta = jnp.zeros(nb)
+    else:
+        a_body = f_body / mass[:, None] + jnp.array([0.0, g])  # Eqs. 4-6
+        dq = m_body / iyy  # Eq. 7
+        dtheta = y.body_q_rps
+    dy = State(
+        body_pos_ft=y.body_vel_fps,
+        body_theta_rad=dtheta,
+        body_vel_fps=a_body,
+        body_q_rps=dq,
+        node_pos_ft=y.node_vel_fps,
+        node_vel_fps=a_nodes,
+        theta_ac_rad=q_ac,
+    )
+    aux["a_body_fps2"] = a_body
+    aux["dq_rps2"] = dq
+    return dy, aux
+
+
+def _ramp_contacts(y, system, cg, edge, v_edge, e_deck, n_deck, q_ac):
+    """Penalty contacts and roller friction on the mated body (MODEL.md Sec. 7)."""
+    k, c, mu = system.contact_k_lbf_per_ft, system.contact_c_lbf_s_per_ft, system.friction_mu
+    vref = system.friction_v_ref_fps
+    w_p = 1e-5  # ft, smoothing of the penetration switch (static penetration ~1e-3 ft)
+    w_s = 1e-3  # ft, smoothing of the "forward of the edge / between the corners" switches
+    w_n = 1.0  # lbf, smoothing of N >= 0
+    f_tot = jnp.zeros((1, 2))
+    m_tot = jnp.zeros(1)
+    ex, ez = body_axes(y.body_theta_rad[0])
+    # (a) platform bottom corners against the deck, while forward of the ramp edge
+    corners = jnp.stack([system.aft_corner_ft, system.fwd_corner_ft])
+    r_c, v_c, rel_c = body_point(y, cg, jnp.array([0, 0]), corners)
+    rel_e = r_c - edge
+    along = rel_e @ e_deck
+    p = rel_e @ n_deck
+    dn = q_ac * jnp.stack([jnp.cos(y.theta_ac_rad), -jnp.sin(y.theta_ac_rad)])
+    v_deck = v_edge + cross_q(q_ac, rel_e)
+    v_rel = v_c - v_deck
+    p_dot = v_rel @ n_deck + rel_e @ dn
+    n_raw = k * smooth_relu(p, w_p) + c * p_dot * _gate(p, w_p)
+    n_force = smooth_relu(n_raw, w_n) * _gate(along, w_s)
+    slide = v_rel @ e_deck
+    f_c = -n_force[:, None] * n_deck - (mu * n_force * jnp.tanh(slide / vref))[:, None] * e_deck
+    f_tot = f_tot + jnp.sum(f_c, 0)[None]
+    m_tot = m_tot + jnp.sum(moment(rel_c, f_c))
+    # (b) ramp edge against the platform bottom, while between the corners (tip-off pivot)
+    r_o, _, _ = body_point(y, cg, 0, system.aft_corner_ft)
+    rel_o = edge - r_o
+    s_b = rel_o @ ex
+    p_b = -(rel_o @ ez)
+    rel_cg = edge - y.body_pos_ft[0]
+    v_bp = y.body_vel_fps[0] + cross_q(y.body_q_rps[0], rel_cg)
+    p_b_dot = -((v_edge - v_bp) @ ez)
+    n_raw_b = k * smooth_relu(p_b, w_p) + c * p_b_dot * _gate(p_b, w_p)
+    inside = _gate(s_b, w_s) * _gate(system.platform_length_ft - s_b, w_s)
+    n_b = smooth_relu(n_raw_b, w_n) * inside
+    slide_b = (v_bp - v_edge) @ ex
+    f_b = -n_b * ez - mu * n_b * jnp.tanh(slide_b / vref) * ex
+    f_tot = f_tot + f_b[None]
+    m_tot = m_tot + moment(rel_cg, f_b)
+    return f_tot, m_tot

@@ -1,0 +1,1 @@
+"""Physics parts: atmosphere, parachute inflation, lines, chute geometry, aerodynamics."""

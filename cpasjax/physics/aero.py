@@ -1,0 +1,68 @@
+"""Aerodynamic coefficient tables and body-axis forces/moments (paper Eqs. 1-2, 8; MODEL.md Sec. 5).
+
+Tables are linear in alpha (deg), periodic over -180..180. Body axes: x forward along the platform, z
+down; force = qbar S (-CA, -CN); moment about the MRC = qbar S L Cm (nose-up positive).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+
+
+def wrap_deg(angle_deg):
+    """Wrap to [-180, 180)."""
+    return jnp.mod(angle_deg + 180.0, 360.0) - 180.0
+
+
+class AeroTable(eqx.Module):
+    """CA, CN, Cm vs alpha (deg); ``cm_scale`` multiplies Cm (KCm_ptv for the PTV alone)."""
+
+    alpha_deg: jnp.ndarray
+    ca_nd: jnp.ndarray
+    cn_nd: jnp.ndarray
+    cm_nd: jnp.ndarray
+
+    def coefficients(self, alpha_deg):
+        a = wrap_deg(alpha_deg)
+        return (
+            jnp.interp(a, self.alpha_deg, self.ca_nd),
+            jnp.interp(a, self.alpha_deg, self.cn_nd),
+            jnp.interp(a, self.alpha_deg, self.cm_nd),
+        )
+
+
+def wake_blend(d_ft, wake_distance_ft):
+    """QD: smooth cubic 0 -> 1 over 0.8 D .. 1.2 D of distance behind the ramp edge (MODEL.md 5)."""
+    u = jnp.clip((d_ft / wake_distance_ft - 0.8) / 0.4, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def effective_cmq(qd, cmq_wake, cmq):
+    return (1.0 - qd) * cmq_wake + qd * cmq
+
+
+def body_aero(
+    table: AeroTable,
+    v_air_body_fps,
+    rho_slug_per_ft3,
+    sref_ft2,
+    lref_ft,
+    q_rps=0.0,
+    cmq=0.0,
+    cm_scale=1.0,
+):
+    """Body-axis aero force (Fx, Fz) [lbf] at the MRC and pitch moment [lbf ft] about the MRC.
+
+    ``v_air_body_fps`` = (u, w) air-relative velocity of the MRC in body axes.
+    """
+    u, w = v_air_body_fps[0], v_air_body_fps[1]
+    v2 = u * u + w * w
+    v = jnp.sqrt(v2 + 1e-12)
+    alpha_deg = jnp.degrees(jnp.arctan2(w, u))
+    ca, cn, cm = table.coefficients(alpha_deg)
+    qbar = 0.5 * rho_slug_per_ft3 * v2
+    fx = -qbar * sref_ft2 * ca  # Eq. 1
+    fz = -qbar * sref_ft2 * cn  # Eq. 2
+    m = qbar * sref_ft2 * lref_ft * (cm_scale * cm + cmq * q_rps * lref_ft / (2.0 * v))  # Eq. 8
+    return jnp.stack([fx, fz]), m, alpha_deg, qbar

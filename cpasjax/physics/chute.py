@@ -1,0 +1,41 @@
+"""Extraction-parachute centre of pressure and centre of gravity (paper Eqs. 23-26). Lengths in ft."""
+
+from __future__ import annotations
+
+import math
+
+
+def projected_diameter_ft(d0_ft):
+    return 0.70 * d0_ft  # Eq. 23
+
+
+def reefed_diameter_ft(reefing_line_length_ft):
+    return reefing_line_length_ft / math.pi  # Eq. 24
+
+
+def cp_aft_of_skirt_ft(dp_ft):
+    return 0.163 * dp_ft  # Eq. 25
+
+
+def chute_geometry(d0_ft, suspension_line_length_ft, canopy_mass_lbm, suspension_line_mass_lbm):
+    """Distances from the suspension-line confluence along the chute centreline (Fig. 16)."""
+    dp = projected_diameter_ft(d0_ft)
+    a = 0.5 * dp
+    c = suspension_line_length_ft
+    b = math.sqrt(c * c - a * a)
+    cp_skirt = cp_aft_of_skirt_ft(dp)
+    cos_theta = b / c
+    cg_sl = c * cos_theta / 2.0  # Eq. 26
+    cg_canopy = b + dp / 4.0  # Eq. 26
+    m_total = canopy_mass_lbm + suspension_line_mass_lbm
+    cg_ext = (cg_sl * suspension_line_mass_lbm + cg_canopy * canopy_mass_lbm) / m_total  # Eq. 26
+    return {
+        "projected_diameter_ft": dp,
+        "a_half_projected_ft": a,
+        "b_confluence_to_skirt_ft": b,
+        "cp_aft_of_skirt_ft": cp_skirt,
+        "cp_from_confluence_ft": b + cp_skirt,
+        "cg_sl_from_confluence_ft": cg_sl,
+        "cg_canopy_from_confluence_ft": cg_canopy,
+        "cg_ext_from_confluence_ft": cg_ext,
+    }

@@ -1,0 +1,42 @@
+"""Extraction-parachute drag-area growth (paper Eqs. 27-31, as MODEL.md Sec. 6 states them).
+
+Time ``t_s`` is measured from the inflation start t_i (bag strip). The curve is continuous in time
+(value-continuous at t_fp and t_fp + t_k) and smooth in its parameters away from those instants.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def fill_time_s(n_fill, d0_ft, v_i_fps):
+    return n_fill * d0_ft / v_i_fps  # Eq. 28
+
+
+def time_to_peak_s(t_f_s, ck, expopen, cds_ft2, cds_prev_ft2=0.0):
+    ratio = (ck * cds_ft2 - cds_prev_ft2) / (cds_ft2 - cds_prev_ft2)
+    return t_f_s * ratio ** (1.0 / expopen)  # Eq. 31
+
+
+def drag_area_ft2(
+    t_s,
+    cds_ft2,
+    n_fill,
+    expopen,
+    ck,
+    d0_ft,
+    v_i_fps,
+    t_k_s=0.25,
+    cds_prev_ft2=0.0,
+):
+    """CdS(t) in ft^2, t_s = time since inflation start (s)."""
+    t_f = fill_time_s(n_fill, d0_ft, v_i_fps)
+    t_fp = time_to_peak_s(t_f, ck, expopen, cds_ft2, cds_prev_ft2)
+    tau_pos = jnp.where(t_s > 0.0, t_s, 1.0)  # keeps d/d(expopen) of 0**e finite
+    growth = cds_prev_ft2 + (cds_ft2 - cds_prev_ft2) * jnp.where(
+        t_s > 0.0, (tau_pos / t_f) ** expopen, 0.0
+    )  # Eq. 27 (exponent on the normalised time)
+    cds_peak = ck * cds_ft2  # Eq. 29
+    ramp_down = cds_peak * ck ** ((t_fp - t_s) / t_k_s)  # Eq. 30
+    out = jnp.where(t_s < t_fp, growth, jnp.where(t_s < t_fp + t_k_s, ramp_down, cds_ft2))
+    return jnp.where(t_s < 0.0, cds_prev_ft2, out)

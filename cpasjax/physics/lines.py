@@ -1,0 +1,100 @@
+"""Line force laws (paper Eqs. 10-21) and the segment tension used by the lumped-mass lines.
+
+Units: inch-based material constants as the paper prints them (A lbf/in^2, B lbf/in, c lbf*s/in) are
+converted once to foot units (A lbf/ft^2, B lbf/ft, c lbf*s/ft) for the state equations.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+G_PAPER_FPS2 = 32.174
+IN_PER_FT = 12.0
+
+
+def linear_stiffness_lbf_per_in(rated_load_lbf, max_deflection_in):
+    return rated_load_lbf / max_deflection_in  # Eq. 10
+
+
+def linear_force_lbf(k_linear_lbf_per_in, deflection_in):
+    return k_linear_lbf_per_in * deflection_in  # Eq. 11
+
+
+def nonlinear_coefficients(rated_load_lbf, max_deflection_in, n):
+    """A(n) [lbf/in^2], B(n) [lbf/in] from P(dmax) = rated and (1/n) P dmax = int P (Eqs. 13-14)."""
+    a = rated_load_lbf * (3.0 - 6.0 / n) / max_deflection_in**2
+    b = rated_load_lbf * (6.0 / n - 2.0) / max_deflection_in
+    return a, b
+
+
+def nonlinear_force_lbf(a, b, deflection):
+    return a * deflection**2 + b * deflection  # Eq. 15
+
+
+def nonlinear_stiffness(a, b, deflection):
+    return a * deflection + b  # Eq. 16
+
+
+def natural_frequency_hz(k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
+    m_lbf_s2_per_in = mass_lbm / g_fps2 / IN_PER_FT
+    return math.sqrt(k_lbf_per_in / m_lbf_s2_per_in) / (2.0 * math.pi)  # Eq. 17
+
+
+def log_decrement(alpha_per_s):
+    return 1.0 / alpha_per_s  # Eq. 19
+
+
+def damping_ratio(log_dec):
+    return log_dec / (2.0 * math.pi)  # Eq. 20
+
+
+def critical_damping_lbf_s_per_in(k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
+    return 2.0 * math.sqrt(k_lbf_per_in * mass_lbm / g_fps2 / IN_PER_FT)
+
+
+def damping_coefficient_lbf_s_per_in(zeta, k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
+    return 2.0 * zeta * math.sqrt(k_lbf_per_in * mass_lbm / g_fps2 / IN_PER_FT)  # Eq. 21
+
+
+def damping_table_row(alpha_per_s, k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
+    """One row of paper Table 4 from its inputs."""
+    f_n = natural_frequency_hz(k_lbf_per_in, mass_lbm, g_fps2)
+    dlog = log_decrement(alpha_per_s)
+    zeta = damping_ratio(dlog)
+    return {
+        "natural_frequency_hz": f_n,
+        "period_s": 1.0 / f_n,
+        "log_decrement_nd": dlog,
+        "damping_ratio_nd": zeta,
+        "critical_damping_lbf_s_per_in": critical_damping_lbf_s_per_in(k_lbf_per_in, mass_lbm, g_fps2),
+        "c_lbf_s_per_in": damping_coefficient_lbf_s_per_in(zeta, k_lbf_per_in, mass_lbm, g_fps2),
+    }
+
+
+def smooth_relu(x, width):
+    """0.5 (x + sqrt(x^2 + w^2)): C-infinity, -> max(x, 0) as w -> 0 (error <= w/2)."""
+    return 0.5 * (x + jnp.sqrt(x * x + width * width))
+
+
+def segment_tension_lbf(
+    delta_ft,
+    delta_rate_fps,
+    a_lbf_per_ft2,
+    b_lbf_per_ft,
+    c_lbf_s_per_ft,
+    slack_width_ft=1e-4,
+    tension_width_lbf=1.0,
+):
+    """Tension-only non-linear spring-damper: T = A d^2 + B d + c d' for d > 0, else 0; T >= 0.
+
+    Smooth at slack: the deflection enters through ``smooth_relu(d, slack_width_ft)``, the damping term
+    is gated by a tanh step of the same width, and the total is floored smoothly at 0 with
+    ``tension_width_lbf``. Both widths are far below anything the dynamics resolve (1e-4 ft of
+    stretch is ~1 lbf on the extraction line).
+    """
+    d_pos = smooth_relu(delta_ft, slack_width_ft)
+    gate = 0.5 * (1.0 + jnp.tanh(delta_ft / slack_width_ft))
+    raw = a_lbf_per_ft2 * d_pos**2 + b_lbf_per_ft * d_pos + gate * c_lbf_s_per_ft * delta_rate_fps
+    return smooth_relu(raw, tension_width_lbf)  # Eqs. 15, 21 (tension only)
