@@ -1,0 +1,93 @@
+"""Job-level entry points: flights -> conditions/parameters -> simulation."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+
+from .config import (
+    Conditions,
+    Params,
+    System,
+    load_reference,
+    make_conditions,
+    nominal_params,
+)
+from .flight import Flight, load_flight
+from .model.simulate import SimOptions, Simulator, Solution
+
+
+@functools.lru_cache(maxsize=1)
+def reference() -> dict:
+    return load_reference()
+
+
+@functools.lru_cache(maxsize=1)
+def system() -> System:
+    return System.from_reference(reference())
+
+
+def as_flight(flight: Flight | str | Path) -> Flight:
+    return flight if isinstance(flight, Flight) else load_flight(flight)
+
+
+def conditions_from_flight(flight: Flight | str | Path) -> Conditions:
+    """Table 1 conditions, day-of-flight density and measured aircraft pitch rate of a flight."""
+    fl = as_flight(flight)
+    t1 = fl.table1
+    return make_conditions(
+        reference(),
+        altitude_ft=t1.altitude_ft,
+        velocity_fps=t1.velocity_fps,
+        ramp_angle_deg=t1.ramp_angle_deg,
+        mated_mass_lbm=t1.mated_mass_lbm,
+        mated_iyy_lbm_in2=t1.mated_iyy_lbm_in2,
+        configuration=fl.configuration,
+        density_table=None if fl.density_table is None else tuple(fl.density_table),
+        aircraft_rate=tuple(fl.aircraft_pitch_rate),
+        bag_strip_s=fl.events["bag_strip_s"],
+    )
+
+
+def nominal_params_for(flight: Flight | str | Path) -> Params:
+    """Reference nominals: inflation by altitude band, paper Table 2 aero for the seven tests,
+    inflation start at the observed bag strip."""
+    fl = as_flight(flight)
+    return nominal_params(
+        reference(), fl.table1.altitude_ft, fl.test_id, fl.events["bag_strip_s"]
+    )
+
+
+@functools.lru_cache(maxsize=32)
+def make_simulator(configuration: str = "standard", options: SimOptions | None = None) -> Simulator:
+    """One shared simulator (and so one compiled function) per configuration and options."""
+    return Simulator(system(), configuration, options or SimOptions())
+
+
+def sim_options(line: str = "lumped", **kw) -> SimOptions:
+    kw.setdefault("max_steps", 65536 if line == "lumped" else 16384)
+    return SimOptions(line=line, **kw)
+
+
+def default_grid(t_start_s: float = -3.5, t_end_s: float = 7.0, rate_hz: float = 100.0):
+    n = int(round((t_end_s - t_start_s) * rate_hz)) + 1
+    return np.round(t_start_s + np.arange(n) / rate_hz, 6)
+
+
+def simulate(
+    flight: Flight | str | Path,
+    params: Params | None = None,
+    *,
+    line: str = "lumped",
+    options: SimOptions | None = None,
+    loads: bool = False,
+) -> Solution:
+    """Simulate a flight's conditions on its BET time base (and loads.csv base if ``loads``)."""
+    fl = as_flight(flight)
+    cond = conditions_from_flight(fl)
+    params = nominal_params_for(fl) if params is None else params
+    sim = make_simulator(fl.configuration, options or sim_options(line))
+    loads_ts = fl.loads.time_s if (loads and fl.loads is not None) else None
+    return sim(params, cond, fl.bet.time_s, loads_ts)

@@ -1,0 +1,231 @@
+"""Command-line interface: ``cpasjax <subcommand> ...``.
+
+Subcommands are registered in :data:`SUBCOMMANDS`. To add one, write ``_add_<name>_parser`` (adds
+its arguments to a new subparser) and ``_cmd_<name>(args) -> int`` (runs it, returns the exit
+status), and append a :class:`Subcommand` to the tuple.
+
+Exit status: 0 success, 2 bad input (data error, missing folder, usage error).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from cpasjax import __version__
+from cpasjax.errors import DataError
+from cpasjax.flight import BET_FILE, LOADS_FILE, Channels, Flight, load_flight
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+
+#: Human-readable unit of each column suffix.
+_UNITS = {
+    "s": "s",
+    "deg": "deg",
+    "dps": "deg/s",
+    "g": "g",
+    "fps": "ft/s",
+    "ft": "ft",
+    "lbf": "lbf",
+}
+
+
+@dataclass(frozen=True)
+class Subcommand:
+    """Registration of one subcommand."""
+
+    name: str
+    help: str
+    add_parser: Callable[[argparse.ArgumentParser], None]
+    """Adds the subcommand's arguments to its (already created) parser."""
+    run: Callable[[argparse.Namespace], int]
+    """Runs the subcommand; returns the exit status."""
+
+
+# ---------------------------------------------------------------------------------------------
+# check
+# ---------------------------------------------------------------------------------------------
+
+
+def _add_check_parser(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``cpasjax check``."""
+    parser.add_argument(
+        "flight_dirs",
+        nargs="+",
+        metavar="FLIGHT_DIR",
+        help="flight folder(s) holding meta.json, bet.csv and optional loads.csv",
+    )
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    """Validate each flight folder and print its summary; 2 if any is invalid."""
+    status = EXIT_OK
+    for i, folder in enumerate(args.flight_dirs):
+        try:
+            flight = load_flight(folder)
+        except DataError as e:
+            _print_error(str(e))
+            status = EXIT_BAD_INPUT
+            continue
+        except (FileNotFoundError, NotADirectoryError) as e:
+            _print_error(_os_error_text(e))
+            status = EXIT_BAD_INPUT
+            continue
+        if i:
+            print()
+        print(format_summary(flight))
+    return status
+
+
+def _span(t: np.ndarray) -> str:
+    """``-3.44 .. 3.45`` (s) or ``-`` for no samples."""
+    return f"{t[0]:7.3f} .. {t[-1]:6.3f}" if t.size else f"{'-':>7s}    {'-':>6s}"
+
+
+def _unit(column: str) -> str:
+    """Display unit of a column name."""
+    suffix = column.rsplit("_", 1)[-1]
+    return _UNITS.get(suffix, suffix)
+
+
+def _channel_table(ch: Channels, sigmas: dict[str, str]) -> list[str]:
+    """One line per channel: unit, present / missing counts, time span of present samples."""
+    lines = [
+        f"  {'channel':<20s} {'unit':<6s} {'present':>7s} {'missing':>7s}   "
+        f"{'span (s t-RC)':<17s} sigma"
+    ]
+    for name in ch.columns:
+        m = ch.mask[name]
+        n = int(m.sum())
+        lines.append(
+            f"  {name:<20s} {_unit(name):<6s} {n:7d} {len(ch) - n:7d}   "
+            f"{_span(ch.time_s[m]):<17s} {sigmas.get(name, '')}"
+        )
+    return lines
+
+
+def format_summary(flight: Flight) -> str:
+    """One-screen text summary of a validated flight."""
+    t1 = flight.table1
+    out = [
+        f"{flight.test_id} (flight {flight.flight_id}): {flight.configuration}  [{flight.path}]",
+        "Table 1",
+        f"  altitude         {t1.altitude_ft:12.0f} ft",
+        f"  velocity         {t1.velocity_fps:12.1f} ft/s",
+        f"  ramp angle       {t1.ramp_angle_deg:12.2f} deg",
+        f"  mated mass       {t1.mated_mass_lbm:12.0f} lbm",
+        f"  mated Iyy        {t1.mated_iyy_lbm_in2:12.4g} lbm in^2",
+    ]
+    d = flight.density_table
+    if d is None:
+        out.append("Day-of-flight density: none (US 1976 standard atmosphere)")
+    else:
+        out.append(
+            f"Day-of-flight density: {d.altitude_ft.size} points, "
+            f"{d.altitude_ft[0]:.0f} .. {d.altitude_ft[-1]:.0f} ft, "
+            f"{d.density_slug_per_ft3.min():.4e} .. {d.density_slug_per_ft3.max():.4e} slug/ft^3"
+        )
+    p = flight.aircraft_pitch_rate
+    out.append(
+        f"Aircraft pitch rate: {p.t_rc_s.size} samples, {p.t_rc_s[0]:.2f} .. {p.t_rc_s[-1]:.2f} "
+        f"s t-RC, q {p.q_dps.min():.3f} .. {p.q_dps.max():.3f} deg/s"
+    )
+
+    s = flight.sensors
+    sigmas = {k: f"{v:g} {_unit(k)}" for k, v in s.items() if not k.endswith("_fraction")}
+    if "line_load_lbf_sigma_fraction" in s:
+        sigmas["line_load_lbf"] = f"{100 * s['line_load_lbf_sigma_fraction']:g}% of reading"
+    if not flight.line_load_instrumented:
+        sigmas["line_load_lbf"] = "not instrumented"
+    bet = flight.bet
+    out.append(
+        f"{BET_FILE}: {len(bet)} frames at {bet.rate_hz:g} Hz, "
+        f"{bet.time_s[0]:.3f} .. {bet.time_s[-1]:.3f} s t-RC"
+    )
+    out += _channel_table(bet, sigmas)
+    if flight.loads is not None:
+        ld = flight.loads
+        frac = s.get("loads_sigma_fraction")
+        note = f"{100 * frac:g}% of reading" if frac is not None else ""
+        out.append(
+            f"{LOADS_FILE}: {len(ld)} frames at {ld.rate_hz:g} Hz, "
+            f"{ld.time_s[0]:.3f} .. {ld.time_s[-1]:.3f} s t-RC"
+        )
+        out += _channel_table(ld, dict.fromkeys(ld.columns, note))
+    else:
+        out.append(f"{LOADS_FILE}: none")
+
+    out.append("Events (s t-RC)")
+    order = {name: i for i, name in enumerate(flight.events)}
+    for name, t in sorted(flight.events.items(), key=lambda kv: (kv[1], order[kv[0]])):
+        out.append(f"  {name:<27s} {t:8.3f}")
+    out.append("OK")
+    return "\n".join(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# Registration and entry point
+# ---------------------------------------------------------------------------------------------
+
+#: Registered subcommands, in help order.
+SUBCOMMANDS: tuple[Subcommand, ...] = (
+    Subcommand(
+        name="check",
+        help="validate flight folder(s) and print a summary",
+        add_parser=_add_check_parser,
+        run=_cmd_check,
+    ),
+)
+
+
+def _print_error(message: str) -> None:
+    """``error: <message>`` on stderr."""
+    print(f"error: {message}", file=sys.stderr)
+
+
+def _os_error_text(e: OSError) -> str:
+    """``<what>: <path>`` from an OSError with a file name."""
+    if e.filename is not None:
+        return f"{e.strerror}: {e.filename}"
+    return str(e)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every registered subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="cpasjax",
+        description="CPAS extraction-separation simulator: flight data tools.",
+    )
+    parser.add_argument("--version", action="version", version=f"cpasjax {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for cmd in SUBCOMMANDS:
+        p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
+        cmd.add_parser(p)
+        p.set_defaults(run=cmd.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``cpasjax`` console script; returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, usage errors
+        return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
+    try:
+        return args.run(args)
+    except DataError as e:
+        _print_error(str(e))
+        return EXIT_BAD_INPUT
+    except (FileNotFoundError, NotADirectoryError) as e:
+        _print_error(_os_error_text(e))
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())
