@@ -55,9 +55,7 @@ def nominal_params_for(flight: Flight | str | Path) -> Params:
     """Reference nominals: inflation by altitude band, paper Table 2 aero for the seven tests,
     inflation start at the observed bag strip."""
     fl = as_flight(flight)
-    return nominal_params(
-        reference(), fl.table1.altitude_ft, fl.test_id, fl.events["bag_strip_s"]
-    )
+    return nominal_params(reference(), fl.table1.altitude_ft, fl.test_id, fl.events["bag_strip_s"])
 
 
 @functools.lru_cache(maxsize=32)

@@ -180,7 +180,20 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         add_parser=_add_check_parser,
         run=_cmd_check,
     ),
+    Subcommand(
+        name="simulate",
+        help="simulate a flight with given parameters and write trajectory, events and plots",
+        add_parser=lambda p: _lazy("sim_cli", "add_simulate_parser")(p),
+        run=lambda a: _lazy("sim_cli", "cmd_simulate")(a),
+    ),
 )
+
+
+def _lazy(module: str, name: str):
+    """Import a subcommand's module only when it is used (keeps ``check`` light)."""
+    import importlib
+
+    return getattr(importlib.import_module(f"cpasjax.{module}"), name)
 
 
 def _print_error(message: str) -> None:

@@ -37,7 +37,9 @@ def load_reference(path=None) -> dict[str, Any]:
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise DataError(name, None, f"invalid JSON ({exc.msg}, line {exc.lineno})", "JSON") from None
+        raise DataError(
+            name, None, f"invalid JSON ({exc.msg}, line {exc.lineno})", "JSON"
+        ) from None
 
 
 def _pt_ft(p_in):
@@ -356,7 +358,10 @@ def make_conditions(
 ) -> Conditions:
     if configuration not in CONFIGURATIONS:
         raise DataError(
-            "conditions", "configuration", f"{configuration!r} is not known", " or ".join(CONFIGURATIONS)
+            "conditions",
+            "configuration",
+            f"{configuration!r} is not known",
+            " or ".join(CONFIGURATIONS),
         )
     if density_table is None:
         alt, rho = standard_density_table()
@@ -431,5 +436,6 @@ def mass_split(system: System, cond: Conditions) -> MassSplit:
     d_p = system.ptv_cg_ft - cg
     d_c = system.cpss_cg_ft - cg
     iyy_c = iyy - system.ptv_iyy_slug_ft2 - m_p * jnp.sum(d_p**2) - m_c * jnp.sum(d_c**2)
-    return MassSplit(m, iyy, cg, m_p, system.ptv_iyy_slug_ft2, system.ptv_cg_ft, m_c, iyy_c,
-                     system.cpss_cg_ft)
+    return MassSplit(
+        m, iyy, cg, m_p, system.ptv_iyy_slug_ft2, system.ptv_cg_ft, m_c, iyy_c, system.cpss_cg_ft
+    )

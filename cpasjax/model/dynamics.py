@@ -121,8 +121,16 @@ def body_point(y: State, cg_ft, body, point_ft):
     return r, v, rel
 
 
-def evaluate(spec: PhaseSpec, t, y: State, params: Params, cond: Conditions, system: System,
-             ctx: Context, effects: Effects | None = None):
+def evaluate(
+    spec: PhaseSpec,
+    t,
+    y: State,
+    params: Params,
+    cond: Conditions,
+    system: System,
+    ctx: Context,
+    effects: Effects | None = None,
+):
     """Time derivative of ``y`` and auxiliary outputs (forces, tensions, signals)."""
     net = spec.network
     g = system.g_fps2
@@ -144,7 +152,10 @@ def evaluate(spec: PhaseSpec, t, y: State, params: Params, cond: Conditions, sys
     delta = length - jnp.asarray(net.seg_l0_ft)
     delta_rate = jnp.sum(dv * u, -1)
     tension = segment_tension_lbf(
-        delta, delta_rate, jnp.asarray(net.seg_a_lbf_per_ft2), jnp.asarray(net.seg_b_lbf_per_ft),
+        delta,
+        delta_rate,
+        jnp.asarray(net.seg_a_lbf_per_ft2),
+        jnp.asarray(net.seg_b_lbf_per_ft),
         jnp.asarray(net.seg_c_lbf_s_per_ft),
     )  # Eqs. 15, 21
     f_aug = -(inc.T @ (tension[:, None] * u))
@@ -157,8 +168,14 @@ def evaluate(spec: PhaseSpec, t, y: State, params: Params, cond: Conditions, sys
     speed_c = jnp.sqrt(jnp.sum(v_c * v_c) + 1e-12)
     rho_c = cond.density(-y.node_pos_ft[k, 1])
     cds = drag_area_ft2(
-        t - params.t_inflation_s, params.cds_ft2, params.n_fill, params.expopen, params.ck,
-        system.chute_d0_ft, cond.velocity_fps, system.t_k_s,
+        t - params.t_inflation_s,
+        params.cds_ft2,
+        params.n_fill,
+        params.expopen,
+        params.ck,
+        system.chute_d0_ft,
+        cond.velocity_fps,
+        system.t_k_s,
     )
     drag = -0.5 * rho_c * speed_c * cds * v_c
     f_nodes = f_nodes + drag * (jnp.arange(net.n_nodes) == k)[:, None]
@@ -208,7 +225,13 @@ def evaluate(spec: PhaseSpec, t, y: State, params: Params, cond: Conditions, sys
             else:
                 cmq = 0.0
             f_b, m_mrc, alpha, _ = body_aero(
-                tables[i], v_b, rho, system.sref_ft2, system.lref_ft, y.body_q_rps[i], cmq,
+                tables[i],
+                v_b,
+                rho,
+                system.sref_ft2,
+                system.lref_ft,
+                y.body_q_rps[i],
+                cmq,
                 cm_scale[i],
             )
             f_e = f_b[0] * ex[i] + f_b[1] * ez[i]

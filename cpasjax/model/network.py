@@ -72,8 +72,15 @@ class _Builder:
         self.attach.append((name, int(body), np.asarray(point_ft, dtype=float)))
         return name
 
-    def chain(self, line_name: str, spec: LineSpec, start: str, end: str, extra_l0_first_ft=0.0,
-              zeta_pm=0.3):
+    def chain(
+        self,
+        line_name: str,
+        spec: LineSpec,
+        start: str,
+        end: str,
+        extra_l0_first_ft=0.0,
+        zeta_pm=0.3,
+    ):
         """start -> [N lumped masses] -> end; returns the names of the segments' nodes in order."""
         n = spec.n_lumped if self.lumped else 0
         k = n + 1
@@ -168,7 +175,10 @@ def build_network(system: System, stage: str, line_model: str, body: int = 0) ->
         kev = net.segments_of("kev")[0]
         sling = net.segments_of("sling")[-1]
         net.probes.update(
-            {"extraction_line_lbf": (ext, 1.0), "reposition_line_lbf": (kev, 1.0),
-             "sling_lbf": (sling, 2.0)}
+            {
+                "extraction_line_lbf": (ext, 1.0),
+                "reposition_line_lbf": (kev, 1.0),
+                "sling_lbf": (sling, 2.0),
+            }
         )
     return net

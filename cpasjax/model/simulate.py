@@ -185,8 +185,10 @@ def _backstop_layout(net_old, net_new, y, system, cond):
     new = {"epjd": (r_e, v_e)}
     kev = [n for n in net_new.node_names if n.startswith("kev")]
     sl = [n for n in net_new.node_names if n.startswith("sling")]
-    for names, a, b in ((kev, system.eftc_ft, system.confluence_stowed_ft),
-                        (sl, system.confluence_stowed_ft, system.backstop_attach_ft)):
+    for names, a, b in (
+        (kev, system.eftc_ft, system.confluence_stowed_ft),
+        (sl, system.confluence_stowed_ft, system.backstop_attach_ft),
+    ):
         for j, name in enumerate(names):
             frac = (j + 1) / (len(names) + 1)
             new[name] = pt(a + frac * (b - a))
@@ -241,7 +243,10 @@ def _lock_cond(spec):
 
         delta, rate = _segment_delta(net, seg, y, system, cond, 1)
         tension = segment_tension_lbf(
-            delta, rate, net.seg_a_lbf_per_ft2[seg], net.seg_b_lbf_per_ft[seg],
+            delta,
+            rate,
+            net.seg_a_lbf_per_ft2[seg],
+            net.seg_b_lbf_per_ft[seg],
             net.seg_c_lbf_s_per_ft[seg],
         )
         return tension - system.release_fraction_of_weight * cond.mated_mass_lbm  # Eq. 32 text
@@ -274,8 +279,10 @@ def _window_cond(t, y, args, **kw):
     th = jnp.degrees(y.body_theta_rad[0])
     q = jnp.degrees(y.body_q_rps[0])
     inside = jnp.minimum(
-        jnp.minimum(t - (ctx.t_rc_s + system.window_open_s),
-                    jnp.minimum(th - system.pitch_box_deg[0], system.pitch_box_deg[1] - th)),
+        jnp.minimum(
+            t - (ctx.t_rc_s + system.window_open_s),
+            jnp.minimum(th - system.pitch_box_deg[0], system.pitch_box_deg[1] - th),
+        ),
         jnp.minimum(q - system.rate_box_dps[0], system.rate_box_dps[1] - q),
     )
     return jnp.maximum(inside, t - (ctx.t_rc_s + system.window_close_s))
@@ -296,9 +303,7 @@ def _frame_fn(spec: PhaseSpec, effects):
         ex, ez = body_axes(y.body_theta_rad[0])
         sf = aux["a_body_fps2"][0] - jnp.array([0.0, g])
         tension = aux["tension_lbf"]
-        loads = {
-            name: tension[seg] / div for name, (seg, div) in net.probes.items()
-        }
+        loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
         for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
             loads.setdefault(name, jnp.zeros(()))
         ms = mass_split(system, cond)
@@ -379,8 +384,9 @@ class Simulator(eqx.Module):
     options: SimOptions = eqx.field(static=True)
     _phases: tuple = eqx.field(static=True)
 
-    def __init__(self, system: System, configuration: str = "standard",
-                 options: SimOptions | None = None):
+    def __init__(
+        self, system: System, configuration: str = "standard", options: SimOptions | None = None
+    ):
         self.system = system
         self.configuration = configuration
         self.options = SimOptions() if options is None else options
@@ -398,15 +404,14 @@ class Simulator(eqx.Module):
             sep = PhaseSpec("separated", build_network(self.system, "carried", line, body=1), 2)
             return (tuple(specs + [free]), free, sep)
         stowed = PhaseSpec("free_mated", build_network(self.system, "stowed", line, body=0), 1)
-        released = PhaseSpec(
-            "free_mated", build_network(self.system, "released", line, body=0), 1
-        )
+        released = PhaseSpec("free_mated", build_network(self.system, "released", line, body=0), 1)
         sep = PhaseSpec("separated", build_network(self.system, "released", line, body=1), 2)
         return (tuple(specs + [stowed]), released, sep)
 
     @eqx.filter_jit
-    def __call__(self, params: Params, cond: Conditions, ts, loads_ts=None,
-                 effects: Effects | None = None) -> Solution:
+    def __call__(
+        self, params: Params, cond: Conditions, ts, loads_ts=None, effects: Effects | None = None
+    ) -> Solution:
         return self._run(params, cond, jnp.asarray(ts, dtype=float), loads_ts, effects)
 
     def _run(self, params, cond, ts, loads_ts, effects):
@@ -435,15 +440,22 @@ class Simulator(eqx.Module):
                 diffrax.SubSaveAt(t1=True),
             ]
             if loads_ts is not None:
-                subs.append(diffrax.SubSaveAt(ts=jnp.clip(loads_ts, ta, tb),
-                                              fn=_loads_fn(spec, effects)))
+                subs.append(
+                    diffrax.SubSaveAt(ts=jnp.clip(loads_ts, ta, tb), fn=_loads_fn(spec, effects))
+                )
             event = (
                 diffrax.Event(event_fn, root_finder=root, direction=True)
-                if event_fn is not None else None
+                if event_fn is not None
+                else None
             )
             sol = diffrax.diffeqsolve(
                 diffrax.ODETerm(lambda t, y, a: evaluate(spec, t, y, *a[:4], effects)[0]),
-                solver, ta, tb, None, y, args,
+                solver,
+                ta,
+                tb,
+                None,
+                y,
+                args,
                 saveat=diffrax.SaveAt(subs=subs),
                 stepsize_controller=controller,
                 adjoint=adjoint,
@@ -465,7 +477,8 @@ class Simulator(eqx.Module):
             y_end = jax.tree_util.tree_map(lambda x: x[-1], sol.ys[1])
             triggered = (
                 jnp.any(jnp.asarray(jax.tree_util.tree_leaves(sol.event_mask)))
-                if event_fn is not None else jnp.asarray(True)
+                if event_fn is not None
+                else jnp.asarray(True)
             )
             return sol.ys[0], (sol.ys[2] if loads_ts is not None else None), t_end, y_end, triggered
 
@@ -535,8 +548,9 @@ class Simulator(eqx.Module):
 
         ch, valid = assemble(frames, ts, True)
         pre_mask = ts < t0
-        ch["x_raw_ft"] = jnp.where(pre_mask, ch["x_raw_ft"] + cond.velocity_fps * (ts - t0),
-                                   ch["x_raw_ft"])
+        ch["x_raw_ft"] = jnp.where(
+            pre_mask, ch["x_raw_ft"] + cond.velocity_fps * (ts - t0), ch["x_raw_ft"]
+        )
         ch["x_ft"] = ch.pop("x_raw_ft") - edge_rc[0]
         if loads_ts is not None:
             ld, _ = assemble(loadframes, jnp.asarray(loads_ts, dtype=float), True)
@@ -549,10 +563,12 @@ class Simulator(eqx.Module):
         t_aft = _crossing(ts, -jnp.where(in_deck, ch["s_aft_ft"], 1.0), in_deck)
         t_cg = _crossing(ts, -jnp.where(in_deck, ch["s_cg_ft"], 1.0), in_deck)
         in_sep = valid & (ts >= t_sep)
-        d0 = jnp.sqrt(jnp.sum((mass_split(system, cond).ptv_cg_ft
-                               - mass_split(system, cond).cpss_cg_ft) ** 2))
+        d0 = jnp.sqrt(
+            jnp.sum((mass_split(system, cond).ptv_cg_ft - mass_split(system, cond).cpss_cg_ft) ** 2)
+        )
         t_prog = _crossing(
-            ts, jnp.where(in_sep, ch["sep_dist_ft"] - d0 - system.programmer_distance_ft, -1.0),
+            ts,
+            jnp.where(in_sep, ch["sep_dist_ft"] - d0 - system.programmer_distance_ft, -1.0),
             in_sep,
         )
         mated_after = valid & (ts >= t_rc) & (ts < t_sep)
@@ -598,8 +614,16 @@ class Simulator(eqx.Module):
         }
         ch["alpha_capsule_deg"] = alpha_cap
         return Solution(
-            t_s=ts, valid=valid, channels=ch, loads_t_s=loads_t, loads=ld, events=events,
-            outputs=outputs, status=status, window_entered=entered, steps=steps,
+            t_s=ts,
+            valid=valid,
+            channels=ch,
+            loads_t_s=loads_t,
+            loads=ld,
+            events=events,
+            outputs=outputs,
+            status=status,
+            window_entered=entered,
+            steps=steps,
         )
 
 

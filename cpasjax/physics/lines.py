@@ -68,7 +68,9 @@ def damping_table_row(alpha_per_s, k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
         "period_s": 1.0 / f_n,
         "log_decrement_nd": dlog,
         "damping_ratio_nd": zeta,
-        "critical_damping_lbf_s_per_in": critical_damping_lbf_s_per_in(k_lbf_per_in, mass_lbm, g_fps2),
+        "critical_damping_lbf_s_per_in": critical_damping_lbf_s_per_in(
+            k_lbf_per_in, mass_lbm, g_fps2
+        ),
         "c_lbf_s_per_in": damping_coefficient_lbf_s_per_in(zeta, k_lbf_per_in, mass_lbm, g_fps2),
     }
 

@@ -1,0 +1,220 @@
+"""Writers (CSV/JSON, atomic) and standard plots of a simulation."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .flight import Flight
+from .model.simulate import CHANNELS, STATUS, Solution, handover_class
+
+EVENT_NAMES = (
+    "bag_strip_s",
+    "first_motion_s",
+    "aft_edge_off_s",
+    "cg_over_edge_s",
+    "ramp_clear_s",
+    "confluence_release_s",
+    "window_entry_s",
+    "separation_command_s",
+    "physical_separation_s",
+    "programmer_line_stretch_s",
+    "end_s",
+)
+_FMT = {
+    "time_s": "{:.3f}",
+    "pitch_deg": "{:.3f}",
+    "q_dps": "{:.3f}",
+    "ax_g": "{:.4f}",
+    "az_g": "{:.4f}",
+    "vx_fps": "{:.2f}",
+    "vz_fps": "{:.2f}",
+    "x_ft": "{:.1f}",
+    "alt_ft": "{:.1f}",
+    "line_load_lbf": "{:.0f}",
+}
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename (never half-written)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _num(x):
+    x = float(x)
+    return None if not math.isfinite(x) else x
+
+
+def trajectory_csv(sol: Solution) -> str:
+    t = np.asarray(sol.t_s)
+    valid = np.asarray(sol.valid)
+    cols = {c: np.asarray(sol.channels[c]) for c in CHANNELS}
+    lines = [",".join(("time_s",) + CHANNELS)]
+    for i in range(len(t)):
+        row = [_FMT["time_s"].format(t[i])]
+        for c in CHANNELS:
+            v = cols[c][i]
+            row.append(_FMT[c].format(v) if valid[i] and np.isfinite(v) else "")
+        lines.append(",".join(row))
+    return "\n".join(lines) + "\n"
+
+
+def events_dict(sol: Solution) -> dict:
+    ev = {k: _num(sol.events[k]) for k in EVENT_NAMES}
+    out = dict(ev)
+    o = {k: _num(v) for k, v in sol.outputs.items()}
+    out.update(
+        {
+            "min_pitch_deg": o["min_pitch_deg"],
+            "max_q_dps": o["max_q_dps"],
+            "window_entered": bool(sol.window_entered),
+            "window_entry_pitch_deg": o["window_entry_pitch_deg"],
+            "window_entry_q_dps": o["window_entry_q_dps"],
+            "handover_alpha_deg": o["handover_alpha_deg"],
+            "handover_class": handover_class(o["handover_alpha_deg"]),
+            "handover_pitch_deg": o["handover_pitch_deg"],
+            "handover_q_dps": o["handover_q_dps"],
+            "peak_loads_lbf": {
+                "extraction_line": o["peak_line_load_lbf"],
+                "reposition_line": o["peak_reposition_line_lbf"],
+                "sling_per_leg": o["peak_sling_lbf"],
+            },
+            "status": STATUS.get(int(sol.status), "unknown"),
+            "solver_steps": int(sol.steps),
+        }
+    )
+    return out
+
+
+def write_simulation(
+    sol: Solution, out_dir: Path, flight: Flight | None = None, params: dict | None = None
+) -> dict:
+    out_dir = Path(out_dir)
+    ev = events_dict(sol)
+    atomic_write_text(out_dir / "trajectory.csv", trajectory_csv(sol))
+    doc = {"flight": flight.test_id if flight else None, "parameters": params, **ev}
+    if flight is not None:
+        doc["observed"] = dict(flight.events)
+    atomic_write_text(out_dir / "events.json", json.dumps(doc, indent=2) + "\n")
+    plot_simulation(sol, out_dir / "plots", flight)
+    return ev
+
+
+def _event_lines(ax, sol: Solution):
+    for k, style in (("ramp_clear_s", "k:"), ("physical_separation_s", "r:")):
+        v = float(sol.events[k])
+        if math.isfinite(v):
+            ax.axvline(v, color=style[0], ls=":", lw=0.8)
+
+
+def window_box(ax, system=None):
+    from matplotlib.patches import Rectangle
+
+    from .api import system as _system
+
+    s = system or _system()
+    p0, p1 = (float(x) for x in s.pitch_box_deg)
+    q0, q1 = (float(x) for x in s.rate_box_dps)
+    ax.add_patch(
+        Rectangle(
+            (p0, q0), p1 - p0, q1 - q0, fill=False, ec="tab:red", lw=1.5, label="logic window"
+        )
+    )
+
+
+def plot_simulation(
+    sol: Solution, plot_dir: Path, flight: Flight | None = None, label: str = "cpasjax"
+) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plot_dir = Path(plot_dir)
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    t = np.asarray(sol.t_s)
+    v = np.asarray(sol.valid)
+    ch = {k: np.where(v, np.asarray(sol.channels[k]), np.nan) for k in CHANNELS}
+    bet = None
+    if flight is not None:
+        bet = {k: np.where(flight.bet.mask[k], flight.bet.values[k], np.nan) for k in CHANNELS}
+    paths = []
+
+    fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for ax, key, lab in (
+        (axs[0], "pitch_deg", "pitch, deg"),
+        (axs[1], "q_dps", "pitch rate, deg/s"),
+    ):
+        if bet is not None:
+            ax.plot(flight.bet.time_s, bet[key], ".", ms=2, color="0.5", label="BET")
+        ax.plot(t, ch[key], "-", color="tab:blue", label=label)
+        _event_lines(ax, sol)
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axs[0].legend(loc="best")
+    axs[1].set_xlabel("time from ramp clear, s")
+    fig.tight_layout()
+    paths.append(plot_dir / "pitch_rate_vs_time.png")
+    _save(fig, paths[-1])
+
+    fig, ax = plt.subplots(figsize=(6, 5))
+    if bet is not None:
+        ax.plot(bet["pitch_deg"], bet["q_dps"], ".", ms=2, color="0.5", label="BET")
+    ax.plot(ch["pitch_deg"], ch["q_dps"], "-", color="tab:blue", label=label)
+    window_box(ax)
+    ax.plot(
+        float(sol.outputs["window_entry_pitch_deg"]),
+        float(sol.outputs["window_entry_q_dps"]),
+        "o",
+        color="tab:red",
+        label="window entry",
+    )
+    ax.set_xlabel("pitch, deg")
+    ax.set_ylabel("pitch rate, deg/s")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    paths.append(plot_dir / "pitch_vs_rate.png")
+    _save(fig, paths[-1])
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    if bet is not None and np.any(np.isfinite(bet["line_load_lbf"])):
+        ax.plot(flight.bet.time_s, bet["line_load_lbf"], ".", ms=2, color="0.5", label="BET")
+    ax.plot(t, ch["line_load_lbf"], "-", color="tab:blue", label=label + " extraction line")
+    if sol.loads:
+        lt = np.asarray(sol.loads_t_s)
+        for k in ("reposition_line_lbf", "sling_lbf"):
+            ax.plot(lt, np.asarray(sol.loads[k]), lw=0.8, label=k)
+    _event_lines(ax, sol)
+    ax.set_xlabel("time from ramp clear, s")
+    ax.set_ylabel("line load, lbf")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    paths.append(plot_dir / "line_load.png")
+    _save(fig, paths[-1])
+    return paths
+
+
+def _save(fig, path: Path):
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_name("." + path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)

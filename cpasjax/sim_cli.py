@@ -1,0 +1,72 @@
+"""``cpasjax simulate``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .errors import DataError
+
+
+def add_simulate_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("flight_dir", metavar="FLIGHT_DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--params", metavar="PARAMS.json", help="parameter values (name -> value)")
+    p.add_argument("--line", choices=("lumped", "massless"), default="lumped")
+
+
+def read_params_json(path, base):
+    from .config import Params
+
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(str(path), None, "file not found", "a JSON file of parameters") from None
+    except json.JSONDecodeError as e:
+        raise DataError(
+            str(path),
+            None,
+            f"invalid JSON ({e.msg}, line {e.lineno})",
+            "a JSON object name -> number",
+        ) from None
+    if isinstance(doc, dict) and "parameters" in doc and isinstance(doc["parameters"], dict):
+        doc = {k: (v["value"] if isinstance(v, dict) else v) for k, v in doc["parameters"].items()}
+    if not isinstance(doc, dict):
+        raise DataError(str(path), None, "not a JSON object", "an object name -> number")
+    return Params.from_dict(doc, base, source=str(path))
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from . import api
+    from .model.simulate import STATUS
+    from .outputs import write_simulation
+
+    fl = api.as_flight(args.flight_dir)
+    params = api.nominal_params_for(fl)
+    if args.params:
+        params = read_params_json(args.params, params)
+    print(f"[simulate] {fl.test_id}: {args.line} lines, compiling + solving ...", flush=True)
+    t0 = time.perf_counter()
+    sol = api.simulate(fl, params, line=args.line, loads=fl.loads is not None)
+    status = int(sol.status)
+    wall = time.perf_counter() - t0
+    if status != 0:
+        print(f"error: simulation of {fl.test_id} failed: {STATUS.get(status)}", file=sys.stderr)
+        return 1
+    ev = write_simulation(sol, Path(args.out), fl, params.to_dict())
+    print(f"[simulate] done in {wall:.1f} s ({int(sol.steps)} solver steps)")
+    for k in ("first_motion_s", "ramp_clear_s", "separation_command_s", "physical_separation_s"):
+        obs = fl.events.get(k)
+        print(
+            f"  {k:28s} sim {ev[k]:8.3f}" + (f"   observed {obs:8.3f}" if obs is not None else "")
+        )
+    print(
+        f"  min pitch {ev['min_pitch_deg']:.2f} deg, max q {ev['max_q_dps']:.2f} deg/s, "
+        f"hand-over {ev['handover_class']} (alpha {ev['handover_alpha_deg']:.1f} deg)"
+    )
+    print(f"  wrote {Path(args.out) / 'trajectory.csv'}, events.json, plots/")
+    return 0
