@@ -1,7 +1,11 @@
 """State equations of every phase (MODEL.md Secs. 3-8), pure ``f(t, y, args)``.
 
-Earth frame x forward (flight direction), z down, ft. Body frame as MODEL.md Sec. 1; body-to-earth
-rotation R(theta) = [[cos, sin], [-sin, cos]]. Planar moment of F at r (relative to the CG):
+Earth frame x forward (flight direction), z down, ft. The state is carried in the inertial frame
+that translates with the aircraft CG (constant velocity V0 along x, origin at the aircraft CG): this
+keeps positions and velocities small, so relative tolerances mean the same everywhere (in earth
+coordinates x reaches thousands of ft and the altitude 35,000 ft, and rtol x |x| would exceed the
+contact penetration). Air-relative velocity = v + (V0, 0); altitude = -(z + z_ac). Body frame as
+MODEL.md Sec. 1; body-to-earth rotation R(theta) = [[cos, sin], [-sin, cos]]. Planar moment of F at r (relative to the CG):
 M = r_z F_x - r_x F_z (nose-up positive).
 """
 
@@ -25,12 +29,12 @@ PHASE_KINDS = ("locked", "deck", "free_mated", "separated")
 class State(eqx.Module):
     """Bodies (leading axis = body), line nodes, aircraft pitch."""
 
-    body_pos_ft: Any  # (nb, 2) CG position, earth
+    body_pos_ft: Any  # (nb, 2) CG position, aircraft-carried inertial frame
     body_theta_rad: Any  # (nb,)
     body_vel_fps: Any  # (nb, 2)
     body_q_rps: Any  # (nb,)
-    node_pos_ft: Any  # (nn, 2)
-    node_vel_fps: Any  # (nn, 2)
+    node_pos_ft: Any  # (nn, 2), aircraft-carried frame
+    node_vel_fps: Any  # (nn, 2), relative to the aircraft-carried frame
     theta_ac_rad: Any  # ()
 
 
@@ -39,8 +43,8 @@ class Context(eqx.Module):
 
     t_start_s: Any  # simulation start = inflation start, flight t-RC axis
     t_rc_s: Any  # simulated ramp clear (nan before it is known)
-    ac_x0_ft: Any  # aircraft CG x at t_start
-    ac_z_ft: Any  # aircraft CG z (constant)
+    ac_x0_ft: Any  # earth x of the aircraft CG (= carried-frame origin) at t_start
+    ac_z_ft: Any  # earth z of the aircraft CG (constant): altitude = -(z + ac_z_ft)
 
 
 class Effects(eqx.Module):
@@ -88,12 +92,11 @@ def _gate(x, width):
 
 
 def aircraft(t, y: State, cond: Conditions, system: System, ctx: Context, rate_on: bool):
-    v0 = cond.velocity_fps
+    """Aircraft pitch rate, ramp edge position/velocity (carried frame) and deck directions."""
     q_ac = cond.aircraft_rate_rps(t) if rate_on else jnp.zeros_like(t)
-    ac = jnp.stack([ctx.ac_x0_ft + v0 * (t - ctx.t_start_s), ctx.ac_z_ft])
     off = rot(y.theta_ac_rad) @ system.ramp_edge_from_ac_cg_ft
-    edge = ac + off
-    v_edge = jnp.stack([v0, 0.0]) + cross_q(q_ac, off)
+    edge = off
+    v_edge = cross_q(q_ac, off)
     e_deck = jnp.stack([jnp.cos(y.theta_ac_rad), -jnp.sin(y.theta_ac_rad)])
     n_deck = jnp.stack([jnp.sin(y.theta_ac_rad), jnp.cos(y.theta_ac_rad)])
     return q_ac, edge, v_edge, e_deck, n_deck
@@ -164,9 +167,10 @@ def evaluate(
 
     # --- chute drag (Eqs. 27-31) ---------------------------------------------------------------
     k = net.drag_node
-    v_c = y.node_vel_fps[k]
+    v_wind = jnp.stack([cond.velocity_fps, 0.0])  # carried-frame velocity of still air is -V0
+    v_c = y.node_vel_fps[k] + v_wind
     speed_c = jnp.sqrt(jnp.sum(v_c * v_c) + 1e-12)
-    rho_c = cond.density(-y.node_pos_ft[k, 1])
+    rho_c = cond.density(-(y.node_pos_ft[k, 1] + ctx.ac_z_ft))
     cds = drag_area_ft2(
         t - params.t_inflation_s,
         params.cds_ft2,
@@ -215,8 +219,9 @@ def evaluate(
         r_mrc, v_mrc, rel_mrc = body_point(y, cg, jnp.arange(nb), mrc)
         alphas = []
         for i in range(nb):
-            v_b = jnp.stack([jnp.dot(v_mrc[i], ex[i]), jnp.dot(v_mrc[i], ez[i])])
-            rho = cond.density(-r_mrc[i, 1])
+            v_air = v_mrc[i] + v_wind
+            v_b = jnp.stack([jnp.dot(v_air, ex[i]), jnp.dot(v_air, ez[i])])
+            rho = cond.density(-(r_mrc[i, 1] + ctx.ac_z_ft))
             if nb == 1:
                 d_wake = edge[0] - r_mrc[i, 0]
                 qd = wake_blend(d_wake, params.wake_distance_in / 12.0)

@@ -70,6 +70,9 @@ class SimOptions(eqx.Module):
     max_steps: int = eqx.field(static=True, default=16384)
     quantize_command: bool = eqx.field(static=True, default=True)
     adjoint: str = eqx.field(static=True, default="recursive")
+    # Tolerance of the deck / tip-off phase (stiff penalty contacts): its sensitivities (forward
+    # tangents, which the step controller does not see) need it tighter than the rest.
+    deck_rtol: float = eqx.field(static=True, default=1e-9)
 
 
 class Solution(eqx.Module):
@@ -117,15 +120,15 @@ def _initial_state(net, system: System, cond: Conditions, t0):
     """Locked vehicle on the deck, extraction line straight aft along the deck (MODEL.md 4, 6)."""
     th0 = jnp.radians(cond.ramp_angle_deg)
     off0 = rot(th0) @ system.ramp_edge_from_ac_cg_ft
-    ac_z = -cond.altitude_ft - off0[1]
+    ac_z = -cond.altitude_ft - off0[1]  # CG altitude = Table 1 altitude + (-sin x_e + cos z_e)
     ac_x0 = jnp.zeros(())
-    edge = jnp.stack([ac_x0, ac_z]) + off0
+    edge = off0  # carried frame: origin at the aircraft CG
     e_deck = jnp.stack([jnp.cos(th0), -jnp.sin(th0)])
     r_o = edge + system.cpss_origin_from_edge_ft * e_deck
     ms = mass_split(system, cond)
     R = rot(th0)
     cg = r_o + R @ ms.mated_cg_ft
-    v0 = jnp.stack([cond.velocity_fps, 0.0])
+    v0 = jnp.zeros(2)  # at the aircraft velocity
     r_eftc = r_o + R @ system.eftc_ft
     # nodes: distance aft of the EFTC along the chain (chute farthest)
     names = net.node_names
@@ -323,10 +326,10 @@ def _frame_fn(spec: PhaseSpec, effects):
             "q_dps": jnp.degrees(y.body_q_rps[0]),
             "ax_g": jnp.dot(sf, ex) / g,
             "az_g": jnp.dot(sf, ez) / g,
-            "vx_fps": y.body_vel_fps[0, 0],
+            "vx_fps": y.body_vel_fps[0, 0] + cond.velocity_fps,
             "vz_fps": y.body_vel_fps[0, 1],
-            "x_raw_ft": y.body_pos_ft[0, 0],
-            "alt_ft": -y.body_pos_ft[0, 1],
+            "x_raw_ft": y.body_pos_ft[0, 0] + ctx.ac_x0_ft + cond.velocity_fps * (t - ctx.t_start_s),
+            "alt_ft": -(y.body_pos_ft[0, 1] + ctx.ac_z_ft),
             "line_load_lbf": loads["extraction_line_lbf"],
             "reposition_line_lbf": loads["reposition_line_lbf"],
             "sling_lbf": loads["sling_lbf"],
@@ -336,7 +339,7 @@ def _frame_fn(spec: PhaseSpec, effects):
             "s_aft_ft": s_aft,
             "s_cg_ft": s_cg,
             "sep_dist_ft": prog,
-            "edge_x_ft": edge[0],
+            "edge_x_ft": edge[0] + ctx.ac_x0_ft + cond.velocity_fps * (t - ctx.t_start_s),
         }
         return out
 
@@ -434,6 +437,11 @@ class Simulator(eqx.Module):
 
         def solve(spec, y, ctx, ta, tb, event_fn):
             nonlocal status, steps
+            ctrl = (
+                diffrax.PIDController(rtol=opt.deck_rtol, atol=opt.deck_rtol)
+                if spec.kind == "deck"
+                else controller
+            )
             args = (params, cond, system, ctx, None)
             subs = [
                 diffrax.SubSaveAt(ts=jnp.clip(ts, ta, tb), fn=_frame_fn(spec, effects)),
@@ -457,7 +465,7 @@ class Simulator(eqx.Module):
                 y,
                 args,
                 saveat=diffrax.SaveAt(subs=subs),
-                stepsize_controller=controller,
+                stepsize_controller=ctrl,
                 adjoint=adjoint,
                 event=event,
                 max_steps=opt.max_steps,
@@ -551,7 +559,8 @@ class Simulator(eqx.Module):
         ch["x_raw_ft"] = jnp.where(
             pre_mask, ch["x_raw_ft"] + cond.velocity_fps * (ts - t0), ch["x_raw_ft"]
         )
-        ch["x_ft"] = ch.pop("x_raw_ft") - edge_rc[0]
+        edge_rc_x = edge_rc[0] + ctx.ac_x0_ft + cond.velocity_fps * (t_rc - t0)
+        ch["x_ft"] = ch.pop("x_raw_ft") - edge_rc_x
         if loads_ts is not None:
             ld, _ = assemble(loadframes, jnp.asarray(loads_ts, dtype=float), True)
             loads_t = jnp.asarray(loads_ts, dtype=float)

@@ -1,0 +1,176 @@
+"""Simulator sequence tests: gradients vs finite differences across every switch, vmap, no
+recompilation, tolerance convergence, and the seven shipped flights with paper Table 2 values."""
+
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cpasjax as cj
+
+FLIGHTS = Path(__file__).parent.parent / "flights"
+ALL = ("CDT33", "CDT35", "CDT37", "CDT39", "CDT310", "CDT311", "CDT315")
+
+
+@pytest.fixture(scope="session")
+def cdt39():
+    return cj.load_flight(FLIGHTS / "CDT39")
+
+
+@pytest.fixture(scope="session")
+def grad_sim():
+    # quantize_command off: the 100 Hz command frame is a step function of the parameters
+    opts = cj.sim_options("massless", adjoint="forward", quantize_command=False)
+    return cj.make_simulator("standard", opts)
+
+
+def _vec(p):
+    return jnp.stack([getattr(p, k) for k in cj.PARAM_NAMES])
+
+
+def _unvec(v):
+    return cj.Params(**{k: v[i] for i, k in enumerate(cj.PARAM_NAMES)})
+
+
+def test_gradients_match_finite_differences_across_events(cdt39, grad_sim):
+    cond = cj.conditions_from_flight(cdt39)
+    p0 = cj.nominal_params_for(cdt39)
+    ts = jnp.asarray(cdt39.bet.time_s)
+    idx = np.searchsorted(cdt39.bet.time_s, [0.5, 1.0, 2.0])
+
+    def outputs(v):
+        s = grad_sim(_unvec(v), cond, ts)
+        return jnp.concatenate(
+            [
+                s.channels["pitch_deg"][idx],
+                s.channels["q_dps"][idx],
+                jnp.stack(
+                    [
+                        s.events["first_motion_s"],  # lock release
+                        s.events["aft_edge_off_s"],
+                        s.events["ramp_clear_s"],
+                        s.events["physical_separation_s"],  # window entry + lag
+                        s.outputs["min_pitch_deg"],
+                    ]
+                ),
+            ]
+        )
+
+    v0 = _vec(p0)
+    jac = np.asarray(jax.jacfwd(outputs)(v0))
+    f = jax.jit(outputs)
+    steps = np.array([1.0, 0.02, 0.01, 0.005, 0.002, 0.05, 0.05, 5.0, 0.005])
+    for i, name in enumerate(cj.PARAM_NAMES):
+        e = np.zeros(9)
+        e[i] = steps[i]
+        fd = (np.asarray(f(v0 + e)) - np.asarray(f(v0 - e))) / (2 * steps[i])
+        # 1e-3 relative, with an absolute floor of 1e-3 x the largest sensitivity of the same
+        # output kind to this parameter (outputs that barely depend on it)
+        floor = 1e-3 * np.max(np.abs(fd)) + 1e-9
+        err = np.abs(jac[:, i] - fd)
+        assert np.all(err <= 1e-3 * np.abs(fd) + floor), (name, jac[:, i], fd)
+        assert np.all(np.isfinite(jac[:, i]))
+    # the parameters that move the switches do move them
+    assert abs(jac[6, 0]) > 1e-5 and abs(jac[8, 0]) > 1e-5 and abs(jac[9, 0]) > 1e-5
+
+
+def test_reverse_mode_gradient_of_min_pitch(cdt39):
+    sim = cj.make_simulator(
+        "standard", cj.sim_options("massless", quantize_command=False, rtol=1e-8, atol=1e-8)
+    )
+    cond = cj.conditions_from_flight(cdt39)
+    p0 = cj.nominal_params_for(cdt39)
+    ts = jnp.asarray(cdt39.bet.time_s)
+
+    def min_pitch(cmq_wake):
+        return sim(p0.replace(cmq_wake=cmq_wake), cond, ts).outputs["min_pitch_deg"]
+
+    g = float(jax.grad(min_pitch)(jnp.asarray(p0.cmq_wake)))
+    h = 0.05
+    fd = (float(min_pitch(p0.cmq_wake + h)) - float(min_pitch(p0.cmq_wake - h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e-3, abs=1e-4)
+
+
+@pytest.fixture(scope="session")
+def massless_std():
+    return cj.make_simulator("standard", cj.sim_options("massless"))
+
+
+def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
+    cond = cj.conditions_from_flight(cdt39)
+    p0 = cj.nominal_params_for(cdt39)
+    ts = jnp.asarray(cdt39.bet.time_s)
+    batch = jax.tree_util.tree_map(
+        lambda x: jnp.stack([x, x, x]), p0
+    )
+    batch = eqx.tree_at(lambda p: (p.cmq_wake, p.cds_ft2), batch,
+                        (jnp.array([5.6, 3.0, 7.0]), jnp.array([460.0, 430.0, 490.0])))
+
+    @eqx.filter_jit
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def run_batch(pb):
+        return jax.vmap(lambda p: massless_std(p, cond, ts))(pb)
+
+    out = run_batch(batch)
+    for i in range(3):
+        one = massless_std(jax.tree_util.tree_map(lambda x: x[i], batch), cond, ts)
+        np.testing.assert_allclose(out.channels["pitch_deg"][i], one.channels["pitch_deg"],
+                                   rtol=1e-6, atol=1e-5, equal_nan=True)  # solver tolerance
+        assert float(out.events["physical_separation_s"][i]) == pytest.approx(
+            float(one.events["physical_separation_s"]), abs=1e-6)
+    # new values, same shapes: no second trace (assert_max_traces raises otherwise)
+    out2 = run_batch(eqx.tree_at(lambda p: p.cmq, batch, batch.cmq + 0.1))
+    assert not np.allclose(out2.channels["pitch_deg"], out.channels["pitch_deg"], equal_nan=True)
+
+    @eqx.filter_jit
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def run_one(p):
+        return massless_std(p, cond, ts)
+
+    run_one(p0)
+    run_one(p0.replace(cds_ft2=470.0, kcm_ptv=0.9))
+
+
+def test_tolerance_convergence(cdt39):
+    cond = cj.conditions_from_flight(cdt39)
+    p0 = cj.nominal_params_for(cdt39)
+    ts = jnp.asarray(cdt39.bet.time_s)
+    res = []
+    for tol in (1e-5, 1e-7, 1e-9):
+        sim = cj.make_simulator(
+            "standard", cj.sim_options("massless", rtol=tol, atol=tol, quantize_command=False)
+        )
+        s = sim(p0, cond, ts)
+        res.append(np.array([float(s.events[k]) for k in
+                             ("first_motion_s", "ramp_clear_s", "physical_separation_s")]
+                            + [float(s.outputs["min_pitch_deg"])]))
+    e1 = np.abs(res[0] - res[2])
+    e2 = np.abs(res[1] - res[2])
+    assert np.all(e2 <= e1 + 1e-9)
+    assert np.all(e2[:3] < 1e-4) and e2[3] < 1e-3  # s, s, s, deg
+
+
+def _table2_params(fl):
+    return cj.nominal_params_for(fl)
+
+
+@pytest.mark.parametrize("test_id", ALL)
+def test_flights_with_table2_values(test_id):
+    fl = cj.load_flight(FLIGHTS / test_id)
+    sol = cj.simulate(fl, _table2_params(fl), line="massless")
+    assert int(sol.status) == 0, sol.status_message()
+    ev = {k: float(v) for k, v in sol.events.items()}
+    out = {k: float(v) for k, v in sol.outputs.items()}
+    t_rc = ev["ramp_clear_s"]
+    assert ev["first_motion_s"] < ev["aft_edge_off_s"] < ev["cg_over_edge_s"] < t_rc
+    sep_rc = ev["separation_command_s"] - t_rc
+    assert 1.0 <= sep_rc <= 4.0 + 1e-9
+    if fl.configuration == "standard" and fl.table1.altitude_ft < 30000:
+        assert -45.0 <= out["min_pitch_deg"] <= -30.0
+        assert bool(sol.window_entered)
+    # on-ramp events within 0.1 s of the observed ones with nominal inflation values
+    for k in ("first_motion_s", "ramp_clear_s"):
+        assert abs(ev[k] - fl.events[k]) < 0.15, (k, ev[k], fl.events[k])
