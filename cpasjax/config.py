@@ -337,9 +337,10 @@ def mean_aircraft_rate(ref: dict, altitude_ft: float, first_motion_s: float, fac
     anchor = prof["first_motion_anchor_t_rc_s"]["35kft" if altitude_ft > 30000.0 else "25kft"]
     t = np.asarray(prof["t_rc_s"], dtype=float) - anchor + first_motion_s
     q = np.asarray(prof["q_dps"], dtype=float) * factor
-    keep = t >= first_motion_s
-    t = np.concatenate([[first_motion_s - 1e-6], t[keep]])
-    q = np.concatenate([[0.0], np.interp(t[1:], t[keep], q[keep])])
+    q_fm = np.interp(first_motion_s, t, q)
+    keep = t > first_motion_s
+    t = np.concatenate([[first_motion_s - 1e-6, first_motion_s], t[keep]])
+    q = np.concatenate([[0.0, q_fm], q[keep]])
     return t, q
 
 

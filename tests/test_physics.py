@@ -738,18 +738,14 @@ def test_conditions_from_table1_default_rate_25kft():
     assert float(cond.aircraft_rate_rps(fm + (0.0 - (-2.2)))) == pytest.approx(math.radians(2.4))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=IndexError,
-    reason="config.mean_aircraft_rate (config.py lines 340-342) reassigns t before indexing "
-    "t[keep] with the old mask: IndexError (mask 12 vs array 10) for the 35 kft anchor -1.45 s",
-)
 @pytest.mark.parametrize("test_id", ["CDT311", "CDT315"])
 def test_conditions_from_table1_default_rate_35kft(test_id):
     cond = cpasjax.conditions_from_table1(REF, test_id)
     fm = -2.5 + 0.3
     assert float(cond.aircraft_rate_rps(fm - 0.1)) == 0.0
     assert float(cond.aircraft_rate_rps(fm + (0.0 - (-1.45)))) == pytest.approx(math.radians(2.4))
+    # the profile value at the 35 kft anchor (-1.45 s on the profile axis) applies from first motion
+    assert float(cond.aircraft_rate_rps(fm + 1e-9)) == pytest.approx(math.radians(0.475), rel=1e-3)
 
 
 # =============================================================================================
