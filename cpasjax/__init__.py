@@ -10,6 +10,7 @@ from .api import (  # noqa: E402
     default_grid,
     make_simulator,
     nominal_params_for,
+    pad_grid,
     reference,
     sim_options,
     simulate,

@@ -74,6 +74,18 @@ def default_grid(t_start_s: float = -3.5, t_end_s: float = 7.0, rate_hz: float =
     return np.round(t_start_s + np.arange(n) / rate_hz, 6)
 
 
+def pad_grid(ts, bucket: int = 256):
+    """Pad an increasing time grid to a multiple of ``bucket`` samples (same spacing after the
+    end), so flights of different lengths share one compiled simulator; returns (padded, n)."""
+    ts = np.asarray(ts, dtype=float)
+    n = len(ts)
+    m = -(-n // bucket) * bucket
+    if m == n:
+        return ts, n
+    dt = ts[-1] - ts[-2] if n > 1 else 0.01
+    return np.concatenate([ts, ts[-1] + dt * np.arange(1, m - n + 1)]), n
+
+
 def simulate(
     flight: Flight | str | Path,
     params: Params | None = None,
@@ -87,5 +99,8 @@ def simulate(
     cond = conditions_from_flight(fl)
     params = nominal_params_for(fl) if params is None else params
     sim = make_simulator(fl.configuration, options or sim_options(line))
-    loads_ts = fl.loads.time_s if (loads and fl.loads is not None) else None
-    return sim(params, cond, fl.bet.time_s, loads_ts)
+    ts, n = pad_grid(fl.bet.time_s, 1024)
+    loads_ts, n_loads = (None, None)
+    if loads and fl.loads is not None:
+        loads_ts, n_loads = pad_grid(fl.loads.time_s, 4096)
+    return sim(params, cond, ts, loads_ts).trim(n, n_loads)

@@ -76,7 +76,16 @@ class SimOptions(eqx.Module):
 
 
 class Solution(eqx.Module):
-    """Simulation output. Times on the flight t-RC axis (s); channels in BET units."""
+    """Simulation output. Times on the flight t-RC axis (s); channels in BET units.
+
+    ``channels``: the bet.csv columns (state of the mated CG before physical separation, of the
+    PTV after), plus ``reposition_line_lbf``, ``sling_lbf`` (per leg), ``alpha_deg`` and
+    ``alpha_capsule_deg``, ``cds_ft2``, ``qd`` (wake blend), and the tension of every line segment
+    ``ext_segments_lbf`` / ``kev_segments_lbf`` / ``sling_segments_lbf`` (frame x segment, chute or
+    EPJD end first); NaN where ``valid`` is False. ``loads``: the three line loads on the optional
+    loads grid. ``events``: event times (s, t-RC axis). ``outputs``: derived scalars. ``status``:
+    0 or a code of ``STATUS``.
+    """
 
     t_s: Any
     valid: Any
@@ -91,6 +100,26 @@ class Solution(eqx.Module):
 
     def status_message(self) -> str:
         return STATUS.get(int(self.status), "unknown")
+
+    def trim(self, n_frames: int, n_loads: int | None = None) -> Solution:
+        """Drop padding frames appended to the output grids (see ``api.pad_grid``)."""
+        ax = jnp.ndim(self.t_s) - 1  # time axis (0, or 1 for a vmapped batch)
+
+        def cut(d, n):
+            return {k: v[(slice(None),) * ax + (slice(0, n),)] for k, v in d.items()}
+
+        return eqx.tree_at(
+            lambda s: (s.t_s, s.valid, s.channels, s.loads_t_s, s.loads),
+            self,
+            (
+                self.t_s[..., :n_frames],
+                self.valid[..., :n_frames],
+                cut(self.channels, n_frames),
+                None if self.loads_t_s is None else self.loads_t_s[..., :n_loads],
+                cut(self.loads, n_loads) if self.loads else self.loads,
+            ),
+            is_leaf=lambda x: x is None,
+        )
 
 
 def _solver(name):
@@ -124,9 +153,18 @@ def _initial_state(net, system: System, cond: Conditions, t0):
     ac_x0 = jnp.zeros(())
     edge = off0  # carried frame: origin at the aircraft CG
     e_deck = jnp.stack([jnp.cos(th0), -jnp.sin(th0)])
-    r_o = edge + system.cpss_origin_from_edge_ft * e_deck
+    n_deck = jnp.stack([jnp.sin(th0), jnp.cos(th0)])
     ms = mass_split(system, cond)
-    R = rot(th0)
+    # Rest on the rollers at the static (lever-rule) penetrations of the penalty contacts, so the
+    # deck phase starts in equilibrium instead of dropping onto the springs at first motion.
+    w_n = ms.mated_mass_slug * system.g_fps2 * jnp.cos(th0)
+    x_cg = ms.mated_cg_ft[0] - system.aft_corner_ft[0]
+    span = system.fwd_corner_ft[0] - system.aft_corner_ft[0]
+    p_fwd = w_n * x_cg / span / system.contact_k_lbf_per_ft
+    p_aft = w_n * (span - x_cg) / span / system.contact_k_lbf_per_ft
+    th_body = th0 - (p_fwd - p_aft) / span  # ~1e-7 rad
+    r_o = edge + system.cpss_origin_from_edge_ft * e_deck + p_aft * n_deck
+    R = rot(th_body)
     cg = r_o + R @ ms.mated_cg_ft
     v0 = jnp.zeros(2)  # at the aircraft velocity
     r_eftc = r_o + R @ system.eftc_ft
@@ -147,7 +185,7 @@ def _initial_state(net, system: System, cond: Conditions, t0):
     vel = jnp.broadcast_to(v0, pos.shape)
     y0 = State(
         body_pos_ft=cg[None],
-        body_theta_rad=th0[None],
+        body_theta_rad=th_body[None],
         body_vel_fps=v0[None],
         body_q_rps=jnp.zeros(1),
         node_pos_ft=pos,
@@ -296,7 +334,7 @@ def _window_cond(t, y, args, **kw):
 # ---------------------------------------------------------------------------------------------
 
 
-def _frame_fn(spec: PhaseSpec, effects):
+def _frame_fn(spec: PhaseSpec, effects, line_sizes: dict):
     net = spec.network
 
     def fn(t, y, args):
@@ -309,6 +347,12 @@ def _frame_fn(spec: PhaseSpec, effects):
         loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
         for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
             loads.setdefault(name, jnp.zeros(()))
+        segs = {}
+        for line, size in line_sizes.items():
+            idx = net.segments_of(line)
+            segs[f"{line}_segments_lbf"] = (
+                tension[np.asarray(idx)] if idx else jnp.zeros(size)
+            )
         ms = mass_split(system, cond)
         edge, e_deck = aux["edge_ft"], aux["e_deck"]
         if spec.n_bodies == 1:
@@ -340,6 +384,7 @@ def _frame_fn(spec: PhaseSpec, effects):
             "s_cg_ft": s_cg,
             "sep_dist_ft": prog,
             "edge_x_ft": edge[0] + ctx.ac_x0_ft + cond.velocity_fps * (t - ctx.t_start_s),
+            **segs,
         }
         return out
 
@@ -424,6 +469,12 @@ class Simulator(eqx.Module):
                 f"conditions are {cond.configuration!r}, simulator is {self.configuration!r}"
             )
         pre, window_spec, sep_spec = self.phases()
+        lumped = opt.line == "lumped"
+        line_sizes = {
+            "ext": system.extraction_line.n_lumped + 1 if lumped else 1,
+            "kev": system.kevlar_line.n_lumped + 1 if lumped else 1,
+            "sling": system.sling_line.n_lumped + 1 if lumped else 1,
+        }
         solver = _solver(opt.solver)
         controller = diffrax.PIDController(rtol=opt.rtol, atol=opt.atol)
         adjoint = _adjoint(opt.adjoint)
@@ -444,7 +495,8 @@ class Simulator(eqx.Module):
             )
             args = (params, cond, system, ctx, None)
             subs = [
-                diffrax.SubSaveAt(ts=jnp.clip(ts, ta, tb), fn=_frame_fn(spec, effects)),
+                diffrax.SubSaveAt(ts=jnp.clip(ts, ta, tb),
+                                  fn=_frame_fn(spec, effects, line_sizes)),
                 diffrax.SubSaveAt(t1=True),
             ]
             if loads_ts is not None:
@@ -548,10 +600,12 @@ class Simulator(eqx.Module):
             if first_pre:
                 owner = jnp.where(grid < bounds[0][0], 0, owner)
             for key in keys:
-                acc = jnp.zeros(grid.shape)
+                extra = frame_list[0][key].shape[1:]
+                own = owner.reshape(owner.shape + (1,) * len(extra))
+                acc = jnp.zeros(grid.shape + extra)
                 for i, fl in enumerate(frame_list):
-                    acc = acc + jnp.where(owner == i, _safe(fl[key]), 0.0)
-                out[key] = jnp.where(owner >= 0, acc, jnp.nan)
+                    acc = acc + jnp.where(own == i, _safe(fl[key]), 0.0)
+                out[key] = jnp.where(own >= 0, acc, jnp.nan)
             return out, owner >= 0
 
         ch, valid = assemble(frames, ts, True)

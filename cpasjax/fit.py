@@ -1,0 +1,1005 @@
+"""Gradient-based reconstruction fitting of the nine per-flight parameters (GitHub issue 4).
+
+Replaces the hand tuning of paper Sec. II.C / V.B by a staged Levenberg-Marquardt fit with
+forward-mode Jacobians through the diffrax simulator, and Gauss-Newton error bars.
+
+Pieces (all pure functions of their inputs; the only state is a trace counter):
+
+* **Bounded reparametrisation** (:class:`Bounds`, :func:`to_physical`, :func:`to_unconstrained`):
+  ``x = lo + (hi - lo) * sigmoid(u)`` per parameter, ``u`` unconstrained. Bounds
+  (:data:`BOUNDS`): CdS 200-800 ft^2, n 1-12, expopen 0.5-3, Ck 1-2, t_inflation = observed bag
+  strip +- 0.5 s, Mated_cmq_wake and Mated_cmq -15..15, D 300-3000 in, KCm_ptv 0.3-2. They bracket
+  every nominal and every Table 2 value with a wide margin; Ck >= 1 and n, CdS, D > 0 are
+  physical limits, the others are "no engineer would believe a value outside" limits.
+* **Target** (:func:`target_from_flight`, :func:`synthetic_target`): BET channels on the flight's
+  own 100 Hz grid (optionally every ``stride``-th frame), a fixed time window (first frame to
+  ``end_of_data - window_end_margin_s``), per-frame sigmas from meta.json (line load: fraction x
+  reading, floored at ``line_load_floor_lbf``), and the observed event times with sigma
+  ``event_sigma_s`` (0.01 s = one 100 Hz avionics frame: the separation command is a 100 Hz frame
+  and the BET event times are given on that resolution). Everything is padded to fixed sizes
+  (:data:`N_FRAMES_PAD` frames; density / pitch-rate tables by prepending points where the
+  simulator never looks) so that every flight of a configuration shares ONE compiled function.
+* **Residual** (:func:`evaluate`): fixed-size vector ``e`` = (sim - data) / sigma per channel x
+  frame (:data:`CHANNELS`), then per event (:data:`EVENTS`); zero where data are missing or
+  outside the window, :data:`INVALID_PENALTY` where data exist but the simulation is not valid
+  (ended early, NaN) so that losing frames never lowers the cost. No boolean indexing: masks are
+  multiplications. Its Jacobian ``de/du`` is ``jax.jacfwd`` through the simulator with
+  ``SimOptions(adjoint="forward")``; residual and Jacobian come from the same single compiled call.
+* **Weights** (:func:`stage_weights`): per channel x phase x stage multipliers on ``e``; pitch and
+  pitch rate are the primary objective (paper VI.G), tip-off pitch motion on the deck counts half.
+* **Staged strategy** (:data:`DEFAULT_STAGES`, paper II.C): (1) CdS, n, expopen, Ck, t_inflation
+  against the on-ramp events, ax, vx and line load; (2) Mated_cmq_wake, Mated_cmq, D, KCm_ptv
+  against pitch / q (+ az) after ramp clear and the separation times; (3) all jointly. The free
+  set is a mask over the full 9-vector: the compiled function never changes.
+* **Levenberg-Marquardt** (:func:`levenberg_marquardt`): Marquardt-scaled damping, Nielsen's
+  lambda update, one line of progress per iteration.
+* **Uncertainty** (:func:`covariance`): ``s^2 (J^T J)^-1`` at the optimum (sandwich form
+  ``s^2 A^-1 B A^-1`` for non-uniform weights, which reduces to it for 0/1 weights), ``s^2`` the
+  standardized-residual variance, mapped to physical units through the reparametrisation;
+  correlation matrix; undetermined parameters flagged.
+
+Typical use::
+
+    import cpasjax as cj
+    from cpasjax import fit
+    res = fit.fit(cj.load_flight("flights/CDT39"))
+    res.values, res.sigmas, res.converged, res.message
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import api
+from .config import PARAM_NAMES, PARAM_UNITS, Conditions, Params
+from .errors import DataError
+from .flight import Flight
+from .model.simulate import STATUS, Simulator
+
+__all__ = [
+    "BOUNDS",
+    "CHANNELS",
+    "DEFAULT_STAGES",
+    "EVENTS",
+    "Bounds",
+    "Evaluation",
+    "FitOptions",
+    "FitResult",
+    "Problem",
+    "Stage",
+    "StageResult",
+    "Target",
+    "covariance",
+    "default_bounds",
+    "evaluate",
+    "fit",
+    "levenberg_marquardt",
+    "make_problem",
+    "params_from_vector",
+    "params_to_vector",
+    "stage_weights",
+    "synthetic_target",
+    "target_from_flight",
+    "to_physical",
+    "to_unconstrained",
+    "trace_count",
+]
+
+#: Fitted BET channels, in residual order.
+CHANNELS = ("pitch_deg", "q_dps", "ax_g", "az_g", "vx_fps", "vz_fps", "line_load_lbf")
+#: Fitted event times (meta.json names), in residual order. ramp_clear_s is 0 by definition.
+EVENTS = (
+    "first_motion_s",
+    "aft_edge_off_s",
+    "cg_over_edge_s",
+    "ramp_clear_s",
+    "confluence_release_s",
+    "separation_command_s",
+    "physical_separation_s",
+)
+#: Physical bounds (lo, hi). t_inflation_s is relative to the observed bag strip.
+BOUNDS = {
+    "cds_ft2": (200.0, 800.0),
+    "n_fill": (1.0, 12.0),
+    "expopen": (0.5, 3.0),
+    "ck": (1.0, 2.0),
+    "t_inflation_s": (-0.5, 0.5),
+    "cmq_wake": (-15.0, 15.0),
+    "cmq": (-15.0, 15.0),
+    "wake_distance_in": (300.0, 3000.0),
+    "kcm_ptv": (0.3, 2.0),
+}
+#: Table 2 / paper names of the parameters.
+PAPER_NAMES = {
+    "cds_ft2": "CdS",
+    "n_fill": "n",
+    "expopen": "expopen",
+    "ck": "Ck",
+    "t_inflation_s": "t_inflation",
+    "cmq_wake": "Mated_cmq_wake",
+    "cmq": "Mated_cmq",
+    "wake_distance_in": "D",
+    "kcm_ptv": "KCm_ptv",
+}
+#: Fixed padded sizes shared by every flight (one compiled function per configuration).
+N_FRAMES_PAD = 768
+DENSITY_PAD = 16
+RATE_PAD = 128
+#: Standardized residual given to a data frame / event the simulation does not reach.
+INVALID_PENALTY = 30.0
+#: Fraction of the range from a bound under which a start is pulled in / a value is "at bound".
+BOUND_EPS = 1e-4
+AT_BOUND_FRACTION = 1e-3
+
+#: Channel weights (multiply the standardized residual): pitch and rate are primary (VI.G).
+CHANNEL_WEIGHTS = {
+    "pitch_deg": 1.0,
+    "q_dps": 1.0,
+    "ax_g": 0.5,
+    "az_g": 0.3,
+    "vx_fps": 0.3,
+    "vz_fps": 0.3,
+    "line_load_lbf": 0.5,
+}
+#: Phase weights of pitch and pitch rate: tip-off motion on the deck is a lower priority (VI.G).
+ATTITUDE_PHASE_WEIGHTS = {"locked": 0.5, "deck": 0.5, "mated": 1.0, "separated": 1.0}
+#: Event weights: the command and the physical separation carry the same information (+60 ms).
+EVENT_WEIGHTS = {
+    "first_motion_s": 1.0,
+    "aft_edge_off_s": 1.0,
+    "cg_over_edge_s": 1.0,
+    "ramp_clear_s": 1.0,
+    "confluence_release_s": 1.0,
+    "separation_command_s": math.sqrt(0.5),
+    "physical_separation_s": math.sqrt(0.5),
+}
+RAMP_EVENTS = ("first_motion_s", "aft_edge_off_s", "cg_over_edge_s", "ramp_clear_s")
+
+_TRACES = {"evaluate": 0}
+
+
+def trace_count() -> int:
+    """How many times the residual + Jacobian function has been traced (compiled) so far."""
+    return _TRACES["evaluate"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters and bounds
+# ---------------------------------------------------------------------------------------------
+
+
+class Bounds(eqx.Module):
+    """Lower and upper physical bounds of the 9 parameters (PARAM_NAMES order)."""
+
+    lo: Any
+    hi: Any
+
+    def as_dict(self) -> dict[str, tuple[float, float]]:
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        return {k: (float(lo[i]), float(hi[i])) for i, k in enumerate(PARAM_NAMES)}
+
+
+def default_bounds(bag_strip_s: float) -> Bounds:
+    """:data:`BOUNDS` with t_inflation_s around the observed bag strip."""
+    lo = np.array([BOUNDS[k][0] for k in PARAM_NAMES], dtype=float)
+    hi = np.array([BOUNDS[k][1] for k in PARAM_NAMES], dtype=float)
+    i = PARAM_NAMES.index("t_inflation_s")
+    lo[i] += bag_strip_s
+    hi[i] += bag_strip_s
+    return Bounds(lo=jnp.asarray(lo), hi=jnp.asarray(hi))
+
+
+def params_to_vector(p: Params) -> np.ndarray:
+    return np.array([float(getattr(p, k)) for k in PARAM_NAMES], dtype=float)
+
+
+def params_from_vector(x) -> Params:
+    return Params(**{k: x[i] for i, k in enumerate(PARAM_NAMES)})
+
+
+def to_physical(u, bounds: Bounds):
+    """x = lo + (hi - lo) sigmoid(u) (jnp or numpy)."""
+    lo, hi = jnp.asarray(bounds.lo), jnp.asarray(bounds.hi)
+    return lo + (hi - lo) * jax.nn.sigmoid(u)
+
+
+def dphysical_du(u, bounds: Bounds) -> np.ndarray:
+    lo, hi = np.asarray(bounds.lo), np.asarray(bounds.hi)
+    s = 1.0 / (1.0 + np.exp(-np.asarray(u, dtype=float)))
+    return (hi - lo) * s * (1.0 - s)
+
+
+def to_unconstrained(x, bounds: Bounds) -> np.ndarray:
+    """Inverse of :func:`to_physical`; values at or beyond a bound are pulled BOUND_EPS inside."""
+    lo, hi = np.asarray(bounds.lo), np.asarray(bounds.hi)
+    f = np.clip((np.asarray(x, dtype=float) - lo) / (hi - lo), BOUND_EPS, 1.0 - BOUND_EPS)
+    return np.log(f / (1.0 - f))
+
+
+# ---------------------------------------------------------------------------------------------
+# Target: data, sigmas, masks, events (numpy, fixed padded sizes)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Target:
+    """What a fit matches: BET-like channels on a fixed padded grid plus event times.
+
+    Arrays are ``(len(CHANNELS), N_FRAMES_PAD)`` / ``(len(EVENTS),)``; ``present`` is False where
+    a value is missing, outside the window, in the padding, or a channel is not fitted.
+    """
+
+    test_id: str
+    configuration: str
+    line_load_instrumented: bool
+    t_s: np.ndarray
+    n_frames: int
+    values: np.ndarray
+    sigma: np.ndarray
+    present: np.ndarray
+    event_obs_s: np.ndarray
+    event_sigma_s: np.ndarray
+    event_present: np.ndarray
+    phase_times_s: Mapping[str, float]
+    """Observed first_motion_s, ramp_clear_s, physical_separation_s (phase weights)."""
+    window_s: tuple[float, float]
+    conditions: Conditions
+    nominal: Params
+    bounds: Bounds
+    synthetic: bool = False
+
+    def channel(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(time, values, present) of a channel on the real (unpadded) frames."""
+        i = CHANNELS.index(name)
+        n = self.n_frames
+        return self.t_s[:n], self.values[i, :n], self.present[i, :n]
+
+
+def _pad_conditions(cond: Conditions) -> Conditions:
+    """Pad the density and aircraft-rate tables to fixed lengths without changing any value the
+    simulator reads: density points are prepended far below the table (interp clamps anyway), rate
+    points (0 deg/s) before its first sample (earlier than any simulation start)."""
+    alt = np.asarray(cond.density_alt_ft, dtype=float)
+    rho = np.asarray(cond.density_slug_per_ft3, dtype=float)
+    t = np.asarray(cond.ac_rate_t_rc_s, dtype=float)
+    q = np.asarray(cond.ac_rate_dps, dtype=float)
+    if alt.size > DENSITY_PAD or t.size > RATE_PAD:
+        raise DataError(
+            "meta.json",
+            "day_of_flight_density / aircraft_pitch_rate",
+            f"tables of {alt.size} / {t.size} points",
+            f"at most {DENSITY_PAD} / {RATE_PAD} points for the fit",
+        )
+    k = DENSITY_PAD - alt.size
+    alt = np.concatenate([alt[0] - 1000.0 * np.arange(k, 0, -1), alt])
+    rho = np.concatenate([np.full(k, rho[0]), rho])
+    k = RATE_PAD - t.size
+    t = np.concatenate([t[0] - 1.0 * np.arange(k, 0, -1), t])
+    q = np.concatenate([np.zeros(k), q])
+    return eqx.tree_at(
+        lambda c: (c.density_alt_ft, c.density_slug_per_ft3, c.ac_rate_t_rc_s, c.ac_rate_dps),
+        cond,
+        tuple(jnp.asarray(a) for a in (alt, rho, t, q)),
+    )
+
+
+def _line_load_sigma(reading, fraction, floor_lbf):
+    return np.maximum(fraction * np.abs(np.nan_to_num(reading)), floor_lbf)
+
+
+def target_from_flight(
+    flight: Flight | str,
+    *,
+    stride: int = 1,
+    window_end_margin_s: float = 0.2,
+    line_load_floor_lbf: float = 100.0,
+    event_sigma_s: float = 0.01,
+) -> Target:
+    """The fit target of a flight folder: BET channels, meta.json sigmas, observed events."""
+    fl = api.as_flight(flight)
+    bet = fl.bet
+    t = np.asarray(bet.time_s, dtype=float)[::stride]
+    n = t.size
+    if n > N_FRAMES_PAD:
+        raise DataError(
+            str(fl.path / "bet.csv"), "time_s", f"{n} frames", f"at most {N_FRAMES_PAD} frames"
+        )
+    dt = (t[1] - t[0]) if n > 1 else 0.01
+    t_pad = np.concatenate([t, t[-1] + dt * np.arange(1, N_FRAMES_PAD - n + 1)])
+    ev = fl.events
+    t_hi = ev["end_of_data_s"] - window_end_margin_s
+    window = (float(t[0]), float(t_hi))
+    in_win = np.zeros(N_FRAMES_PAD, dtype=bool)
+    in_win[:n] = t <= t_hi + 1e-9
+    C = len(CHANNELS)
+    values = np.full((C, N_FRAMES_PAD), np.nan)
+    sigma = np.ones((C, N_FRAMES_PAD))
+    present = np.zeros((C, N_FRAMES_PAD), dtype=bool)
+    for i, name in enumerate(CHANNELS):
+        v = np.asarray(bet.values[name], dtype=float)[::stride]
+        m = np.asarray(bet.mask[name], dtype=bool)[::stride]
+        if name == "line_load_lbf":
+            if not fl.line_load_instrumented:
+                continue
+            frac = float(fl.sensors.get("line_load_lbf_sigma_fraction", 0.01))
+            s = _line_load_sigma(v, frac, line_load_floor_lbf)
+        else:
+            s = np.full(n, float(fl.sensors[name]))
+        values[i, :n] = v
+        sigma[i, :n] = np.where(s > 0, s, 1.0)
+        present[i, :n] = m & in_win[:n] & (s > 0)
+    E = len(EVENTS)
+    ev_obs = np.zeros(E)
+    ev_present = np.zeros(E, dtype=bool)
+    for j, name in enumerate(EVENTS):
+        if name in ev and np.isfinite(ev[name]):
+            ev_obs[j] = ev[name]
+            ev_present[j] = True
+    cond = _pad_conditions(api.conditions_from_flight(fl))
+    return Target(
+        test_id=fl.test_id,
+        configuration=fl.configuration,
+        line_load_instrumented=bool(fl.line_load_instrumented),
+        t_s=t_pad,
+        n_frames=n,
+        values=values,
+        sigma=sigma,
+        present=present,
+        event_obs_s=ev_obs,
+        event_sigma_s=np.full(E, float(event_sigma_s)),
+        event_present=ev_present,
+        phase_times_s={
+            "first_motion_s": float(ev["first_motion_s"]),
+            "ramp_clear_s": float(ev["ramp_clear_s"]),
+            "physical_separation_s": float(ev["physical_separation_s"]),
+        },
+        window_s=window,
+        conditions=cond,
+        nominal=api.nominal_params_for(fl),
+        bounds=default_bounds(float(ev["bag_strip_s"])),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Problem: the single compiled residual + Jacobian function
+# ---------------------------------------------------------------------------------------------
+
+
+class Problem(eqx.Module):
+    """Everything the compiled function reads: simulator, padded conditions, data arrays."""
+
+    simulator: Simulator
+    conditions: Conditions
+    t_s: Any
+    values: Any
+    inv_sigma: Any
+    present: Any
+    event_obs_s: Any
+    event_inv_sigma: Any
+    event_present: Any
+    lo: Any
+    hi: Any
+
+    @property
+    def bounds(self) -> Bounds:
+        return Bounds(lo=self.lo, hi=self.hi)
+
+
+def make_problem(target: Target, options: FitOptions | None = None) -> Problem:
+    """Bind a target to the shared simulator of its configuration and the fit's SimOptions."""
+    opt = options or FitOptions()
+    sim = api.make_simulator(target.configuration, opt.sim_options())
+    f = lambda a: jnp.asarray(a)  # noqa: E731
+    return Problem(
+        simulator=sim,
+        conditions=target.conditions,
+        t_s=f(target.t_s),
+        values=f(np.where(target.present, target.values, 0.0)),
+        inv_sigma=f(np.where(target.present, 1.0 / target.sigma, 0.0)),
+        present=f(target.present),
+        event_obs_s=f(target.event_obs_s),
+        event_inv_sigma=f(np.where(target.event_present, 1.0 / target.event_sigma_s, 0.0)),
+        event_present=f(target.event_present),
+        lo=f(target.bounds.lo),
+        hi=f(target.bounds.hi),
+    )
+
+
+class Evaluation(eqx.Module):
+    """One residual + Jacobian evaluation (numpy after :func:`evaluate`)."""
+
+    e: Any  # (n_res,) standardized residual (sim - data) / sigma, frames then events
+    jac: Any  # (n_res, 9) d e / d u (unconstrained parameters)
+    channels: Any  # (C, N) simulated channels (NaN where not valid)
+    valid: Any  # (N,) simulation valid
+    events: Any  # (E,) simulated event times
+    status: Any
+    steps: Any
+
+    def finite(self) -> bool:
+        return bool(np.all(np.isfinite(self.e)) and np.all(np.isfinite(self.jac)))
+
+
+def _residual(u, problem: Problem):
+    x = to_physical(u, problem.bounds)
+    sol = problem.simulator(params_from_vector(x), problem.conditions, problem.t_s)
+    sim = jnp.stack([sol.channels[c] for c in CHANNELS])
+    ok = problem.present & sol.valid[None, :] & jnp.isfinite(sim)
+    sim0 = jnp.where(ok, sim, 0.0)
+    e = jnp.where(
+        ok,
+        (sim0 - problem.values) * problem.inv_sigma,
+        jnp.where(problem.present, INVALID_PENALTY, 0.0),
+    )
+    ev = jnp.stack([jnp.asarray(sol.events[k], dtype=float) for k in EVENTS])
+    ok_ev = problem.event_present & jnp.isfinite(ev)
+    ev0 = jnp.where(ok_ev, ev, 0.0)
+    e_ev = jnp.where(
+        ok_ev,
+        (ev0 - problem.event_obs_s) * problem.event_inv_sigma,
+        jnp.where(problem.event_present, INVALID_PENALTY, 0.0),
+    )
+    res = jnp.concatenate([e.reshape(-1), e_ev])
+    return res, (res, sim, sol.valid, ev, sol.status, sol.steps)
+
+
+@eqx.filter_jit
+def _evaluate(problem: Problem, u):
+    _TRACES["evaluate"] += 1
+    jac, (res, sim, valid, ev, status, steps) = jax.jacfwd(_residual, has_aux=True)(u, problem)
+    return Evaluation(e=res, jac=jac, channels=sim, valid=valid, events=ev, status=status,
+                      steps=steps)
+
+
+def evaluate(problem: Problem, u) -> Evaluation:
+    """Standardized residual, its Jacobian in ``u`` and the simulation, as numpy (one call)."""
+    out = _evaluate(problem, jnp.asarray(u, dtype=float))
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
+# ---------------------------------------------------------------------------------------------
+# Weights and stages
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One LM stage: its free parameters and the weighting it fits against."""
+
+    name: str
+    free: tuple[str, ...]
+    weighting: str  # "ramp", "pitch" or "joint"
+
+
+DEFAULT_STAGES = (
+    Stage("1-inflation", ("cds_ft2", "n_fill", "expopen", "ck", "t_inflation_s"), "ramp"),
+    Stage("2-aero", ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv"), "pitch"),
+    Stage("3-joint", PARAM_NAMES, "joint"),
+)
+
+
+def _phase_of(target: Target) -> np.ndarray:
+    """Phase label per frame from the observed events (fixed, so the residual is fixed)."""
+    t = target.t_s
+    pt = target.phase_times_s
+    ph = np.full(t.shape, "mated", dtype=object)
+    ph[t < pt["ramp_clear_s"]] = "deck"
+    ph[t < pt["first_motion_s"]] = "locked"
+    ph[t >= pt["physical_separation_s"]] = "separated"
+    return ph
+
+
+def stage_weights(target: Target, weighting: str = "joint") -> np.ndarray:
+    """Weights multiplying the standardized residual (frames then events) for a stage."""
+    C, N, E = len(CHANNELS), t_len(target), len(EVENTS)
+    ph = _phase_of(target)
+    w = np.zeros((C, N))
+    we = np.zeros(E)
+    after_rc = target.t_s >= target.phase_times_s["ramp_clear_s"]
+    on_ramp = ~after_rc
+    ci = {c: i for i, c in enumerate(CHANNELS)}
+    if weighting == "joint":
+        for c, i in ci.items():
+            w[i] = CHANNEL_WEIGHTS[c]
+        att = np.array([ATTITUDE_PHASE_WEIGHTS[p] for p in ph])
+        w[ci["pitch_deg"]] *= att
+        w[ci["q_dps"]] *= att
+        we[:] = [EVENT_WEIGHTS[k] for k in EVENTS]
+    elif weighting == "ramp":
+        w[ci["ax_g"]] = np.where(on_ramp, 1.0, 0.0)
+        w[ci["vx_fps"]] = np.where(on_ramp, 0.5, 0.0)
+        w[ci["line_load_lbf"]] = np.where(on_ramp, 1.0, 0.5)
+        for k in RAMP_EVENTS:
+            we[EVENTS.index(k)] = EVENT_WEIGHTS[k]
+    elif weighting == "pitch":
+        w[ci["pitch_deg"]] = np.where(after_rc, 1.0, 0.0)
+        w[ci["q_dps"]] = np.where(after_rc, 1.0, 0.0)
+        w[ci["az_g"]] = np.where(after_rc, CHANNEL_WEIGHTS["az_g"], 0.0)
+        for k in ("confluence_release_s", "separation_command_s", "physical_separation_s"):
+            we[EVENTS.index(k)] = EVENT_WEIGHTS[k]
+    else:
+        raise ValueError(f"unknown weighting {weighting!r}; expected ramp, pitch or joint")
+    w = np.where(target.present, w, 0.0)
+    we = np.where(target.event_present, we, 0.0)
+    return np.concatenate([w.reshape(-1), we])
+
+
+def t_len(target: Target) -> int:
+    return int(target.t_s.shape[0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Levenberg-Marquardt
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Options of :func:`fit` (plain data; the simulator options derive from them)."""
+
+    line: str = "massless"
+    max_iter: int = 25
+    """Maximum LM iterations per stage."""
+    ftol: float = 1e-6
+    """Converged when an accepted step lowers the cost by less than ftol x cost."""
+    xtol: float = 1e-6
+    """Converged when the step in u is below xtol x (|u| + xtol)."""
+    gtol: float = 1e-8
+    """Converged when max |scaled gradient| is below gtol x cost."""
+    lambda0: float = 1e-2
+    lambda_max: float = 1e8
+    rtol: float = 1e-7
+    atol: float = 1e-9
+    """Solver tolerances of the fit. atol 1e-9 (not the 1e-6 default) is needed for correct
+    forward-mode sensitivities of the stiff ramp contact (see the module report)."""
+    quantize_command: bool = True
+    stages: tuple[Stage, ...] = DEFAULT_STAGES
+    verbose: bool = True
+    log: Callable[[str], None] | None = None
+
+    def sim_options(self):
+        return api.sim_options(
+            self.line,
+            adjoint="forward",
+            rtol=self.rtol,
+            atol=self.atol,
+            quantize_command=self.quantize_command,
+        )
+
+    def say(self, msg: str) -> None:
+        if self.verbose:
+            (self.log or print)(msg)
+
+
+@dataclass
+class StageResult:
+    name: str
+    free: tuple[str, ...]
+    iterations: int
+    evaluations: int
+    cost_start: float
+    cost_end: float
+    converged: bool
+    message: str
+    wall_s: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self) | {"free": list(self.free)}
+
+
+def _cost(e, w):
+    r = w * e
+    return 0.5 * float(r @ r)
+
+
+def levenberg_marquardt(
+    fun: Callable[[np.ndarray], Evaluation],
+    u0: np.ndarray,
+    free: np.ndarray,
+    w: np.ndarray,
+    options: FitOptions,
+    *,
+    name: str = "lm",
+    start: Evaluation | None = None,
+) -> tuple[np.ndarray, Evaluation, StageResult]:
+    """Minimise 0.5 ||w * e(u)||^2 over the ``free`` (bool mask) entries of ``u``.
+
+    ``fun(u)`` returns residual and Jacobian together, so an accepted trial point's Jacobian is
+    reused; a rejected one costs one evaluation. Returns (u, evaluation at u, StageResult).
+    """
+    t_start = time.perf_counter()
+    idx = np.flatnonzero(free)
+    u = np.asarray(u0, dtype=float).copy()
+    n_eval = 0
+    cur = start
+    if cur is None:
+        cur = fun(u)
+        n_eval += 1
+
+    def bad(ev: Evaluation) -> str | None:
+        if int(ev.status) != 0:
+            return f"simulator status {int(ev.status)}: {STATUS.get(int(ev.status), 'unknown')}"
+        if not ev.finite():
+            return "non-finite residual or Jacobian"
+        return None
+
+    def result(conv, msg, it, c0, c1):
+        return StageResult(name, tuple(PARAM_NAMES[i] for i in idx), it, n_eval, c0, c1, conv,
+                           msg, time.perf_counter() - t_start)
+
+    why = bad(cur)
+    cost = _cost(np.nan_to_num(cur.e, nan=0.0), w)
+    if why is not None:
+        return u, cur, result(False, f"at the start point: {why}", 0, cost, cost)
+    if idx.size == 0:
+        return u, cur, result(True, "no free parameters", 0, cost, cost)
+    cost0 = cost
+    lam, nu = options.lambda0, 2.0
+    options.say(f"  [{name}] iter   0  cost {cost:.6e}")
+    for it in range(1, options.max_iter + 1):
+        r = w * cur.e
+        J = w[:, None] * cur.jac[:, idx]
+        g = J.T @ r
+        A = J.T @ J
+        d = np.diag(A).copy()
+        d = np.maximum(d, 1e-12 * max(float(d.max()), 1e-300))
+        if float(np.max(np.abs(g) / np.sqrt(d))) <= options.gtol * math.sqrt(2.0 * cost):
+            return u, cur, result(True, "converged (gradient)", it - 1, cost0, cost)
+        while True:
+            try:
+                delta = np.linalg.solve(A + lam * np.diag(d), -g)
+            except np.linalg.LinAlgError:
+                delta = np.linalg.lstsq(A + lam * np.diag(d), -g, rcond=None)[0]
+            pred = -(g @ delta + 0.5 * delta @ A @ delta)
+            u_try = u.copy()
+            u_try[idx] += delta
+            trial = fun(u_try)
+            n_eval += 1
+            why = bad(trial)
+            cost_try = _cost(trial.e, w) if why is None else math.inf
+            rho = (cost - cost_try) / pred if pred > 0 else -math.inf
+            step = float(np.linalg.norm(delta))
+            options.say(
+                f"  [{name}] iter {it:3d}  cost {min(cost_try, 9.99e99):.6e}  step {step:.3e}  "
+                f"lambda {lam:.2e}  rho {rho:+.2f}" + ("" if why is None else f"  ({why})")
+            )
+            if rho > 1e-4:
+                reduction = cost - cost_try
+                u, cur, cost = u_try, trial, cost_try
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                if reduction <= options.ftol * cost:
+                    return u, cur, result(True, "converged (cost reduction < ftol)", it, cost0,
+                                          cost)
+                if step <= options.xtol * (float(np.linalg.norm(u[idx])) + options.xtol):
+                    return u, cur, result(True, "converged (step < xtol)", it, cost0, cost)
+                break
+            lam *= nu
+            nu *= 2.0
+            if lam > options.lambda_max:
+                # No decrease even for a vanishing step: a minimum to within simulator noise if the
+                # model predicted (almost) nothing to gain, otherwise a genuine failure.
+                if pred <= 10.0 * options.ftol * cost:
+                    return u, cur, result(True, "converged (no further decrease)", it, cost0,
+                                          cost)
+                msg = f"no decrease at lambda {lam:.1e}" + ("" if why is None else f" ({why})")
+                return u, cur, result(False, msg, it, cost0, cost)
+    return u, cur, result(False, f"max iterations ({options.max_iter}) reached", options.max_iter,
+                          cost0, cost)
+
+
+# ---------------------------------------------------------------------------------------------
+# Uncertainty
+# ---------------------------------------------------------------------------------------------
+
+SV_RTOL = 1e-10
+SV_FLAG = 1e-3
+REL_SIGMA_MAX = 0.5
+CORR_MAX = 0.95
+
+
+def covariance(
+    ev: Evaluation, w: np.ndarray, u: np.ndarray, free: np.ndarray, bounds: Bounds
+) -> dict[str, Any]:
+    """Gauss-Newton covariance of the free parameters at ``u``, in physical units.
+
+    cov_u = s^2 A^+ B A^+, A = J^T J, B = J^T W^2 J with J = W de/du (= s^2 A^-1 for 0/1
+    weights); s^2 = sum over weighted entries of e^2 / (n - p). cov_x = D cov_u D, D = dx/du.
+    """
+    idx = np.flatnonzero(free)
+    p = idx.size
+    x = np.asarray(to_physical(jnp.asarray(u), bounds))
+    lo, hi = np.asarray(bounds.lo), np.asarray(bounds.hi)
+    names = [PARAM_NAMES[i] for i in idx]
+    out: dict[str, Any] = {"names": names, "flags": {}}
+    if p == 0:
+        out.update(cov=np.zeros((0, 0)), sigma={}, corr=np.zeros((0, 0)), s2=float("nan"),
+                   singular_values=[])
+        return out
+    used = w > 0
+    n = int(used.sum())
+    s2 = float(np.sum(ev.e[used] ** 2) / max(n - p, 1))
+    D = dphysical_du(u, bounds)[idx]
+    Jx = (w[:, None] * ev.jac[:, idx]) / D[None, :]  # d(w e)/dx
+    scale = np.linalg.norm(Jx, axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    Js = Jx / scale
+    U, S, Vt = np.linalg.svd(Js, full_matrices=False)
+    smax = float(S.max()) if S.size else 0.0
+    keep = S > SV_RTOL * smax
+    Sinv = np.where(keep, 1.0 / np.where(keep, S, 1.0), 0.0)
+    Ainv_s = (Vt.T * Sinv**2) @ Vt
+    Bs = (Js * (w**2)[:, None]).T @ Js
+    cov_s = s2 * Ainv_s @ Bs @ Ainv_s
+    cov = cov_s / np.outer(scale, scale)
+    sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sig, sig)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    np.fill_diagonal(corr, 1.0)
+    flags: dict[str, list[str]] = {k: [] for k in names}
+    for j, k in enumerate(names):
+        i = idx[j]
+        rng = hi[i] - lo[i]
+        frac = (x[i] - lo[i]) / rng
+        if frac < AT_BOUND_FRACTION or frac > 1.0 - AT_BOUND_FRACTION:
+            flags[k].append("at a bound")
+        ref = max(abs(x[i]), 0.05 * rng)
+        if sig[j] > REL_SIGMA_MAX * ref:
+            flags[k].append(f"relative sigma {sig[j] / ref:.0%} > {REL_SIGMA_MAX:.0%}")
+        for m in range(p):
+            if m != j and abs(corr[j, m]) > CORR_MAX:
+                flags[k].append(f"|corr| with {names[m]} = {abs(corr[j, m]):.3f} > {CORR_MAX}")
+    for s_i, v in zip(S, Vt, strict=True):
+        if s_i <= SV_FLAG * smax:
+            for j in np.flatnonzero(np.abs(v) > 0.3):
+                flags[names[j]].append(f"tiny singular value {s_i / smax:.1e} (relative)")
+    out.update(
+        cov=cov,
+        sigma={k: float(sig[j]) for j, k in enumerate(names)},
+        corr=corr,
+        s2=s2,
+        singular_values=[float(s / smax) for s in S],
+        flags={k: v for k, v in flags.items() if v},
+    )
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Synthetic targets
+# ---------------------------------------------------------------------------------------------
+
+
+def synthetic_target(
+    target: Target,
+    truth: Params,
+    *,
+    seed: int = 0,
+    noise: bool = True,
+    options: FitOptions | None = None,
+    problem: Problem | None = None,
+    line_load_fraction: float = 0.01,
+    line_load_floor_lbf: float = 100.0,
+) -> Target:
+    """A copy of ``target`` whose data are the simulator's own output at ``truth`` (+ Gaussian
+    noise at the target's sigmas; line load: fraction x true reading, floored as in the fit).
+
+    Uses the fit's compiled function (no extra compile). Frames where the truth simulation is not
+    valid become missing; events not simulated become absent.
+    """
+    problem = problem or make_problem(target, options)
+    ev = evaluate(problem, to_unconstrained(params_to_vector(truth), target.bounds))
+    if int(ev.status) != 0:
+        raise ValueError(f"truth simulation failed: {STATUS.get(int(ev.status), 'unknown')}")
+    rng = np.random.default_rng(seed)
+    sim = np.asarray(ev.channels, dtype=float)
+    sigma = target.sigma.copy()
+    il = CHANNELS.index("line_load_lbf")
+    sigma[il] = _line_load_sigma(sim[il], line_load_fraction, line_load_floor_lbf)
+    ok = target.present & np.isfinite(sim) & ev.valid[None, :]
+    vals = np.where(ok, sim + (rng.standard_normal(sim.shape) * sigma if noise else 0.0), np.nan)
+    ev_t = np.asarray(ev.events, dtype=float)
+    ev_ok = target.event_present & np.isfinite(ev_t)
+    ev_obs = np.where(
+        ev_ok, ev_t + (rng.standard_normal(ev_t.shape) * target.event_sigma_s if noise else 0.0),
+        0.0,
+    )
+    return dataclasses.replace(
+        target,
+        values=vals,
+        sigma=np.where(ok, sigma, 1.0),
+        present=ok,
+        event_obs_s=ev_obs,
+        event_present=ev_ok,
+        synthetic=True,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Fit
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit` (physical units throughout)."""
+
+    test_id: str
+    params: Params
+    values: dict[str, float]
+    sigmas: dict[str, float | None]
+    """1-sigma of the free parameters; None for fixed ones."""
+    free: tuple[str, ...]
+    correlation_names: list[str]
+    correlation: np.ndarray
+    undetermined: dict[str, list[str]]
+    rms: dict[str, float]
+    event_time_errors_s: dict[str, float]
+    converged: bool
+    message: str
+    status: int
+    iterations: int
+    evaluations: int
+    cost: float
+    s2: float
+    wall_s: float
+    stages: list[StageResult]
+    start: Params
+    target: Target = field(repr=False)
+    start_eval: Evaluation | None = field(default=None, repr=False)
+    final_eval: Evaluation | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        """The fit.json content."""
+        return {
+            "flight": self.test_id,
+            "parameters": {
+                k: {"value": self.values[k], "sigma": self.sigmas[k], "unit": PARAM_UNITS[k],
+                    "free": k in self.free}
+                for k in PARAM_NAMES
+            },
+            "correlation": {
+                "names": list(self.correlation_names),
+                "matrix": [[float(v) for v in row] for row in self.correlation],
+            },
+            "rms": dict(self.rms),
+            "event_time_errors_s": dict(self.event_time_errors_s),
+            "converged": bool(self.converged),
+            "message": self.message,
+            "simulator_status": {"code": int(self.status),
+                                 "message": STATUS.get(int(self.status), "unknown")},
+            "iterations": int(self.iterations),
+            "evaluations": int(self.evaluations),
+            "cost": float(self.cost),
+            "residual_variance_s2": float(self.s2),
+            "wall_s": float(self.wall_s),
+            "undetermined": [{"name": k, "reasons": v} for k, v in self.undetermined.items()],
+            "stages": [s.to_dict() for s in self.stages],
+            "start": self.start.to_dict(),
+            "bounds": self.target.bounds.as_dict(),
+        }
+
+
+def _rms(target: Target, ev: Evaluation) -> dict[str, float]:
+    out = {}
+    for i, c in enumerate(CHANNELS):
+        if c == "line_load_lbf" and not target.line_load_instrumented:
+            continue
+        ok = target.present[i] & ev.valid & np.isfinite(ev.channels[i])
+        d = ev.channels[i][ok] - target.values[i][ok]
+        out[c] = float(np.sqrt(np.mean(d * d))) if d.size else float("nan")
+    return out
+
+
+def _event_errors(target: Target, ev: Evaluation) -> dict[str, float]:
+    return {
+        k: float(ev.events[j] - target.event_obs_s[j])
+        for j, k in enumerate(EVENTS)
+        if target.event_present[j]
+    }
+
+
+def _free_mask(names: Sequence[str]) -> np.ndarray:
+    for k in names:
+        if k not in PARAM_NAMES:
+            raise DataError("--free", k, "unknown parameter name", "one of " + ", ".join(PARAM_NAMES))
+    return np.array([k in names for k in PARAM_NAMES])
+
+
+def fit(
+    flight_or_target: Flight | Target | str,
+    *,
+    start: Params | None = None,
+    free: Sequence[str] | None = None,
+    options: FitOptions | None = None,
+    problem: Problem | None = None,
+) -> FitResult:
+    """Staged Levenberg-Marquardt reconstruction of a flight (or a synthetic target).
+
+    ``start``: start parameters (default the reference nominals). ``free``: parameters to fit
+    (default all nine); every stage fits its own parameters that are in ``free``, stages left
+    empty are skipped. A failure (simulator status, non-finite residual, max iterations, no
+    decrease) ends the fit with ``converged=False`` and the reason in ``message``.
+    """
+    t0 = time.perf_counter()
+    opt = options or FitOptions()
+    target = (
+        flight_or_target if isinstance(flight_or_target, Target)
+        else target_from_flight(flight_or_target)
+    )
+    problem = problem or make_problem(target, opt)
+    start = target.nominal if start is None else start
+    free_all = _free_mask(PARAM_NAMES if free is None else tuple(free))
+    n_eval = 0
+
+    def fun(u):
+        nonlocal n_eval
+        n_eval += 1
+        return evaluate(problem, u)
+
+    u = to_unconstrained(params_to_vector(start), target.bounds)
+    cur = fun(u)
+    start_eval = cur
+    stages: list[StageResult] = []
+    converged, message = True, "converged"
+    w = stage_weights(target, "joint")
+    last_free = free_all
+    for st in opt.stages:
+        mask = free_all & _free_mask(st.free)
+        if not mask.any():
+            continue
+        w = stage_weights(target, st.weighting)
+        opt.say(f"stage {st.name}: free {', '.join(PARAM_NAMES[i] for i in np.flatnonzero(mask))}")
+        u, cur, sr = levenberg_marquardt(fun, u, mask, w, opt, name=st.name, start=cur)
+        stages.append(sr)
+        last_free = mask
+        opt.say(f"stage {st.name}: {sr.message}; cost {sr.cost_start:.6e} -> {sr.cost_end:.6e}"
+                f" in {sr.iterations} iterations, {sr.wall_s:.1f} s")
+        if not sr.converged:
+            converged, message = False, f"stage {st.name}: {sr.message}"
+            if int(cur.status) != 0 or not cur.finite():
+                break
+    cov = covariance(cur, w, u, last_free, target.bounds)
+    x = np.asarray(to_physical(jnp.asarray(u), target.bounds))
+    values = {k: float(x[i]) for i, k in enumerate(PARAM_NAMES)}
+    sigmas = {k: cov["sigma"].get(k) for k in PARAM_NAMES}
+    if converged and cov["flags"]:
+        message = "converged; undetermined: " + ", ".join(cov["flags"])
+    res = FitResult(
+        test_id=target.test_id,
+        params=params_from_vector(jnp.asarray(x)),
+        values=values,
+        sigmas=sigmas,
+        free=tuple(cov["names"]),
+        correlation_names=list(cov["names"]),
+        correlation=np.asarray(cov["corr"]),
+        undetermined=cov["flags"],
+        rms=_rms(target, cur),
+        event_time_errors_s=_event_errors(target, cur),
+        converged=converged,
+        message=message,
+        status=int(cur.status),
+        iterations=sum(s.iterations for s in stages),
+        evaluations=n_eval,
+        cost=_cost(cur.e, w),
+        s2=float(cov["s2"]),
+        wall_s=time.perf_counter() - t0,
+        stages=stages,
+        start=start,
+        target=target,
+        start_eval=start_eval,
+        final_eval=cur,
+    )
+    opt.say(f"fit {target.test_id}: {message}; {res.iterations} iterations, {n_eval} evaluations, "
+            f"{res.wall_s:.1f} s")
+    return res

@@ -1,0 +1,427 @@
+"""``cpasjax fit FLIGHT_DIR --out DIR``: staged gradient-based reconstruction of one flight.
+
+Writes ``DIR/fit.json`` (parameters with sigmas, correlation, RMS, event-time errors, convergence,
+stages) and ``DIR/report.md`` with PNG plots (BET vs fit vs start for pitch, pitch rate,
+accelerations and line load; pitch vs pitch rate with the separation-logic box; standardized
+residuals vs time with the observed events). Every file is written atomically (temporary file in
+the same folder, then ``os.replace``).
+
+Registration (cli.py ``Subcommand`` pattern)::
+
+    Subcommand(name="fit", help=FIT_HELP, add_parser=add_fit_arguments, run=cmd_fit)
+
+``add_fit_parser(subparsers)`` does the same on an ``argparse`` sub-parsers object.
+
+Exit status: 0 converged, 1 fit finished without converging (outputs still written, the reason in
+fit.json ``message``), 2 bad input (data error, missing folder, bad --params / --free).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+EXIT_OK = 0
+EXIT_NOT_CONVERGED = 1
+EXIT_BAD_INPUT = 2
+FIT_HELP = "fit the nine reconstruction parameters of a flight (staged Levenberg-Marquardt)"
+
+
+def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``cpasjax fit`` (the cli.py Subcommand ``add_parser`` hook)."""
+    parser.add_argument("flight_dir", metavar="FLIGHT_DIR", help="flight folder (meta.json, bet.csv)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    parser.add_argument(
+        "--params",
+        metavar="START.json",
+        help='start parameters: {"name": value, ...} or a fit.json (default: reference nominals)',
+    )
+    parser.add_argument(
+        "--free",
+        metavar="NAMES",
+        help="comma-separated parameters to fit (default: all nine)",
+    )
+    parser.add_argument(
+        "--line",
+        choices=("massless", "lumped"),
+        default="massless",
+        help="extraction-line model (default: massless)",
+    )
+    parser.add_argument(
+        "--max-iter", type=int, default=25, metavar="N", help="LM iterations per stage (25)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+
+
+def add_fit_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``fit`` subcommand to ``subparsers`` (from ``add_subparsers``); also accepts an
+    already created parser, to which it adds the arguments."""
+    if hasattr(subparsers, "add_parser"):
+        parser = subparsers.add_parser("fit", help=FIT_HELP, description=FIT_HELP)
+    else:
+        parser = subparsers
+    add_fit_arguments(parser)
+    parser.set_defaults(run=cmd_fit)
+    return parser
+
+
+def _error(message: str) -> None:
+    print(f"error: {message}", file=sys.stderr)
+
+
+# ---------------------------------------------------------------------------------------------
+# atomic writes
+# ---------------------------------------------------------------------------------------------
+
+
+def _atomic_write(path: Path, writer) -> None:
+    """``writer(tmp_path)`` fills a temporary file next to ``path``, then it replaces ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    def w(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+
+    _atomic_write(Path(path), w)
+
+
+def _clean(obj):
+    """JSON-safe copy: non-finite floats -> None, numpy scalars -> Python."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(float(obj)) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    write_text_atomic(path, json.dumps(_clean(obj), indent=2, allow_nan=False) + "\n")
+
+
+# ---------------------------------------------------------------------------------------------
+# inputs
+# ---------------------------------------------------------------------------------------------
+
+
+def read_start_params(path: str, base):
+    """Start parameters from ``{"name": value}`` or a fit.json (``parameters.name.value``)."""
+    from cpasjax.config import Params
+    from cpasjax.errors import DataError
+
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise DataError(str(p), None, f"cannot read file ({e.strerror})", "a JSON file") from None
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise DataError(str(p), None, f"invalid JSON ({e.msg}, line {e.lineno})", "JSON") from None
+    if not isinstance(raw, dict):
+        raise DataError(str(p), None, "is not a JSON object", '{"name": value, ...}')
+    if "parameters" in raw and isinstance(raw["parameters"], dict):
+        raw = {
+            k: (v.get("value") if isinstance(v, dict) else v) for k, v in raw["parameters"].items()
+        }
+    return Params.from_dict(raw, base, source=str(p))
+
+
+def parse_free(text: str | None):
+    from cpasjax.config import PARAM_NAMES
+    from cpasjax.errors import DataError
+
+    if text is None:
+        return None
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise DataError("--free", None, "no parameter names", "a comma-separated list")
+    for k in names:
+        if k not in PARAM_NAMES:
+            raise DataError("--free", k, "unknown parameter name", "one of " + ", ".join(PARAM_NAMES))
+    return names
+
+
+# ---------------------------------------------------------------------------------------------
+# plots and report
+# ---------------------------------------------------------------------------------------------
+
+_LABELS = {
+    "pitch_deg": "pitch, deg",
+    "q_dps": "pitch rate, deg/s",
+    "ax_g": "ax, g",
+    "az_g": "az, g",
+    "vx_fps": "vx, ft/s",
+    "vz_fps": "vz, ft/s",
+    "line_load_lbf": "line load, lbf",
+}
+_EVENT_SHORT = {
+    "first_motion_s": "FM",
+    "aft_edge_off_s": "AEO",
+    "cg_over_edge_s": "CG",
+    "ramp_clear_s": "RC",
+    "confluence_release_s": "CR",
+    "separation_command_s": "cmd",
+    "physical_separation_s": "sep",
+}
+
+
+def _savefig(fig, path: Path) -> None:
+    _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+
+
+def make_plots(result, out: Path) -> list[tuple[str, str]]:
+    """Write the PNGs of a FitResult into ``out``; returns [(title, file name)]."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cpasjax import api
+    from cpasjax import fit as F
+
+    tg = result.target
+    n = tg.n_frames
+    t = tg.t_s[:n]
+    fin, st = result.final_eval, result.start_eval
+    files = []
+    chans = ["pitch_deg", "q_dps", "ax_g", "az_g"]
+    if tg.line_load_instrumented:
+        chans.append("line_load_lbf")
+    fig, axes = plt.subplots(len(chans), 1, figsize=(9, 2.2 * len(chans)), sharex=True)
+    for ax, c in zip(axes, chans, strict=True):
+        i = F.CHANNELS.index(c)
+        m = tg.present[i, :n]
+        ax.plot(t[m], tg.values[i, :n][m], ".", ms=2, color="0.3", label="BET")
+        if st is not None:
+            ax.plot(t, st.channels[i, :n], "-", lw=1, color="tab:blue", alpha=0.7, label="start")
+        ax.plot(t, fin.channels[i, :n], "-", lw=1.3, color="tab:red", label="fit")
+        ax.set_ylabel(_LABELS[c])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[0].set_title(f"{tg.test_id}: BET vs fit vs start")
+    axes[-1].set_xlabel("t - RC, s")
+    fig.tight_layout()
+    _savefig(fig, out / "timeseries.png")
+    plt.close(fig)
+    files.append(("BET vs fit (and vs start)", "timeseries.png"))
+
+    sysm = api.system()
+    pb = np.asarray(sysm.pitch_box_deg, dtype=float)
+    rb = np.asarray(sysm.rate_box_dps, dtype=float)
+    ip, iq = F.CHANNELS.index("pitch_deg"), F.CHANNELS.index("q_dps")
+    fig, ax = plt.subplots(figsize=(6.5, 5.5))
+    m = tg.present[ip, :n] & tg.present[iq, :n]
+    ax.plot(tg.values[ip, :n][m], tg.values[iq, :n][m], ".", ms=2, color="0.3", label="BET")
+    if st is not None:
+        ax.plot(st.channels[ip, :n], st.channels[iq, :n], "-", lw=1, color="tab:blue", alpha=0.7,
+                label="start")
+    ax.plot(fin.channels[ip, :n], fin.channels[iq, :n], "-", lw=1.3, color="tab:red", label="fit")
+    ax.add_patch(
+        matplotlib.patches.Rectangle(
+            (pb[0], rb[0]), pb[1] - pb[0], rb[1] - rb[0], fill=False, ec="green", lw=1.5,
+            label="logic window",
+        )
+    )
+    ax.set_xlabel("pitch, deg")
+    ax.set_ylabel("pitch rate, deg/s")
+    ax.set_title(f"{tg.test_id}: pitch - pitch rate")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    _savefig(fig, out / "phase.png")
+    plt.close(fig)
+    files.append(("Pitch vs pitch rate with the separation logic window", "phase.png"))
+
+    fit_chans = [c for c in F.CHANNELS if c != "line_load_lbf" or tg.line_load_instrumented]
+    fig, axes = plt.subplots(len(fit_chans), 1, figsize=(9, 1.7 * len(fit_chans)), sharex=True)
+    for ax, c in zip(axes, fit_chans, strict=True):
+        i = F.CHANNELS.index(c)
+        m = tg.present[i, :n] & fin.valid[:n]
+        r = (fin.channels[i, :n] - tg.values[i, :n]) / tg.sigma[i, :n]
+        ax.plot(t[m], r[m], "-", lw=0.8, color="tab:red")
+        ax.axhline(0.0, color="0.5", lw=0.5)
+        for j, k in enumerate(F.EVENTS):
+            if tg.event_present[j]:
+                ax.axvline(tg.event_obs_s[j], color="green", lw=0.6, ls="--")
+                if c == fit_chans[0]:
+                    ax.annotate(_EVENT_SHORT[k], (tg.event_obs_s[j], 1.0),
+                                xycoords=("data", "axes fraction"), fontsize=7, ha="center",
+                                va="bottom", color="green")
+        ax.set_ylabel(c + "\n(fit-BET)/sigma", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t - RC, s (dashed: observed events)")
+    fig.tight_layout()
+    _savefig(fig, out / "residuals.png")
+    plt.close(fig)
+    files.append(("Standardized residuals vs time, observed events dashed", "residuals.png"))
+    return files
+
+
+def _fmt(v, digits=4):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}g}"
+
+
+def report_markdown(result, files, *, line: str, command: str = "") -> str:
+    from cpasjax import api
+    from cpasjax import fit as F
+    from cpasjax.config import PARAM_NAMES, PARAM_UNITS
+
+    tg = result.target
+    ref = api.reference()["tests"].get(tg.test_id, {})
+    t2 = {
+        "cmq_wake": ref.get("table2_mated_cmq_wake_nd"),
+        "cmq": ref.get("table2_mated_cmq_nd"),
+        "wake_distance_in": ref.get("table2_wake_distance_in"),
+        "kcm_ptv": ref.get("table2_kcm_ptv_nd"),
+    }
+    b = tg.bounds.as_dict()
+    start = result.start.to_dict()
+    out = [
+        f"# Reconstruction fit: {tg.test_id}",
+        "",
+        f"- configuration: {tg.configuration}; line model: {line}",
+        f"- converged: **{result.converged}** ({result.message})",
+        f"- simulator status at the result: {result.status}",
+        f"- iterations: {result.iterations}; evaluations (residual + Jacobian): "
+        f"{result.evaluations}; wall time {result.wall_s:.1f} s (compile included)",
+        f"- final cost 0.5 sum (w e)^2 = {result.cost:.6g}; standardized residual variance "
+        f"s^2 = {result.s2:.4g}",
+    ]
+    if command:
+        out.append(f"- command: `{command}`")
+    out += [
+        "",
+        "## Parameters",
+        "",
+        "| parameter | paper name | unit | start | fit | 1-sigma | bounds | Table 2 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for k in PARAM_NAMES:
+        s = result.sigmas[k]
+        out.append(
+            f"| {k} | {F.PAPER_NAMES[k]} | {PARAM_UNITS[k]} | {_fmt(start[k])} | "
+            f"{_fmt(result.values[k], 5)} | {_fmt(s, 2) if s is not None else 'fixed'} | "
+            f"{_fmt(b[k][0])} .. {_fmt(b[k][1])} | {_fmt(t2.get(k))} |"
+        )
+    if result.undetermined:
+        out += ["", "Not determined by the data:", ""]
+        for k, v in result.undetermined.items():
+            out.append(f"- {k}: {'; '.join(v)}")
+    out += ["", "## RMS of fit - BET (valid frames in the window)", "",
+            "| channel | RMS |", "|---|---|"]
+    out += [f"| {k} | {_fmt(v)} |" for k, v in result.rms.items()]
+    out += ["", "## Event times, fit - observed (s)", "", "| event | error |", "|---|---|"]
+    out += [f"| {k} | {v:+.4f} |" for k, v in result.event_time_errors_s.items()]
+    out += ["", "## Stages", "",
+            "| stage | free | iterations | evaluations | cost start | cost end | result | wall s |",
+            "|---|---|---|---|---|---|---|---|"]
+    for s in result.stages:
+        out.append(
+            f"| {s.name} | {', '.join(s.free)} | {s.iterations} | {s.evaluations} | "
+            f"{s.cost_start:.6g} | {s.cost_end:.6g} | {s.message} | {s.wall_s:.1f} |"
+        )
+    names = result.correlation_names
+    if names:
+        out += ["", "## Correlation", "", "| | " + " | ".join(names) + " |",
+                "|---" * (len(names) + 1) + "|"]
+        for i, k in enumerate(names):
+            out.append(f"| {k} | " + " | ".join(f"{v:+.2f}" for v in result.correlation[i]) + " |")
+    out += ["", "## Plots", ""]
+    for title, f in files:
+        out += [f"### {title}", "", f"![{title}]({f})", ""]
+    return "\n".join(out) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# command
+# ---------------------------------------------------------------------------------------------
+
+
+def run_fit(args: argparse.Namespace) -> int:
+    """The work of ``cpasjax fit`` (errors propagate)."""
+    import cpasjax as cj
+    from cpasjax import fit as F
+
+    flight = cj.load_flight(args.flight_dir)
+    start = None
+    if args.params:
+        start = read_start_params(args.params, cj.nominal_params_for(flight))
+    free = parse_free(args.free)
+    if args.max_iter < 0:
+        raise cj.DataError("--max-iter", None, f"is {args.max_iter}", "an integer >= 0")
+    opt = F.FitOptions(line=args.line, max_iter=args.max_iter, verbose=not args.quiet)
+    result = F.fit(flight, start=start, free=free, options=opt)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = result.to_dict() | {"line": args.line}
+    write_json_atomic(out / "fit.json", doc)
+    files = make_plots(result, out)
+    cmd = "cpasjax fit " + " ".join(
+        str(a)
+        for a in (
+            [args.flight_dir, "--out", args.out]
+            + (["--params", args.params] if args.params else [])
+            + (["--free", args.free] if args.free else [])
+            + ["--line", args.line, "--max-iter", args.max_iter]
+        )
+    )
+    write_text_atomic(out / "report.md", report_markdown(result, files, line=args.line,
+                                                         command=cmd))
+    print(f"{result.test_id}: {'converged' if result.converged else 'NOT converged'} "
+          f"({result.message}); wrote {out / 'fit.json'} and {out / 'report.md'}")
+    return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    """``cpasjax fit``: returns the exit status; data errors -> message on stderr, 2."""
+    from cpasjax.errors import DataError
+
+    try:
+        return run_fit(args)
+    except DataError as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    except (FileNotFoundError, NotADirectoryError) as e:
+        _error(f"{e.strerror}: {e.filename}" if e.filename is not None else str(e))
+        return EXIT_BAD_INPUT
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry (``python -m cpasjax.fit_cli ...``) until cli.py registers ``fit``."""
+    parser = argparse.ArgumentParser(prog="cpasjax fit", description=FIT_HELP)
+    add_fit_arguments(parser)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:
+        return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
+    return cmd_fit(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
