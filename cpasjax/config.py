@@ -281,6 +281,11 @@ class Conditions(eqx.Module):
     ac_rate_t_rc_s: Any
     ac_rate_dps: Any
     bag_strip_s: Any
+    cpss_cg_offset_ft: Any  # (2,) body-frame shift of the CPSS CG (mass-property dispersion)
+    pitch_box_deg: Any  # (2,) logic-window pitch box
+    rate_box_dps: Any  # (2,) logic-window pitch-rate box
+    window_s: Any  # (2,) window open / close, s after ramp clear
+    separation_lag_s: Any  # command -> physical separation
     configuration: str = eqx.field(static=True, default="standard")
 
     def mated_mass_slug(self):
@@ -373,6 +378,7 @@ def make_conditions(
     else:
         t_rate, q_rate = (np.asarray(x, dtype=float) for x in aircraft_rate)
     f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
+    logic = ref["separation_logic"]
     return Conditions(
         altitude_ft=f(altitude_ft),
         velocity_fps=f(velocity_fps),
@@ -384,6 +390,11 @@ def make_conditions(
         ac_rate_t_rc_s=f(t_rate),
         ac_rate_dps=f(q_rate),
         bag_strip_s=f(bag_strip_s),
+        cpss_cg_offset_ft=f(np.zeros(2)),
+        pitch_box_deg=f(logic["pitch_box_deg"]),
+        rate_box_dps=f(logic["pitch_rate_box_dps"]),
+        window_s=f([logic["window_open_t_rc_s"], logic["window_close_t_rc_s"]]),
+        separation_lag_s=f(logic["separation_lag_s"]),
         configuration=configuration,
     )
 
@@ -433,10 +444,11 @@ def mass_split(system: System, cond: Conditions) -> MassSplit:
     iyy = cond.mated_iyy_lbm_in2 / LBM_PER_SLUG / IN_PER_FT**2
     m_p = system.ptv_mass_slug
     m_c = m - m_p
-    cg = (m_p * system.ptv_cg_ft + m_c * system.cpss_cg_ft) / m
+    cpss_cg = system.cpss_cg_ft + cond.cpss_cg_offset_ft
+    cg = (m_p * system.ptv_cg_ft + m_c * cpss_cg) / m
     d_p = system.ptv_cg_ft - cg
-    d_c = system.cpss_cg_ft - cg
+    d_c = cpss_cg - cg
     iyy_c = iyy - system.ptv_iyy_slug_ft2 - m_p * jnp.sum(d_p**2) - m_c * jnp.sum(d_c**2)
     return MassSplit(
-        m, iyy, cg, m_p, system.ptv_iyy_slug_ft2, system.ptv_cg_ft, m_c, iyy_c, system.cpss_cg_ft
+        m, iyy, cg, m_p, system.ptv_iyy_slug_ft2, system.ptv_cg_ft, m_c, iyy_c, cpss_cg
     )

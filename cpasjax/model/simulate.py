@@ -310,7 +310,7 @@ def _release_cond(spec):
     def cond_fn(t, y, args, **kw):
         params, cond, system, ctx, _ = args
         delta, _ = _segment_delta(net, seg, y, system, cond, 1)
-        return jnp.maximum(delta, t - (ctx.t_rc_s + system.window_open_s))
+        return jnp.maximum(delta, t - (ctx.t_rc_s + cond.window_s[0]))
 
     return cond_fn
 
@@ -321,12 +321,12 @@ def _window_cond(t, y, args, **kw):
     q = jnp.degrees(y.body_q_rps[0])
     inside = jnp.minimum(
         jnp.minimum(
-            t - (ctx.t_rc_s + system.window_open_s),
-            jnp.minimum(th - system.pitch_box_deg[0], system.pitch_box_deg[1] - th),
+            t - (ctx.t_rc_s + cond.window_s[0]),
+            jnp.minimum(th - cond.pitch_box_deg[0], cond.pitch_box_deg[1] - th),
         ),
-        jnp.minimum(q - system.rate_box_dps[0], system.rate_box_dps[1] - q),
+        jnp.minimum(q - cond.rate_box_dps[0], cond.rate_box_dps[1] - q),
     )
-    return jnp.maximum(inside, t - (ctx.t_rc_s + system.window_close_s))
+    return jnp.maximum(inside, t - (ctx.t_rc_s + cond.window_s[1]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -556,7 +556,7 @@ class Simulator(eqx.Module):
         if self.configuration == "backstop_reposition":
             y = _backstop_layout(pre[1].network, pre[2].network, y, system, cond)
             fr, lf, t_release, y, ok = solve(
-                pre[2], y, ctx, t_rc, t_rc + system.window_open_s + 0.01, _release_cond(pre[2])
+                pre[2], y, ctx, t_rc, t_rc + cond.window_s[0] + 0.01, _release_cond(pre[2])
             )
             status = jnp.where((status == 0) & ~ok, 5, status)
             frames.append(fr), loadframes.append(lf), bounds.append((t_rc, t_release))
@@ -566,10 +566,10 @@ class Simulator(eqx.Module):
             t_a = t_rc
         # phase 2: free mated flight until window entry (or window close)
         fr, lf, t_in, y, _ = solve(
-            window_spec, y, ctx, t_a, t_rc + system.window_close_s + 0.01, _window_cond
+            window_spec, y, ctx, t_a, t_rc + cond.window_s[1] + 0.01, _window_cond
         )
         frames.append(fr), loadframes.append(lf), bounds.append((t_a, t_in))
-        entered = t_in < t_rc + system.window_close_s - 1e-9
+        entered = t_in < t_rc + cond.window_s[1] - 1e-9
         th_in = jnp.degrees(y.body_theta_rad[0])
         q_in = jnp.degrees(y.body_q_rps[0])
         rel = (t_in - t_rc) / FRAME_S
@@ -578,7 +578,7 @@ class Simulator(eqx.Module):
             t_cmd = t_in + jax.lax.stop_gradient(t_rc + n_frames * FRAME_S - t_in)
         else:
             t_cmd = t_in
-        t_sep = t_cmd + system.separation_lag_s
+        t_sep = t_cmd + cond.separation_lag_s
         fr, lf, _, y, _ = solve(window_spec, y, ctx, t_in, t_sep, None)
         frames.append(fr), loadframes.append(lf), bounds.append((t_in, t_sep))
         # phase 3: PTV and CPSS
