@@ -30,7 +30,9 @@ from .config import (  # noqa: E402
 )
 from .errors import CpasError, DataError, SolveError  # noqa: E402
 from .flight import Flight, load_flight  # noqa: E402
-from .model.dynamics import Effects, State  # noqa: E402
+from .model.dynamics import State  # noqa: E402
+from .model.effects import LIBRARY as EFFECT_LIBRARY  # noqa: E402
+from .model.effects import Effects  # noqa: E402
 from .model.simulate import STATUS, SimOptions, Simulator, Solution, handover_class  # noqa: E402
 
 __version__ = "0.1.0"

@@ -68,6 +68,8 @@ from .model.simulate import STATUS, Simulator
 
 __all__ = [
     "BOUNDS",
+    "JOINT_ONLY",
+    "add_noise",
     "CHANNELS",
     "DEFAULT_STAGES",
     "EVENTS",
@@ -457,8 +459,9 @@ def _residual(u, problem: Problem):
 def _evaluate(problem: Problem, u):
     _TRACES["evaluate"] += 1
     jac, (res, sim, valid, ev, status, steps) = jax.jacfwd(_residual, has_aux=True)(u, problem)
-    return Evaluation(e=res, jac=jac, channels=sim, valid=valid, events=ev, status=status,
-                      steps=steps)
+    return Evaluation(
+        e=res, jac=jac, channels=sim, valid=valid, events=ev, status=status, steps=steps
+    )
 
 
 def evaluate(problem: Problem, u) -> Evaluation:
@@ -479,13 +482,18 @@ class Stage:
     name: str
     free: tuple[str, ...]
     weighting: str  # "ramp", "pitch" or "joint"
+    ftol: float | None = None
+    """Relative cost-reduction tolerance of this stage (None: FitOptions.ftol)."""
 
 
+#: Paper II.C: ramp performance first, then the pitch motion, then everything together. The
+#: preparatory stages stop early (ftol 1e-3): stage 3 refines anyway.
 DEFAULT_STAGES = (
-    Stage("1-inflation", ("cds_ft2", "n_fill", "expopen", "ck", "t_inflation_s"), "ramp"),
-    Stage("2-aero", ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv"), "pitch"),
+    Stage("1-inflation", ("cds_ft2", "n_fill", "expopen", "ck", "t_inflation_s"), "ramp", 1e-3),
+    Stage("2-aero", ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv"), "pitch", 1e-3),
     Stage("3-joint", PARAM_NAMES, "joint"),
 )
+JOINT_ONLY = (Stage("joint", PARAM_NAMES, "joint"),)
 
 
 def _phase_of(target: Target) -> np.ndarray:
@@ -550,13 +558,14 @@ class FitOptions:
     line: str = "massless"
     max_iter: int = 25
     """Maximum LM iterations per stage."""
-    ftol: float = 1e-6
-    """Converged when an accepted step lowers the cost by less than ftol x cost."""
+    ftol: float = 1e-5
+    """Converged when an accepted step lowers the cost by less than ftol x cost (stages may
+    override it)."""
     xtol: float = 1e-6
     """Converged when the step in u is below xtol x (|u| + xtol)."""
     gtol: float = 1e-8
     """Converged when max |scaled gradient| is below gtol x cost."""
-    lambda0: float = 1e-2
+    lambda0: float = 0.1
     lambda_max: float = 1e8
     rtol: float = 1e-7
     atol: float = 1e-9
@@ -611,6 +620,7 @@ def levenberg_marquardt(
     *,
     name: str = "lm",
     start: Evaluation | None = None,
+    ftol: float | None = None,
 ) -> tuple[np.ndarray, Evaluation, StageResult]:
     """Minimise 0.5 ||w * e(u)||^2 over the ``free`` (bool mask) entries of ``u``.
 
@@ -618,6 +628,7 @@ def levenberg_marquardt(
     reused; a rejected one costs one evaluation. Returns (u, evaluation at u, StageResult).
     """
     t_start = time.perf_counter()
+    ftol = options.ftol if ftol is None else ftol
     idx = np.flatnonzero(free)
     u = np.asarray(u0, dtype=float).copy()
     n_eval = 0
@@ -634,8 +645,17 @@ def levenberg_marquardt(
         return None
 
     def result(conv, msg, it, c0, c1):
-        return StageResult(name, tuple(PARAM_NAMES[i] for i in idx), it, n_eval, c0, c1, conv,
-                           msg, time.perf_counter() - t_start)
+        return StageResult(
+            name,
+            tuple(PARAM_NAMES[i] for i in idx),
+            it,
+            n_eval,
+            c0,
+            c1,
+            conv,
+            msg,
+            time.perf_counter() - t_start,
+        )
 
     why = bad(cur)
     cost = _cost(np.nan_to_num(cur.e, nan=0.0), w)
@@ -678,9 +698,12 @@ def levenberg_marquardt(
                 u, cur, cost = u_try, trial, cost_try
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
-                if reduction <= options.ftol * cost:
-                    return u, cur, result(True, "converged (cost reduction < ftol)", it, cost0,
-                                          cost)
+                if reduction <= ftol * cost:
+                    return (
+                        u,
+                        cur,
+                        result(True, "converged (cost reduction < ftol)", it, cost0, cost),
+                    )
                 if step <= options.xtol * (float(np.linalg.norm(u[idx])) + options.xtol):
                     return u, cur, result(True, "converged (step < xtol)", it, cost0, cost)
                 break
@@ -689,13 +712,17 @@ def levenberg_marquardt(
             if lam > options.lambda_max:
                 # No decrease even for a vanishing step: a minimum to within simulator noise if the
                 # model predicted (almost) nothing to gain, otherwise a genuine failure.
-                if pred <= 10.0 * options.ftol * cost:
-                    return u, cur, result(True, "converged (no further decrease)", it, cost0,
-                                          cost)
+                if pred <= 10.0 * ftol * cost:
+                    return u, cur, result(True, "converged (no further decrease)", it, cost0, cost)
                 msg = f"no decrease at lambda {lam:.1e}" + ("" if why is None else f" ({why})")
                 return u, cur, result(False, msg, it, cost0, cost)
-    return u, cur, result(False, f"max iterations ({options.max_iter}) reached", options.max_iter,
-                          cost0, cost)
+    return (
+        u,
+        cur,
+        result(
+            False, f"max iterations ({options.max_iter}) reached", options.max_iter, cost0, cost
+        ),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -723,8 +750,13 @@ def covariance(
     names = [PARAM_NAMES[i] for i in idx]
     out: dict[str, Any] = {"names": names, "flags": {}}
     if p == 0:
-        out.update(cov=np.zeros((0, 0)), sigma={}, corr=np.zeros((0, 0)), s2=float("nan"),
-                   singular_values=[])
+        out.update(
+            cov=np.zeros((0, 0)),
+            sigma={},
+            corr=np.zeros((0, 0)),
+            s2=float("nan"),
+            singular_values=[],
+        )
         return out
     used = w > 0
     n = int(used.sum())
@@ -792,7 +824,8 @@ def synthetic_target(
     line_load_floor_lbf: float = 100.0,
 ) -> Target:
     """A copy of ``target`` whose data are the simulator's own output at ``truth`` (+ Gaussian
-    noise at the target's sigmas; line load: fraction x true reading, floored as in the fit).
+    noise at the target's sigmas, see :func:`add_noise`; line load sigma: fraction x true
+    reading, floored as in the fit).
 
     Uses the fit's compiled function (no extra compile). Frames where the truth simulation is not
     valid become missing; events not simulated become absent.
@@ -801,27 +834,34 @@ def synthetic_target(
     ev = evaluate(problem, to_unconstrained(params_to_vector(truth), target.bounds))
     if int(ev.status) != 0:
         raise ValueError(f"truth simulation failed: {STATUS.get(int(ev.status), 'unknown')}")
-    rng = np.random.default_rng(seed)
     sim = np.asarray(ev.channels, dtype=float)
     sigma = target.sigma.copy()
     il = CHANNELS.index("line_load_lbf")
     sigma[il] = _line_load_sigma(sim[il], line_load_fraction, line_load_floor_lbf)
     ok = target.present & np.isfinite(sim) & ev.valid[None, :]
-    vals = np.where(ok, sim + (rng.standard_normal(sim.shape) * sigma if noise else 0.0), np.nan)
     ev_t = np.asarray(ev.events, dtype=float)
     ev_ok = target.event_present & np.isfinite(ev_t)
-    ev_obs = np.where(
-        ev_ok, ev_t + (rng.standard_normal(ev_t.shape) * target.event_sigma_s if noise else 0.0),
-        0.0,
-    )
-    return dataclasses.replace(
+    clean = dataclasses.replace(
         target,
-        values=vals,
+        values=np.where(ok, sim, np.nan),
         sigma=np.where(ok, sigma, 1.0),
         present=ok,
-        event_obs_s=ev_obs,
+        event_obs_s=np.where(ev_ok, ev_t, 0.0),
         event_present=ev_ok,
         synthetic=True,
+    )
+    return add_noise(clean, seed) if noise else clean
+
+
+def add_noise(target: Target, seed: int) -> Target:
+    """White Gaussian noise at the target's own sigmas on every present value and event."""
+    rng = np.random.default_rng(seed)
+    vals = target.values + rng.standard_normal(target.values.shape) * target.sigma
+    ev = target.event_obs_s + rng.standard_normal(target.event_obs_s.shape) * target.event_sigma_s
+    return dataclasses.replace(
+        target,
+        values=np.where(target.present, vals, np.nan),
+        event_obs_s=np.where(target.event_present, ev, 0.0),
     )
 
 
@@ -864,8 +904,12 @@ class FitResult:
         return {
             "flight": self.test_id,
             "parameters": {
-                k: {"value": self.values[k], "sigma": self.sigmas[k], "unit": PARAM_UNITS[k],
-                    "free": k in self.free}
+                k: {
+                    "value": self.values[k],
+                    "sigma": self.sigmas[k],
+                    "unit": PARAM_UNITS[k],
+                    "free": k in self.free,
+                }
                 for k in PARAM_NAMES
             },
             "correlation": {
@@ -876,8 +920,10 @@ class FitResult:
             "event_time_errors_s": dict(self.event_time_errors_s),
             "converged": bool(self.converged),
             "message": self.message,
-            "simulator_status": {"code": int(self.status),
-                                 "message": STATUS.get(int(self.status), "unknown")},
+            "simulator_status": {
+                "code": int(self.status),
+                "message": STATUS.get(int(self.status), "unknown"),
+            },
             "iterations": int(self.iterations),
             "evaluations": int(self.evaluations),
             "cost": float(self.cost),
@@ -912,7 +958,9 @@ def _event_errors(target: Target, ev: Evaluation) -> dict[str, float]:
 def _free_mask(names: Sequence[str]) -> np.ndarray:
     for k in names:
         if k not in PARAM_NAMES:
-            raise DataError("--free", k, "unknown parameter name", "one of " + ", ".join(PARAM_NAMES))
+            raise DataError(
+                "--free", k, "unknown parameter name", "one of " + ", ".join(PARAM_NAMES)
+            )
     return np.array([k in names for k in PARAM_NAMES])
 
 
@@ -934,7 +982,8 @@ def fit(
     t0 = time.perf_counter()
     opt = options or FitOptions()
     target = (
-        flight_or_target if isinstance(flight_or_target, Target)
+        flight_or_target
+        if isinstance(flight_or_target, Target)
         else target_from_flight(flight_or_target)
     )
     problem = problem or make_problem(target, opt)
@@ -960,11 +1009,17 @@ def fit(
             continue
         w = stage_weights(target, st.weighting)
         opt.say(f"stage {st.name}: free {', '.join(PARAM_NAMES[i] for i in np.flatnonzero(mask))}")
-        u, cur, sr = levenberg_marquardt(fun, u, mask, w, opt, name=st.name, start=cur)
+        u, cur, sr = levenberg_marquardt(
+            fun, u, mask, w, opt, name=st.name, start=cur, ftol=st.ftol
+        )
         stages.append(sr)
         last_free = mask
-        opt.say(f"stage {st.name}: {sr.message}; cost {sr.cost_start:.6e} -> {sr.cost_end:.6e}"
-                f" in {sr.iterations} iterations, {sr.wall_s:.1f} s")
+        xs = np.asarray(to_physical(jnp.asarray(u), target.bounds))
+        opt.say(
+            f"stage {st.name}: {sr.message}; cost {sr.cost_start:.6e} -> {sr.cost_end:.6e}"
+            f" in {sr.iterations} iterations, {sr.wall_s:.1f} s"
+        )
+        opt.say("  " + ", ".join(f"{PARAM_NAMES[i]}={xs[i]:.5g}" for i in np.flatnonzero(mask)))
         if not sr.converged:
             converged, message = False, f"stage {st.name}: {sr.message}"
             if int(cur.status) != 0 or not cur.finite():
@@ -1000,6 +1055,8 @@ def fit(
         start_eval=start_eval,
         final_eval=cur,
     )
-    opt.say(f"fit {target.test_id}: {message}; {res.iterations} iterations, {n_eval} evaluations, "
-            f"{res.wall_s:.1f} s")
+    opt.say(
+        f"fit {target.test_id}: {message}; {res.iterations} iterations, {n_eval} evaluations, "
+        f"{res.wall_s:.1f} s"
+    )
     return res

@@ -36,7 +36,9 @@ FIT_HELP = "fit the nine reconstruction parameters of a flight (staged Levenberg
 
 def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``cpasjax fit`` (the cli.py Subcommand ``add_parser`` hook)."""
-    parser.add_argument("flight_dir", metavar="FLIGHT_DIR", help="flight folder (meta.json, bet.csv)")
+    parser.add_argument(
+        "flight_dir", metavar="FLIGHT_DIR", help="flight folder (meta.json, bet.csv)"
+    )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     parser.add_argument(
         "--params",
@@ -161,7 +163,9 @@ def parse_free(text: str | None):
         raise DataError("--free", None, "no parameter names", "a comma-separated list")
     for k in names:
         if k not in PARAM_NAMES:
-            raise DataError("--free", k, "unknown parameter name", "one of " + ", ".join(PARAM_NAMES))
+            raise DataError(
+                "--free", k, "unknown parameter name", "one of " + ", ".join(PARAM_NAMES)
+            )
     return names
 
 
@@ -237,12 +241,24 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
     m = tg.present[ip, :n] & tg.present[iq, :n]
     ax.plot(tg.values[ip, :n][m], tg.values[iq, :n][m], ".", ms=2, color="0.3", label="BET")
     if st is not None:
-        ax.plot(st.channels[ip, :n], st.channels[iq, :n], "-", lw=1, color="tab:blue", alpha=0.7,
-                label="start")
+        ax.plot(
+            st.channels[ip, :n],
+            st.channels[iq, :n],
+            "-",
+            lw=1,
+            color="tab:blue",
+            alpha=0.7,
+            label="start",
+        )
     ax.plot(fin.channels[ip, :n], fin.channels[iq, :n], "-", lw=1.3, color="tab:red", label="fit")
     ax.add_patch(
         matplotlib.patches.Rectangle(
-            (pb[0], rb[0]), pb[1] - pb[0], rb[1] - rb[0], fill=False, ec="green", lw=1.5,
+            (pb[0], rb[0]),
+            pb[1] - pb[0],
+            rb[1] - rb[0],
+            fill=False,
+            ec="green",
+            lw=1.5,
             label="logic window",
         )
     )
@@ -268,9 +284,15 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
             if tg.event_present[j]:
                 ax.axvline(tg.event_obs_s[j], color="green", lw=0.6, ls="--")
                 if c == fit_chans[0]:
-                    ax.annotate(_EVENT_SHORT[k], (tg.event_obs_s[j], 1.0),
-                                xycoords=("data", "axes fraction"), fontsize=7, ha="center",
-                                va="bottom", color="green")
+                    ax.annotate(
+                        _EVENT_SHORT[k],
+                        (tg.event_obs_s[j], 1.0),
+                        xycoords=("data", "axes fraction"),
+                        fontsize=7,
+                        ha="center",
+                        va="bottom",
+                        color="green",
+                    )
         ax.set_ylabel(c + "\n(fit-BET)/sigma", fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t - RC, s (dashed: observed events)")
@@ -333,14 +355,23 @@ def report_markdown(result, files, *, line: str, command: str = "") -> str:
         out += ["", "Not determined by the data:", ""]
         for k, v in result.undetermined.items():
             out.append(f"- {k}: {'; '.join(v)}")
-    out += ["", "## RMS of fit - BET (valid frames in the window)", "",
-            "| channel | RMS |", "|---|---|"]
+    out += [
+        "",
+        "## RMS of fit - BET (valid frames in the window)",
+        "",
+        "| channel | RMS |",
+        "|---|---|",
+    ]
     out += [f"| {k} | {_fmt(v)} |" for k, v in result.rms.items()]
     out += ["", "## Event times, fit - observed (s)", "", "| event | error |", "|---|---|"]
     out += [f"| {k} | {v:+.4f} |" for k, v in result.event_time_errors_s.items()]
-    out += ["", "## Stages", "",
-            "| stage | free | iterations | evaluations | cost start | cost end | result | wall s |",
-            "|---|---|---|---|---|---|---|---|"]
+    out += [
+        "",
+        "## Stages",
+        "",
+        "| stage | free | iterations | evaluations | cost start | cost end | result | wall s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for s in result.stages:
         out.append(
             f"| {s.name} | {', '.join(s.free)} | {s.iterations} | {s.evaluations} | "
@@ -348,8 +379,13 @@ def report_markdown(result, files, *, line: str, command: str = "") -> str:
         )
     names = result.correlation_names
     if names:
-        out += ["", "## Correlation", "", "| | " + " | ".join(names) + " |",
-                "|---" * (len(names) + 1) + "|"]
+        out += [
+            "",
+            "## Correlation",
+            "",
+            "| | " + " | ".join(names) + " |",
+            "|---" * (len(names) + 1) + "|",
+        ]
         for i, k in enumerate(names):
             out.append(f"| {k} | " + " | ".join(f"{v:+.2f}" for v in result.correlation[i]) + " |")
     out += ["", "## Plots", ""]
@@ -391,10 +427,13 @@ def run_fit(args: argparse.Namespace) -> int:
             + ["--line", args.line, "--max-iter", args.max_iter]
         )
     )
-    write_text_atomic(out / "report.md", report_markdown(result, files, line=args.line,
-                                                         command=cmd))
-    print(f"{result.test_id}: {'converged' if result.converged else 'NOT converged'} "
-          f"({result.message}); wrote {out / 'fit.json'} and {out / 'report.md'}")
+    write_text_atomic(
+        out / "report.md", report_markdown(result, files, line=args.line, command=cmd)
+    )
+    print(
+        f"{result.test_id}: {'converged' if result.converged else 'NOT converged'} "
+        f"({result.message}); wrote {out / 'fit.json'} and {out / 'report.md'}"
+    )
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
 
 

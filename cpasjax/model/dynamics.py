@@ -16,11 +16,13 @@ from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from ..config import Conditions, Params, System, mass_split
 from ..physics.aero import body_aero, effective_cmq, wake_blend
 from ..physics.inflation import drag_area_ft2
 from ..physics.lines import segment_tension_lbf, smooth_relu
+from .effects import Effects
 from .network import Network
 
 PHASE_KINDS = ("locked", "deck", "free_mated", "separated")
@@ -45,15 +47,6 @@ class Context(eqx.Module):
     t_rc_s: Any  # simulated ramp clear (nan before it is known)
     ac_x0_ft: Any  # earth x of the aircraft CG (= carried-frame origin) at t_start
     ac_z_ft: Any  # earth z of the aircraft CG (constant): altitude = -(z + ac_z_ft)
-
-
-class Effects(eqx.Module):
-    """Optional extra terms (off = zeros). Filled by the close-the-loop module."""
-
-    pitch_moment_lbf_ft: Any = 0.0
-
-    def body_moment(self, t, kind):
-        return self.pitch_moment_lbf_ft
 
 
 @dataclass(frozen=True)
@@ -102,6 +95,25 @@ def aircraft(t, y: State, cond: Conditions, system: System, ctx: Context, rate_o
     return q_ac, edge, v_edge, e_deck, n_deck
 
 
+def attach_points(net: Network, effects: Effects | None):
+    """Body-frame attach points (ft); the line-of-action effect moves the extraction attach."""
+    pts = jnp.asarray(net.attach_point_ft)
+    if effects is None:
+        return pts
+    movable = np.array([n in ("eftc", "backstop") for n in net.attach_names], dtype=float)
+    return pts + movable[:, None] * effects.attach_offset_ft()[None, :]
+
+
+def effective_conditions(cond: Conditions, effects: Effects | None, system: System) -> Conditions:
+    """Conditions with the cg_offset effect applied (as the CPSS CG shift that moves the mated CG
+    by the offset; the PTV is fixed)."""
+    if effects is None:
+        return cond
+    m = cond.mated_mass_slug()
+    shift = effects.cg_offset_ft() * m / (m - system.ptv_mass_slug)
+    return eqx.tree_at(lambda c: c.cpss_cg_offset_ft, cond, cond.cpss_cg_offset_ft + shift)
+
+
 def body_props(spec: PhaseSpec, system: System, cond: Conditions):
     ms = mass_split(system, cond)
     if spec.n_bodies == 1:
@@ -144,7 +156,7 @@ def evaluate(
 
     # --- lines --------------------------------------------------------------------------------
     ab = jnp.asarray(net.attach_body)
-    r_att, v_att, rel_att = body_point(y, cg, ab, jnp.asarray(net.attach_point_ft))
+    r_att, v_att, rel_att = body_point(y, cg, ab, attach_points(net, effects))
     p_aug = jnp.concatenate([y.node_pos_ft, r_att], 0)
     v_aug = jnp.concatenate([y.node_vel_fps, v_att], 0)
     inc = jnp.asarray(net.incidence)
@@ -182,6 +194,8 @@ def evaluate(
         system.t_k_s,
     )
     drag = -0.5 * rho_c * speed_c * cds * v_c
+    if effects is not None:
+        drag = drag + effects.chute_force(t, spec.kind, -v_c / speed_c)
     f_nodes = f_nodes + drag * (jnp.arange(net.n_nodes) == k)[:, None]
     node_mass = jnp.asarray(net.node_mass_slug)
     a_nodes = f_nodes / node_mass[:, None] + jnp.array([0.0, g])

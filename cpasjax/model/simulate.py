@@ -31,6 +31,7 @@ from .dynamics import (
     aircraft,
     body_axes,
     body_point,
+    effective_conditions,
     evaluate,
     rot,
 )
@@ -350,9 +351,7 @@ def _frame_fn(spec: PhaseSpec, effects, line_sizes: dict):
         segs = {}
         for line, size in line_sizes.items():
             idx = net.segments_of(line)
-            segs[f"{line}_segments_lbf"] = (
-                tension[np.asarray(idx)] if idx else jnp.zeros(size)
-            )
+            segs[f"{line}_segments_lbf"] = tension[np.asarray(idx)] if idx else jnp.zeros(size)
         ms = mass_split(system, cond)
         edge, e_deck = aux["edge_ft"], aux["e_deck"]
         if spec.n_bodies == 1:
@@ -372,7 +371,9 @@ def _frame_fn(spec: PhaseSpec, effects, line_sizes: dict):
             "az_g": jnp.dot(sf, ez) / g,
             "vx_fps": y.body_vel_fps[0, 0] + cond.velocity_fps,
             "vz_fps": y.body_vel_fps[0, 1],
-            "x_raw_ft": y.body_pos_ft[0, 0] + ctx.ac_x0_ft + cond.velocity_fps * (t - ctx.t_start_s),
+            "x_raw_ft": y.body_pos_ft[0, 0]
+            + ctx.ac_x0_ft
+            + cond.velocity_fps * (t - ctx.t_start_s),
             "alt_ft": -(y.body_pos_ft[0, 1] + ctx.ac_z_ft),
             "line_load_lbf": loads["extraction_line_lbf"],
             "reposition_line_lbf": loads["reposition_line_lbf"],
@@ -468,6 +469,7 @@ class Simulator(eqx.Module):
             raise ValueError(
                 f"conditions are {cond.configuration!r}, simulator is {self.configuration!r}"
             )
+        cond = effective_conditions(cond, effects, system)
         pre, window_spec, sep_spec = self.phases()
         lumped = opt.line == "lumped"
         line_sizes = {
@@ -495,8 +497,7 @@ class Simulator(eqx.Module):
             )
             args = (params, cond, system, ctx, None)
             subs = [
-                diffrax.SubSaveAt(ts=jnp.clip(ts, ta, tb),
-                                  fn=_frame_fn(spec, effects, line_sizes)),
+                diffrax.SubSaveAt(ts=jnp.clip(ts, ta, tb), fn=_frame_fn(spec, effects, line_sizes)),
                 diffrax.SubSaveAt(t1=True),
             ]
             if loads_ts is not None:
@@ -676,6 +677,8 @@ class Simulator(eqx.Module):
             **peak,
         }
         ch["alpha_capsule_deg"] = alpha_cap
+        if effects is not None:  # sensor effect: measured rate = true rate + bias
+            ch["q_dps"] = ch["q_dps"] + effects.rate_gyro_bias_dps
         return Solution(
             t_s=ts,
             valid=valid,
