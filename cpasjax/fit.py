@@ -217,7 +217,7 @@ def to_physical(u, bounds: Bounds):
 
 def dphysical_du(u, bounds: Bounds) -> np.ndarray:
     lo, hi = np.asarray(bounds.lo), np.asarray(bounds.hi)
-    s = 1.0 / (1.0 + np.exp(-np.asarray(u, dtype=float)))
+    s = 0.5 * (1.0 + np.tanh(0.5 * np.asarray(u, dtype=float)))  # sigmoid, no overflow
     return (hi - lo) * s * (1.0 - s)
 
 
@@ -566,6 +566,9 @@ class FitOptions:
     gtol: float = 1e-8
     """Converged when max |scaled gradient| is below gtol x cost."""
     lambda0: float = 0.1
+    max_step_u: float = 2.0
+    """Largest change of any unconstrained parameter in one step (the linear model of the
+    sigmoid reparametrisation is poor beyond that; matters from starts near a bound)."""
     lambda_max: float = 1e8
     rtol: float = 1e-7
     atol: float = 1e-9
@@ -680,6 +683,9 @@ def levenberg_marquardt(
                 delta = np.linalg.solve(A + lam * np.diag(d), -g)
             except np.linalg.LinAlgError:
                 delta = np.linalg.lstsq(A + lam * np.diag(d), -g, rcond=None)[0]
+            big = float(np.max(np.abs(delta)))
+            if big > options.max_step_u:  # the sigmoid is nearly flat beyond |du| ~ 2
+                delta = delta * (options.max_step_u / big)
             pred = -(g @ delta + 0.5 * delta @ A @ delta)
             u_try = u.copy()
             u_try[idx] += delta

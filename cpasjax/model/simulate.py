@@ -193,7 +193,7 @@ def _initial_state(net, system: System, cond: Conditions, t0):
         node_vel_fps=vel,
         theta_ac_rad=th0,
     )
-    ctx = Context(t_start_s=t0, t_rc_s=jnp.nan, ac_x0_ft=ac_x0, ac_z_ft=ac_z)
+    ctx = Context(t_start_s=t0, t_rc_s=jnp.asarray(jnp.nan), ac_x0_ft=ac_x0, ac_z_ft=ac_z)
     return y0, ctx
 
 
@@ -551,7 +551,7 @@ class Simulator(eqx.Module):
         fr, lf, t_rc, y, ok = solve(pre[1], y, ctx, t_fm, t_fm + 8.0, _ramp_clear_cond)
         status = jnp.where((status == 0) & ~ok, 4, status)
         frames.append(fr), loadframes.append(lf), bounds.append((t_fm, t_rc))
-        ctx = eqx.tree_at(lambda c: c.t_rc_s, ctx, t_rc, is_leaf=lambda x: x is None)
+        ctx = eqx.tree_at(lambda c: c.t_rc_s, ctx, t_rc)
         _, edge_rc, _, _, _ = aircraft(t_rc, y, cond, system, ctx, True)
         t_release = jnp.nan
         if self.configuration == "backstop_reposition":
