@@ -17,8 +17,14 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/cpasjax check flights/CDT39
 
+# The persistent XLA cache lets the notebook kernels and CLI subprocesses of the test run reuse
+# what the test process compiled (equinox's runtime-error callbacks would block caching, so errors
+# surface as NaN there; the simulator reports failures through its status code either way).
+TEST_ENV := EQX_ON_ERROR=nan JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax_cache \
+	JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(TEST_ENV) $(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check cpasjax tests fits benchmarks
