@@ -186,6 +186,30 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         add_parser=lambda p: _lazy("sim_cli", "add_simulate_parser")(p),
         run=lambda a: _lazy("sim_cli", "cmd_simulate")(a),
     ),
+    Subcommand(
+        name="fit",
+        help="reconstruct a flight: staged gradient fit of the nine parameters with sigmas",
+        add_parser=lambda p: _lazy("fit_cli", "add_fit_arguments")(p),
+        run=lambda a: _lazy("fit_cli", "cmd_fit")(a),
+    ),
+    Subcommand(
+        name="close-loop",
+        help="residual analysis of a best fit, candidate effects, model selection, refit",
+        add_parser=lambda p: _lazy("close_loop_cli", "add_close_loop_parser")(p),
+        run=lambda a: _lazy("close_loop_cli", "cmd_close_loop")(a),
+    ),
+    Subcommand(
+        name="montecarlo",
+        help="vectorised Monte Carlo dispersions of a flight's conditions",
+        add_parser=lambda p: _lazy("mc_cli", "add_montecarlo_parser")(p),
+        run=lambda a: _lazy("mc_cli", "cmd_montecarlo")(a),
+    ),
+    Subcommand(
+        name="window-tune",
+        help="tune the logic window for heat-shield-forward hand-overs under dispersions",
+        add_parser=lambda p: _lazy("mc_cli", "add_window_tune_parser")(p),
+        run=lambda a: _lazy("mc_cli", "cmd_window_tune")(a),
+    ),
 )
 
 
