@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint install clean
+.PHONY: demo test test-full lint install clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,9 @@ TEST_ENV := EQX_ON_ERROR=nan JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax_cache \
 
 test: $(STAMP)
 	$(TEST_ENV) $(BIN)/python -m pytest -q
+
+test-full: $(STAMP)
+	$(TEST_ENV) $(BIN)/python -m pytest -q -m ""
 
 lint: $(STAMP)
 	$(BIN)/ruff check cpasjax tests fits benchmarks

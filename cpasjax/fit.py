@@ -24,7 +24,10 @@ Pieces (all pure functions of their inputs; the only state is a trace counter):
   outside the window, :data:`INVALID_PENALTY` where data exist but the simulation is not valid
   (ended early, NaN) so that losing frames never lowers the cost. No boolean indexing: masks are
   multiplications. Its Jacobian ``de/du`` is ``jax.jacfwd`` through the simulator with
-  ``SimOptions(adjoint="forward")``; residual and Jacobian come from the same single compiled call.
+  ``SimOptions(adjoint="forward")``; residual and Jacobian come from the same single compiled call
+  (:func:`trace_count` counts its traces). The separation command is continuous in the fit
+  (``FitOptions.quantize_command``: the straight-through estimator's Jacobian does not describe
+  the frame-quantised function near its own optimum).
 * **Weights** (:func:`stage_weights`): per channel x phase x stage multipliers on ``e``; pitch and
   pitch rate are the primary objective (paper VI.G), tip-off pitch motion on the deck counts half.
 * **Staged strategy** (:data:`DEFAULT_STAGES`, paper II.C): (1) CdS, n, expopen, Ck, t_inflation
@@ -32,7 +35,9 @@ Pieces (all pure functions of their inputs; the only state is a trace counter):
   against pitch / q (+ az) after ramp clear and the separation times; (3) all jointly. The free
   set is a mask over the full 9-vector: the compiled function never changes.
 * **Levenberg-Marquardt** (:func:`levenberg_marquardt`): Marquardt-scaled damping, Nielsen's
-  lambda update, one line of progress per iteration.
+  lambda update, a box trust region of +-2 in ``u`` per step, one line of progress per
+  iteration; stops with a reason (ftol / xtol / gradient / no further decrease = converged; max
+  iterations, non-finite residual, simulator status = not converged).
 * **Uncertainty** (:func:`covariance`): ``s^2 (J^T J)^-1`` at the optimum (sandwich form
   ``s^2 A^-1 B A^-1`` for non-uniform weights, which reduces to it for 0/1 weights), ``s^2`` the
   standardized-residual variance, mapped to physical units through the reparametrisation;
@@ -89,6 +94,8 @@ __all__ = [
     "make_problem",
     "params_from_vector",
     "params_to_vector",
+    "residual",
+    "restandardize",
     "stage_weights",
     "synthetic_target",
     "target_from_flight",
@@ -464,6 +471,17 @@ def _evaluate(problem: Problem, u):
     )
 
 
+@eqx.filter_jit
+def _residual_only(problem: Problem, u):
+    return _residual(u, problem)[0]
+
+
+def residual(problem: Problem, u) -> np.ndarray:
+    """The standardized residual alone (primal simulation only; a separate compiled function,
+    for derivative-free comparisons)."""
+    return np.asarray(_residual_only(problem, jnp.asarray(u, dtype=float)))
+
+
 def evaluate(problem: Problem, u) -> Evaluation:
     """Standardized residual, its Jacobian in ``u`` and the simulation, as numpy (one call)."""
     out = _evaluate(problem, jnp.asarray(u, dtype=float))
@@ -526,7 +544,7 @@ def stage_weights(target: Target, weighting: str = "joint") -> np.ndarray:
     elif weighting == "ramp":
         w[ci["ax_g"]] = np.where(on_ramp, 1.0, 0.0)
         w[ci["vx_fps"]] = np.where(on_ramp, 0.5, 0.0)
-        w[ci["line_load_lbf"]] = np.where(on_ramp, 1.0, 0.5)
+        w[ci["line_load_lbf"]] = np.where(on_ramp, 1.0, 0.0)
         for k in RAMP_EVENTS:
             we[EVENTS.index(k)] = EVENT_WEIGHTS[k]
     elif weighting == "pitch":
@@ -570,22 +588,29 @@ class FitOptions:
     """Largest change of any unconstrained parameter in one step (the linear model of the
     sigmoid reparametrisation is poor beyond that; matters from starts near a bound)."""
     lambda_max: float = 1e8
-    rtol: float = 1e-7
-    atol: float = 1e-9
-    """Solver tolerances of the fit. atol 1e-9 (not the 1e-6 default) is needed for correct
-    forward-mode sensitivities of the stiff ramp contact (see the module report)."""
-    quantize_command: bool = True
+    rtol: float | None = None
+    atol: float | None = None
+    """Solver tolerances (None: the SimOptions defaults, 1e-6, with the deck phase at its
+    deck_rtol 1e-9). Forward tangents are not error-controlled: the stiff ramp contact needs the
+    tight deck tolerance for sensitivities that match finite differences (checked on CDT39:
+    <= 1 % on pitch, q, ax, line load and the event times); tighter global tolerances gain
+    nothing measurable."""
+    quantize_command: bool = False
+    """Continuous separation command by default. With the straight-through estimator (True) the
+    value is frame-quantised but the derivative is that of the continuous time, so the
+    Jacobian of every post-separation frame w.r.t. the parameters that move the window entry is
+    wrong while the quantised command stays on its frame (measured ~20 % on CDT39 for cmq_wake,
+    cmq, D): Gauss-Newton steps from the optimum are rejected and the covariance is biased. The
+    continuous command costs a bias of the separation time of 0-10 ms (mean 5 ms), below the
+    10 ms event sigma."""
     stages: tuple[Stage, ...] = DEFAULT_STAGES
     verbose: bool = True
     log: Callable[[str], None] | None = None
 
     def sim_options(self):
+        tol = {k: v for k, v in (("rtol", self.rtol), ("atol", self.atol)) if v is not None}
         return api.sim_options(
-            self.line,
-            adjoint="forward",
-            rtol=self.rtol,
-            atol=self.atol,
-            quantize_command=self.quantize_command,
+            self.line, adjoint="forward", quantize_command=self.quantize_command, **tol
         )
 
     def say(self, msg: str) -> None:
@@ -683,9 +708,9 @@ def levenberg_marquardt(
                 delta = np.linalg.solve(A + lam * np.diag(d), -g)
             except np.linalg.LinAlgError:
                 delta = np.linalg.lstsq(A + lam * np.diag(d), -g, rcond=None)[0]
-            big = float(np.max(np.abs(delta)))
-            if big > options.max_step_u:  # the sigmoid is nearly flat beyond |du| ~ 2
-                delta = delta * (options.max_step_u / big)
+            # box trust region in u: the sigmoid is nearly flat beyond |du| ~ 2, and clipping per
+            # component keeps a parameter coming off a bound from freezing the others
+            delta = np.clip(delta, -options.max_step_u, options.max_step_u)
             pred = -(g @ delta + 0.5 * delta @ A @ delta)
             u_try = u.copy()
             u_try[idx] += delta
@@ -792,7 +817,9 @@ def covariance(
         frac = (x[i] - lo[i]) / rng
         if frac < AT_BOUND_FRACTION or frac > 1.0 - AT_BOUND_FRACTION:
             flags[k].append("at a bound")
-        ref = max(abs(x[i]), 0.05 * rng)
+        # scale of "relative": |value|, but at least 5 % of the range (values near 0); a time
+        # (t_inflation) is judged against 5 % of its range only
+        ref = 0.05 * rng if k == "t_inflation_s" else max(abs(x[i]), 0.05 * rng)
         if sig[j] > REL_SIGMA_MAX * ref:
             flags[k].append(f"relative sigma {sig[j] / ref:.0%} > {REL_SIGMA_MAX:.0%}")
         for m in range(p):
@@ -869,6 +896,38 @@ def add_noise(target: Target, seed: int) -> Target:
         values=np.where(target.present, vals, np.nan),
         event_obs_s=np.where(target.event_present, ev, 0.0),
     )
+
+
+def restandardize(ev: Evaluation, old: Target, new: Target) -> Evaluation:
+    """``ev`` (an evaluation against ``old``) re-expressed against ``new`` without simulating.
+
+    Only the data may differ (e.g. two :func:`add_noise` realisations): the sigmas and the
+    present masks must be the same, so the Jacobian is unchanged. Same formula as the compiled
+    residual (penalty where data exist but the simulation is not valid).
+    """
+    same = (
+        np.array_equal(old.sigma, new.sigma)
+        and np.array_equal(old.present, new.present)
+        and np.array_equal(old.event_present, new.event_present)
+        and np.array_equal(old.event_sigma_s, new.event_sigma_s)
+    )
+    if not same:
+        raise ValueError("restandardize needs targets with the same sigmas and masks")
+    sim = np.asarray(ev.channels, dtype=float)
+    ok = new.present & np.asarray(ev.valid, dtype=bool)[None, :] & np.isfinite(sim)
+    e = np.where(
+        ok,
+        (np.where(ok, sim, 0.0) - np.where(new.present, new.values, 0.0)) / new.sigma,
+        np.where(new.present, INVALID_PENALTY, 0.0),
+    )
+    t = np.asarray(ev.events, dtype=float)
+    ok_ev = new.event_present & np.isfinite(t)
+    e_ev = np.where(
+        ok_ev,
+        (np.where(ok_ev, t, 0.0) - new.event_obs_s) / new.event_sigma_s,
+        np.where(new.event_present, INVALID_PENALTY, 0.0),
+    )
+    return eqx.tree_at(lambda v: v.e, ev, np.concatenate([e.reshape(-1), e_ev]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1007,6 +1066,7 @@ def fit(
     start_eval = cur
     stages: list[StageResult] = []
     converged, message = True, "converged"
+    notes: list[str] = []
     w = stage_weights(target, "joint")
     last_free = free_all
     for st in opt.stages:
@@ -1026,16 +1086,27 @@ def fit(
             f" in {sr.iterations} iterations, {sr.wall_s:.1f} s"
         )
         opt.say("  " + ", ".join(f"{PARAM_NAMES[i]}={xs[i]:.5g}" for i in np.flatnonzero(mask)))
+        # The result is that of the last stage; an earlier stage that stopped at max_iter is
+        # only noted. A simulator failure or non-finite residual ends the fit.
+        converged, message = sr.converged, f"stage {st.name}: {sr.message}"
         if not sr.converged:
-            converged, message = False, f"stage {st.name}: {sr.message}"
+            notes.append(message)
             if int(cur.status) != 0 or not cur.finite():
                 break
+    if not stages:
+        converged, message = False, "no free parameters in any stage"
+    elif converged:
+        message = "converged"
+        if notes:
+            message += " (earlier: " + "; ".join(notes) + ")"
+    elif len(notes) > 1:
+        message = "; ".join(notes)
     cov = covariance(cur, w, u, last_free, target.bounds)
     x = np.asarray(to_physical(jnp.asarray(u), target.bounds))
     values = {k: float(x[i]) for i, k in enumerate(PARAM_NAMES)}
     sigmas = {k: cov["sigma"].get(k) for k in PARAM_NAMES}
     if converged and cov["flags"]:
-        message = "converged; undetermined: " + ", ".join(cov["flags"])
+        message += "; undetermined: " + ", ".join(cov["flags"])
     res = FitResult(
         test_id=target.test_id,
         params=params_from_vector(jnp.asarray(x)),

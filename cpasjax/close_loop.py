@@ -1,0 +1,981 @@
+"""Close the loop (GitHub issue 5): residual -> missing effect -> add it -> error before and after.
+
+Pieces:
+
+* **Extended residual** (:func:`evaluate_ext`): the fit residual of :mod:`cpasjax.fit` (same
+  :class:`fit.Target`, sigmas, masks, INVALID_PENALTY) as a function of an extended vector
+  ``v`` = (9 base parameters in fit's unconstrained space, :data:`N_EFF` effect coordinates). An
+  effect coordinate is the physical effect value divided by its scale (:data:`EFFECT_SCALES`).
+  The Jacobian is ``jacfwd`` of ``c -> e(v0 + D c)`` with ``D`` a (N_ALL, :data:`K`) *data*
+  argument selecting the free directions (unused columns zero), so ONE compiled function serves
+  the baseline, every library candidate, the spline discrepancy, and synthetic truths (an
+  all-zero :class:`Effects` pytree is always passed).
+* **LM** (:func:`lm`): Marquardt-scaled Levenberg-Marquardt over any direction set, with optional
+  ridge rows on the spline weights; effect values are clipped into the EFFECT_PARAMS bounds.
+* **Residual analysis** (:func:`analyse`): per channel and time segment (locked, deck, tip-off
+  window around ramp clear, free mated to separation command, to physical separation, separated)
+  where the weighted residual concentrates; the dominant frequency of the q residual; for every
+  library candidate the Gauss-Newton predicted chi^2 reduction of adding its amplitude columns to
+  the base Jacobian (projection of the baseline residual), plus a BET time-offset diagnostic.
+* **Discrepancy**: the 10-weight B-spline pitch moment fitted jointly with the base, ridge prior
+  ``w_k ~ N(0, SPLINE_PRIOR_LBF_FT^2)``; its effective dof is trace((A + R)^-1 A).
+* **Model selection** (:func:`close_loop`): BIC = chi^2 + k ln N (chi^2 = sum (w e)^2 with the
+  joint fit weights, N = number of residuals with w > 0) of baseline, each refitted top candidate
+  and the discrepancy; the effect is adopted only if it lowers the BIC by more than BIC_MARGIN;
+  "unattributed" if the discrepancy is strongly supported but the best library effect captures
+  less than ATTRIBUTION_FRACTION of its chi^2 reduction; "none" otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import fit
+from .config import PARAM_NAMES, Params
+from .model.effects import EFFECT_PARAMS, LIBRARY, N_SPLINE, Effects, spline_centers_s
+
+__all__ = [
+    "ATTRIBUTION_FRACTION",
+    "BIC_MARGIN",
+    "CloseLoopOptions",
+    "CloseLoopResult",
+    "EFFECT_SCALES",
+    "SPLINE_PRIOR_LBF_FT",
+    "analyse",
+    "bind_target",
+    "close_loop",
+    "effects_from_values",
+    "evaluate_ext",
+    "lm",
+    "make_ext_problem",
+    "synthetic_with_effect",
+]
+
+#: Effect coordinates (field, component or None), physical scale of one unit of the coordinate.
+_COORDS: list[tuple[str, int | None, float]] = [
+    ("tipoff_moment_lbf_ft", None, 2.0e4),
+    ("tipoff_center_s", None, 0.1),
+    ("chute_axial_force_lbf", None, 1.0e3),
+    ("chute_axial_center_s", None, 0.2),
+    ("chute_downdraft_lbf", None, 5.0e2),
+    ("line_offset_in", 0, 3.0),
+    ("line_offset_in", 1, 3.0),
+    ("cg_offset_in", 0, 1.0),
+    ("cg_offset_in", 1, 1.0),
+    ("rate_gyro_bias_dps", None, 0.2),
+] + [("moment_spline_lbf_ft", k, 1.0e4) for k in range(N_SPLINE)]
+N_BASE = len(PARAM_NAMES)
+N_EFF = len(_COORDS)
+N_ALL = N_BASE + N_EFF
+#: Jacobian columns of the single compiled function: 9 base + 10 spline weights.
+K = N_BASE + N_SPLINE
+EFFECT_SCALES = {f"{f}" + ("" if c is None else f"[{c}]"): s for f, c, s in _COORDS}
+_SCALE = np.array([s for _, _, s in _COORDS])
+_DEFAULT_EFF = Effects()
+SPLINE_PRIOR_LBF_FT = 3.0e4
+"""Ridge prior sd of each spline weight (lbf ft): penalty rows w_k / SPLINE_PRIOR_LBF_FT."""
+BIC_MARGIN = 10.0
+ATTRIBUTION_FRACTION = 0.5
+TIPOFF_HALF_WINDOW_S = (0.2, 0.3)
+"""Tip-off window: ramp clear - 0.2 s to ramp clear + 0.3 s."""
+CATEGORY = {
+    "tipoff_moment": "moment",
+    "chute_axial_force": "force",
+    "chute_downdraft": "force",
+    "line_of_action_offset": "force (line geometry)",
+    "cg_offset": "mass property",
+    "rate_gyro_bias": "sensor",
+    "moment_spline": "moment (generic)",
+    "bet_time_offset": "timing (diagnostic)",
+}
+
+
+def _coord_index(name: str, comp: int | None = None) -> int:
+    for j, (f, c, _) in enumerate(_COORDS):
+        if f == name and c == comp:
+            return N_BASE + j
+    raise KeyError(name)
+
+
+def effect_indices(name: str) -> list[int]:
+    """Indices into v of a library effect's fitted fields (amplitudes first)."""
+    fields = EFFECT_PARAMS[name][0]
+    out = []
+    for f in fields:
+        comps = [c for ff, c, _ in _COORDS if ff == f]
+        out += [_coord_index(f, c) for c in comps]
+    return out
+
+
+def amplitude_indices(name: str) -> list[int]:
+    """Indices of the coordinates entering linearly (the non-time fields)."""
+    return [i for i in effect_indices(name) if not _COORDS[i - N_BASE][0].endswith("_s")]
+
+
+SPLINE_IDX = [_coord_index("moment_spline_lbf_ft", k) for k in range(N_SPLINE)]
+_BOUNDS = np.full((N_EFF, 2), [-np.inf, np.inf])
+for _name, (_fields, _units, _bnds, _desc) in EFFECT_PARAMS.items():
+    for _f, _b in zip(_fields, _bnds, strict=True):
+        for _j, (_ff, _c, _s) in enumerate(_COORDS):
+            if _ff == _f:
+                _BOUNDS[_j] = _b
+
+
+def _default_eff_values() -> np.ndarray:
+    out = np.zeros(N_EFF)
+    for j, (f, c, _) in enumerate(_COORDS):
+        a = np.asarray(getattr(_DEFAULT_EFF, f), dtype=float)
+        out[j] = float(a if c is None else a[c])
+    return out
+
+
+DEFAULT_EFFECT_VALUES = _default_eff_values()
+
+
+def effects_from_values(x_eff) -> Effects:
+    """Effects pytree from the N_EFF physical effect values (jnp or numpy)."""
+    x = jnp.asarray(x_eff)
+    kw: dict[str, Any] = {}
+    for j, (f, c, _) in enumerate(_COORDS):
+        if c is None:
+            kw[f] = x[j]
+    kw["line_offset_in"] = x[5:7]
+    kw["cg_offset_in"] = x[7:9]
+    kw["moment_spline_lbf_ft"] = x[10 : 10 + N_SPLINE]
+    return Effects(**kw)
+
+
+def values_dict(v: np.ndarray, name: str) -> dict[str, Any]:
+    """Physical fitted values of a library effect (vectors as lists)."""
+    x = v[N_BASE:] * _SCALE
+    out: dict[str, Any] = {}
+    for f in EFFECT_PARAMS[name][0]:
+        js = [j for j, (ff, _, _) in enumerate(_COORDS) if ff == f]
+        vals = [float(x[j]) for j in js]
+        out[f] = vals[0] if len(vals) == 1 else vals
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The single compiled residual + Jacobian
+# ---------------------------------------------------------------------------------------------
+
+_TRACES = {"ext": 0}
+
+
+def trace_count() -> int:
+    return _TRACES["ext"]
+
+
+def make_ext_problem(target: fit.Target, options: fit.FitOptions | None = None) -> fit.Problem:
+    """fit.Problem of the target (the shared simulator of its configuration)."""
+    return fit.make_problem(target, options or fit.FitOptions(line="massless", verbose=False))
+
+
+def bind_target(problem: fit.Problem, target: fit.Target) -> fit.Problem:
+    """``problem`` (its simulator, so its compiled function) bound to ``target``'s data."""
+    f = jnp.asarray
+    return eqx.tree_at(
+        lambda p: (
+            p.conditions,
+            p.t_s,
+            p.values,
+            p.inv_sigma,
+            p.present,
+            p.event_obs_s,
+            p.event_inv_sigma,
+            p.event_present,
+            p.lo,
+            p.hi,
+        ),
+        problem,
+        (
+            target.conditions,
+            f(target.t_s),
+            f(np.where(target.present, target.values, 0.0)),
+            f(np.where(target.present, 1.0 / target.sigma, 0.0)),
+            f(target.present),
+            f(target.event_obs_s),
+            f(np.where(target.event_present, 1.0 / target.event_sigma_s, 0.0)),
+            f(target.event_present),
+            f(target.bounds.lo),
+            f(target.bounds.hi),
+        ),
+    )
+
+
+def _residual_c(c, v0, D, problem: fit.Problem):
+    v = v0 + D @ c
+    x = fit.to_physical(v[:N_BASE], problem.bounds)
+    eff = effects_from_values(v[N_BASE:] * jnp.asarray(_SCALE))
+    sol = problem.simulator(fit.params_from_vector(x), problem.conditions, problem.t_s, effects=eff)
+    sim = jnp.stack([sol.channels[ch] for ch in fit.CHANNELS])
+    ok = problem.present & sol.valid[None, :] & jnp.isfinite(sim)
+    sim0 = jnp.where(ok, sim, 0.0)
+    e = jnp.where(
+        ok,
+        (sim0 - problem.values) * problem.inv_sigma,
+        jnp.where(problem.present, fit.INVALID_PENALTY, 0.0),
+    )
+    ev = jnp.stack([jnp.asarray(sol.events[k], dtype=float) for k in fit.EVENTS])
+    ok_ev = problem.event_present & jnp.isfinite(ev)
+    e_ev = jnp.where(
+        ok_ev,
+        (jnp.where(ok_ev, ev, 0.0) - problem.event_obs_s) * problem.event_inv_sigma,
+        jnp.where(problem.event_present, fit.INVALID_PENALTY, 0.0),
+    )
+    res = jnp.concatenate([e.reshape(-1), e_ev])
+    return res, (res, sim, sol.valid, ev, sol.status, sol.steps)
+
+
+@eqx.filter_jit
+def _evaluate_ext(problem, v0, D):
+    _TRACES["ext"] += 1
+    c = jnp.zeros(K)
+    jac, (res, sim, valid, ev, status, steps) = jax.jacfwd(_residual_c, has_aux=True)(
+        c, v0, D, problem
+    )
+    return fit.Evaluation(
+        e=res, jac=jac, channels=sim, valid=valid, events=ev, status=status, steps=steps
+    )
+
+
+def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evaluation:
+    """Residual at v and its Jacobian along the unit directions ``cols`` (indices into v, at most
+    K); jac is (n_res, len(cols))."""
+    cols = list(cols)
+    if len(cols) > K:
+        raise ValueError(f"at most {K} free directions, got {len(cols)}")
+    D = np.zeros((N_ALL, K))
+    for j, i in enumerate(cols):
+        D[i, j] = 1.0
+    out = _evaluate_ext(problem, jnp.asarray(v, dtype=float), jnp.asarray(D))
+    out = jax.tree_util.tree_map(np.asarray, out)
+    return eqx.tree_at(lambda o: o.jac, out, out.jac[:, : len(cols)])
+
+
+def initial_v(u_base: np.ndarray) -> np.ndarray:
+    v = np.zeros(N_ALL)
+    v[:N_BASE] = u_base
+    v[N_BASE:] = DEFAULT_EFFECT_VALUES / _SCALE
+    return v
+
+
+def _clip_effects(v: np.ndarray) -> np.ndarray:
+    v = v.copy()
+    lo, hi = _BOUNDS[:, 0] / _SCALE, _BOUNDS[:, 1] / _SCALE
+    v[N_BASE:] = np.clip(v[N_BASE:], lo, hi)
+    return v
+
+
+# ---------------------------------------------------------------------------------------------
+# Levenberg-Marquardt over a direction set
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class LMResult:
+    v: np.ndarray
+    ev: fit.Evaluation
+    cost: float
+    """0.5 (||w e||^2 + ||penalty||^2)."""
+    iterations: int
+    evaluations: int
+    message: str
+
+
+def _ridge(v, cols, ridge_idx, prior):
+    """Penalty rows and their Jacobian (over cols) for the ridge coordinates."""
+    if not ridge_idx:
+        return np.zeros(0), np.zeros((0, len(cols)))
+    scale = np.array([_SCALE[i - N_BASE] for i in ridge_idx]) / prior
+    p = v[ridge_idx] * scale
+    Jp = np.zeros((len(ridge_idx), len(cols)))
+    for r, i in enumerate(ridge_idx):
+        if i in cols:
+            Jp[r, cols.index(i)] = scale[r]
+    return p, Jp
+
+
+def lm(
+    problem: fit.Problem,
+    v0: np.ndarray,
+    cols: Sequence[int],
+    w: np.ndarray,
+    *,
+    max_iter: int = 15,
+    ftol: float = 1e-4,
+    ridge_idx: Sequence[int] = (),
+    prior: float = SPLINE_PRIOR_LBF_FT,
+    start: fit.Evaluation | None = None,
+    name: str = "lm",
+    say: Callable[[str], None] | None = None,
+) -> LMResult:
+    """Minimise 0.5 ||w e(v)||^2 (+ ridge rows) over the unit directions ``cols`` of v."""
+    cols, ridge_idx = list(cols), list(ridge_idx)
+    v = np.asarray(v0, dtype=float).copy()
+    n_eval = 0
+    cur = start
+    if cur is None or cur.jac.shape[1] != len(cols):
+        cur = evaluate_ext(problem, v, cols)
+        n_eval += 1
+
+    def cost_of(ev, vv):
+        p, _ = _ridge(vv, cols, ridge_idx, prior)
+        r = w * np.nan_to_num(ev.e, nan=1e6)
+        return 0.5 * float(r @ r + p @ p)
+
+    def ok(ev):
+        return int(ev.status) == 0 and ev.finite()
+
+    cost = cost_of(cur, v)
+    if not ok(cur):
+        return LMResult(v, cur, cost, 0, n_eval, "simulation failed at the start point")
+    lam, nu = 1e-2, 2.0
+    it = 0
+    msg = f"max iterations ({max_iter}) reached"
+    for it in range(1, max_iter + 1):
+        p, Jp = _ridge(v, cols, ridge_idx, prior)
+        J = np.vstack([w[:, None] * cur.jac, Jp])
+        r = np.concatenate([w * cur.e, p])
+        A = J.T @ J
+        g = J.T @ r
+        d = np.diag(A).copy()
+        d = np.maximum(d, 1e-9 * max(float(d.max()), 1e-300))
+        accepted = False
+        while lam < 1e8:
+            delta = np.linalg.solve(A + lam * np.diag(d), -g)
+            base_cols = [j for j, i in enumerate(cols) if i < N_BASE]
+            if base_cols:
+                big = float(np.max(np.abs(delta[base_cols])))
+                if big > 2.0:
+                    delta = delta * (2.0 / big)
+            pred = -(g @ delta + 0.5 * delta @ A @ delta)
+            v_try = v.copy()
+            v_try[cols] += delta
+            v_try = _clip_effects(v_try)
+            trial = evaluate_ext(problem, v_try, cols)
+            n_eval += 1
+            c_try = cost_of(trial, v_try) if ok(trial) else math.inf
+            rho = (cost - c_try) / pred if pred > 0 else -math.inf
+            if say:
+                say(f"  [{name}] iter {it:2d} cost {min(c_try, 9.99e99):.5e} lambda {lam:.1e}")
+            if rho > 1e-4:
+                red = cost - c_try
+                v, cur, cost = v_try, trial, c_try
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                accepted = True
+                break
+            lam *= nu
+            nu *= 2.0
+        if not accepted:
+            msg = "converged (no further decrease)"
+            break
+        if red <= ftol * cost:
+            msg = "converged (cost reduction < ftol)"
+            break
+    return LMResult(v, cur, cost, it, n_eval, msg)
+
+
+# ---------------------------------------------------------------------------------------------
+# Synthetic data with an undeclared effect
+# ---------------------------------------------------------------------------------------------
+
+
+def synthetic_with_effect(
+    target: fit.Target,
+    problem: fit.Problem,
+    truth: Params,
+    effects: dict[str, Any] | None = None,
+    *,
+    conditions=None,
+    seed: int = 0,
+    noise: bool = True,
+) -> fit.Target:
+    """A copy of ``target`` whose data are the simulator's output at ``truth`` with the given
+    effect values (Effects field -> value) and optionally other Conditions (e.g. a mass-property
+    error), plus white noise at the target's sigmas (fit.add_noise). Same compiled function."""
+    v = initial_v(fit.to_unconstrained(fit.params_to_vector(truth), target.bounds))
+    for f, val in (effects or {}).items():
+        a = np.atleast_1d(np.asarray(val, dtype=float))
+        comps = [c for ff, c, _ in _COORDS if ff == f]
+        for c, x in zip(comps, a, strict=True):
+            i = _coord_index(f, c)
+            v[i] = x / _SCALE[i - N_BASE]
+    prob = (
+        problem if conditions is None else eqx.tree_at(lambda p: p.conditions, problem, conditions)
+    )
+    ev = evaluate_ext(prob, v, ())
+    if int(ev.status) != 0:
+        raise ValueError(f"truth simulation failed: status {int(ev.status)}")
+    sim = np.asarray(ev.channels, dtype=float)
+    sigma = target.sigma.copy()
+    il = fit.CHANNELS.index("line_load_lbf")
+    sigma[il] = np.maximum(0.01 * np.abs(np.nan_to_num(sim[il])), 100.0)
+    ok = target.present & np.isfinite(sim) & ev.valid[None, :]
+    ev_t = np.asarray(ev.events, dtype=float)
+    ev_ok = target.event_present & np.isfinite(ev_t)
+    clean = dataclasses.replace(
+        target,
+        values=np.where(ok, sim, np.nan),
+        sigma=np.where(ok, sigma, 1.0),
+        present=ok,
+        event_obs_s=np.where(ev_ok, ev_t, 0.0),
+        event_present=ev_ok,
+        synthetic=True,
+    )
+    return fit.add_noise(clean, seed) if noise else clean
+
+
+# ---------------------------------------------------------------------------------------------
+# Residual analysis
+# ---------------------------------------------------------------------------------------------
+
+
+def segments(target: fit.Target) -> dict[str, tuple[float, float]]:
+    pt = target.phase_times_s
+    rc = pt["ramp_clear_s"]
+    j = fit.EVENTS.index("separation_command_s")
+    cmd = target.event_obs_s[j] if target.event_present[j] else pt["physical_separation_s"]
+    a, b = rc - TIPOFF_HALF_WINDOW_S[0], rc + TIPOFF_HALF_WINDOW_S[1]
+    return {
+        "locked": (-np.inf, pt["first_motion_s"]),
+        "deck": (pt["first_motion_s"], a),
+        "tipoff_window": (a, b),
+        "free_mated": (b, cmd),
+        "window_to_separation": (cmd, pt["physical_separation_s"]),
+        "separated": (pt["physical_separation_s"], np.inf),
+    }
+
+
+def rms(target: fit.Target, ev: fit.Evaluation) -> dict[str, float]:
+    out = {}
+    for i, c in enumerate(fit.CHANNELS):
+        if c == "line_load_lbf" and not target.line_load_instrumented:
+            continue
+        ok = target.present[i] & ev.valid & np.isfinite(ev.channels[i])
+        d = ev.channels[i][ok] - target.values[i][ok]
+        out[c] = float(np.sqrt(np.mean(d * d))) if d.size else float("nan")
+    return out
+
+
+def _time_shift_column(target: fit.Target, ev: fit.Evaluation, w: np.ndarray) -> np.ndarray:
+    """d(w e)/d(tau) for data time axis shifted by tau (sim(t + tau) - data): w dsim/dt / sigma."""
+    sim = np.nan_to_num(np.asarray(ev.channels, dtype=float))
+    ds = np.gradient(sim, target.t_s, axis=1)
+    col = np.where(target.present, ds / target.sigma, 0.0).reshape(-1)
+    ev_col = np.where(target.event_present, 1.0 / target.event_sigma_s, 0.0)
+    return w * np.concatenate([col, ev_col])
+
+
+def _gn_reduction(r, J0, Jc):
+    """chi^2 reduction predicted by Gauss-Newton when the columns Jc are added to J0."""
+
+    def proj(J):
+        if J.shape[1] == 0:
+            return 0.0
+        s = np.linalg.norm(J, axis=0)
+        s = np.where(s > 0, s, 1.0)
+        (
+            Q,
+            R,
+        ) = np.linalg.qr(J / s)[:2]
+        keep = np.abs(np.diag(R)) > 1e-10 * max(float(np.abs(np.diag(R)).max()), 1e-300)
+        Q = Q[:, keep]
+        return float(np.sum((Q.T @ r) ** 2))
+
+    J = np.hstack([J0, Jc])
+    s = np.linalg.norm(J, axis=0)
+    s = np.where(s > 0, s, 1.0)
+    step = np.linalg.lstsq(J / s, -r, rcond=None)[0] / s
+    return proj(J) - proj(J0), step[J0.shape[1] :]
+
+
+def analyse(
+    target: fit.Target, problem: fit.Problem, v: np.ndarray, w: np.ndarray, ev_lib=None
+) -> dict[str, Any]:
+    """Residual analysis at a baseline best fit ``v`` (base only, effects off)."""
+    e = ev_lib.e if ev_lib is not None else evaluate_ext(problem, v, ()).e
+    C, N = len(fit.CHANNELS), target.t_s.size
+    we = (w * e)[: C * N].reshape(C, N)
+    seg = segments(target)
+    t = target.t_s
+    per_channel: dict[str, Any] = {}
+    for i, c in enumerate(fit.CHANNELS):
+        if not target.present[i].any():
+            continue
+        tot = float(np.sum(we[i] ** 2))
+        rows = {}
+        for s, (a, b) in seg.items():
+            m = (t >= a) & (t < b) & target.present[i]
+            raw = np.where(m, np.nan_to_num(e[i * N : (i + 1) * N]), 0.0)
+            rows[s] = {
+                "share": float(np.sum(we[i][m] ** 2) / tot) if tot > 0 else 0.0,
+                "rms_std": float(np.sqrt(np.sum(raw**2) / max(m.sum(), 1))),
+                "mean_std": float(np.sum(raw) / max(m.sum(), 1)),
+            }
+        dens = {s: rows[s]["share"] / max(seg_len(seg[s], target), 1e-3) for s in rows}
+        per_channel[c] = {
+            "chi2": tot,
+            "segments": rows,
+            "concentrated_in": max(rows, key=lambda s: rows[s]["share"]),
+            "densest": max(dens, key=dens.get),
+        }
+    # spectrum of the q residual after ramp clear
+    iq = fit.CHANNELS.index("q_dps")
+    m = target.present[iq] & (t >= target.phase_times_s["ramp_clear_s"])
+    spec = {"dominant_hz": float("nan"), "amplitude_dps": float("nan")}
+    if m.sum() > 16:
+        rq = (e[iq * N : (iq + 1) * N] * target.sigma[iq])[m]
+        rq = rq - rq.mean()
+        dt = float(np.median(np.diff(t[m])))
+        F = np.abs(np.fft.rfft(rq * np.hanning(rq.size)))
+        f = np.fft.rfftfreq(rq.size, dt)
+        k = 1 + int(np.argmax(F[1:]))
+        spec = {"dominant_hz": float(f[k]), "amplitude_dps": float(2 * F[k] / rq.size * 2)}
+    return {"per_channel": per_channel, "q_spectrum": spec, "segments_s": seg}
+
+
+def seg_len(ab, target):
+    a, b = ab
+    a = max(a, float(target.t_s[0]))
+    b = min(b, float(target.window_s[1]))
+    return max(b - a, 0.0)
+
+
+def project_candidates(
+    target: fit.Target, problem: fit.Problem, v: np.ndarray, w: np.ndarray
+) -> tuple[dict[str, dict[str, Any]], fit.Evaluation]:
+    """Gauss-Newton predicted chi^2 reduction of each library candidate (amplitude columns,
+    time fields at their defaults) augmented with the base Jacobian; plus the spline discrepancy
+    (unregularised) and a BET time-offset diagnostic. Two evaluations of the compiled function."""
+    lib_cols = sorted({i for n in LIBRARY for i in amplitude_indices(n)})
+    base = list(range(N_BASE))
+    ev_lib = evaluate_ext(problem, v, base + lib_cols)
+    ev_spl = evaluate_ext(problem, v, base + SPLINE_IDX)
+    r = w * ev_lib.e
+    chi2 = float(r @ r)
+    J0 = w[:, None] * ev_lib.jac[:, :N_BASE]
+    out: dict[str, dict[str, Any]] = {}
+    for n in LIBRARY:
+        idx = [N_BASE + lib_cols.index(i) for i in amplitude_indices(n)]
+        Jc = w[:, None] * ev_lib.jac[:, idx]
+        red, step = _gn_reduction(r, J0, Jc)
+        out[n] = {
+            "predicted_chi2_reduction": red,
+            "fraction": red / chi2 if chi2 > 0 else 0.0,
+            "category": CATEGORY[n],
+            "gn_step": {
+                _COORDS[i - N_BASE][0]
+                + ("" if _COORDS[i - N_BASE][1] is None else f"[{_COORDS[i - N_BASE][1]}]"): float(
+                    s * _SCALE[i - N_BASE]
+                )
+                for i, s in zip(amplitude_indices(n), step, strict=True)
+            },
+            "_step": step,
+        }
+    Js = w[:, None] * ev_spl.jac[:, N_BASE:]
+    red, _ = _gn_reduction(r, J0, Js)
+    out["moment_spline"] = {
+        "predicted_chi2_reduction": red,
+        "fraction": red / chi2,
+        "category": CATEGORY["moment_spline"],
+    }
+    tc = _time_shift_column(target, ev_lib, w)[:, None]
+    red, step = _gn_reduction(r, J0, tc)
+    out["bet_time_offset"] = {
+        "predicted_chi2_reduction": red,
+        "fraction": red / chi2,
+        "category": CATEGORY["bet_time_offset"],
+        "gn_step": {"offset_s": float(step[0])},
+    }
+    out["moment_spline"]["_ev"] = ev_spl
+    return out, ev_lib
+
+
+# ---------------------------------------------------------------------------------------------
+# The loop
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CloseLoopOptions:
+    line: str = "massless"
+    max_iter: int = 15
+    """LM iterations per refit (baseline stages, candidates, discrepancy)."""
+    baseline_stages: bool = True
+    """Baseline: fit.DEFAULT_STAGES weights/free sets (True) or one joint stage (False)."""
+    n_candidates: int = 3
+    """How many top-ranked library candidates are refitted (nonlinear LM)."""
+    bic_margin: float = BIC_MARGIN
+    attribution_fraction: float = ATTRIBUTION_FRACTION
+    spline_prior_lbf_ft: float = SPLINE_PRIOR_LBF_FT
+    verbose: bool = True
+    log: Callable[[str], None] | None = None
+
+    def say(self, msg: str) -> None:
+        if self.verbose:
+            if self.log is None:
+                print(msg, flush=True)
+            else:
+                self.log(msg)
+
+
+@dataclass
+class Fitted:
+    name: str
+    v: np.ndarray
+    ev: fit.Evaluation
+    chi2: float
+    k: float
+    bic: float
+    rms: dict[str, float]
+    parameters: dict[str, Any]
+    base_values: dict[str, float]
+    message: str
+
+
+@dataclass
+class CloseLoopResult:
+    test_id: str
+    n_residuals: int
+    baseline: Fitted
+    candidates: list[Fitted]
+    discrepancy: Fitted
+    identified_effect: dict[str, Any]
+    augmented: Fitted
+    projection: dict[str, Any]
+    analysis: dict[str, Any]
+    discrepancy_shape: dict[str, Any]
+    target: fit.Target = field(repr=False)
+    wall_s: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        def fd(f: Fitted) -> dict[str, Any]:
+            return {"rms": f.rms, "parameters": f.base_values | f.parameters}
+
+        proj = {
+            k: {kk: vv for kk, vv in d.items() if not kk.startswith("_")}
+            for k, d in self.projection.items()
+        }
+        return {
+            "flight": self.test_id,
+            "baseline": fd(self.baseline) | {"bic": self.baseline.bic, "chi2": self.baseline.chi2},
+            "candidates": [
+                {
+                    "name": c.name,
+                    "rms": c.rms,
+                    "bic": c.bic,
+                    "chi2": c.chi2,
+                    "k": c.k,
+                    "parameters": c.parameters,
+                }
+                for c in self.candidates + [self.discrepancy]
+            ],
+            "identified_effect": self.identified_effect,
+            "augmented": fd(self.augmented) | {"name": self.augmented.name},
+            "n_residuals": self.n_residuals,
+            "projection": proj,
+            "analysis": _jsonable(self.analysis),
+            "discrepancy_shape": self.discrepancy_shape,
+            "wall_s": self.wall_s,
+        }
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float | np.floating):
+        f = float(x)
+        return f if math.isfinite(f) else None
+    return x
+
+
+def _chi2(ev, w):
+    r = w * ev.e
+    return float(r @ r)
+
+
+def _base_values(target, v):
+    x = np.asarray(fit.to_physical(jnp.asarray(v[:N_BASE]), target.bounds))
+    return {k: float(x[i]) for i, k in enumerate(PARAM_NAMES)}
+
+
+def _ridge_gn_start(v, cols, ev, w, prior):
+    """One regularised Gauss-Newton step from v (base steps capped at 2 in u)."""
+    p, Jp = _ridge(v, cols, SPLINE_IDX, prior)
+    J = np.vstack([w[:, None] * ev.jac, Jp])
+    r = np.concatenate([w * ev.e, p])
+    A = J.T @ J
+    d = np.maximum(np.diag(A), 1e-12 * float(np.diag(A).max()))
+    delta = np.linalg.solve(A + 1e-3 * np.diag(d), -(J.T @ r))
+    big = float(np.max(np.abs(delta[:N_BASE])))
+    if big > 2.0:
+        delta = delta * (2.0 / big)
+    out = v.copy()
+    out[cols] += delta
+    return _clip_effects(out)
+
+
+def spline_shape(v: np.ndarray) -> dict[str, Any]:
+    from .model.effects import SPLINE_SPAN_S, cubic_bspline_basis
+
+    wts = v[SPLINE_IDX] * _SCALE[SPLINE_IDX[0] - N_BASE]
+    ts = np.linspace(SPLINE_SPAN_S[0], SPLINE_SPAN_S[1], 401)
+    B = np.stack([np.asarray(cubic_bspline_basis(t, *SPLINE_SPAN_S, N_SPLINE)) for t in ts])
+    m = B @ wts
+    k = int(np.argmax(np.abs(m)))
+    return {
+        "weights_lbf_ft": [float(a) for a in wts],
+        "knot_centers_s": [float(a) for a in spline_centers_s()],
+        "t_s": [float(a) for a in ts],
+        "moment_lbf_ft": [float(a) for a in m],
+        "peak_time_s": float(ts[k]),
+        "peak_lbf_ft": float(m[k]),
+    }
+
+
+def close_loop(
+    flight_or_target,
+    *,
+    start: Params | None = None,
+    options: CloseLoopOptions | None = None,
+    problem: fit.Problem | None = None,
+) -> CloseLoopResult:
+    """Baseline fit, residual analysis and projection, discrepancy, candidate refits, BIC
+    selection and the augmented model of a flight (or a fit.Target)."""
+    t0 = time.perf_counter()
+    opt = options or CloseLoopOptions()
+    say = opt.say
+    target = (
+        flight_or_target
+        if isinstance(flight_or_target, fit.Target)
+        else fit.target_from_flight(flight_or_target)
+    )
+    if problem is None:
+        problem = make_ext_problem(target, fit.FitOptions(line=opt.line, verbose=False))
+    else:  # reuse its simulator (and compiled function) with this target's data
+        problem = bind_target(problem, target)
+    w = fit.stage_weights(target, "joint")
+    N = int(np.sum(w > 0))
+    lnN = math.log(N)
+    start = target.nominal if start is None else start
+    v = initial_v(fit.to_unconstrained(fit.params_to_vector(start), target.bounds))
+    lm_say = say if opt.verbose else None
+
+    # 1. baseline
+    say(f"[close-loop {target.test_id}] stage 1/5: baseline fit (9 parameters)")
+    cur = None
+    stages = fit.DEFAULT_STAGES if opt.baseline_stages else fit.JOINT_ONLY
+    for st in stages:
+        cols = [PARAM_NAMES.index(k) for k in st.free]
+        ws = fit.stage_weights(target, st.weighting)
+        res = lm(
+            problem,
+            v,
+            cols,
+            ws,
+            max_iter=opt.max_iter,
+            name=f"baseline {st.name}",
+            say=lm_say,
+            ftol=st.ftol or 1e-4,
+        )
+        v, cur = res.v, res.ev
+    assert cur is not None
+    v_base = v.copy()
+    chi2_0 = _chi2(cur, w)
+    baseline = Fitted(
+        "baseline",
+        v_base,
+        cur,
+        chi2_0,
+        N_BASE,
+        chi2_0 + N_BASE * lnN,
+        rms(target, cur),
+        {},
+        _base_values(target, v_base),
+        res.message,
+    )
+    say(f"  baseline chi2 {chi2_0:.1f} (N {N}), rms " + _fmt_rms(baseline.rms))
+
+    # 2. analysis + projection
+    say("stage 2/5: residual analysis and projection onto the candidate library")
+    proj, ev_lib = project_candidates(target, problem, v_base, w)
+    analysis = analyse(target, problem, v_base, w, ev_lib)
+    ranked = sorted(LIBRARY, key=lambda n: -proj[n]["predicted_chi2_reduction"])
+    for n in ranked + ["moment_spline", "bet_time_offset"]:
+        say(
+            f"  {n:24s} predicted chi2 reduction {proj[n]['predicted_chi2_reduction']:10.1f} "
+            f"({proj[n]['fraction']:.1%})"
+        )
+
+    # 3. discrepancy
+    say("stage 3/5: ridge-regularised spline pitch moment (joint with the base)")
+    cols = list(range(N_BASE)) + SPLINE_IDX
+    ev_s = proj["moment_spline"].pop("_ev")
+    v_gn = _ridge_gn_start(v_base, cols, ev_s, w, opt.spline_prior_lbf_ft)
+    rd = lm(
+        problem,
+        v_gn,
+        cols,
+        w,
+        max_iter=opt.max_iter,
+        ridge_idx=SPLINE_IDX,
+        prior=opt.spline_prior_lbf_ft,
+        name="discrepancy",
+        say=lm_say,
+    )
+    if rd.cost > 0.5 * chi2_0:  # the GN start was worse than the baseline: restart there
+        rd = lm(
+            problem,
+            v_base,
+            cols,
+            w,
+            max_iter=opt.max_iter,
+            ridge_idx=SPLINE_IDX,
+            prior=opt.spline_prior_lbf_ft,
+            name="discrepancy",
+            say=lm_say,
+            start=ev_s,
+        )
+    ev_d = rd.ev if rd.ev.jac.shape[1] == len(cols) else evaluate_ext(problem, rd.v, cols)
+    Jw = w[:, None] * ev_d.jac
+    A = Jw.T @ Jw
+    Rr = np.zeros_like(A)
+    for j in range(N_BASE, len(cols)):
+        Rr[j, j] = (_SCALE[SPLINE_IDX[0] - N_BASE] / opt.spline_prior_lbf_ft) ** 2
+    edf = float(np.trace(np.linalg.solve(A + Rr, A)))
+    chi2_d = _chi2(ev_d, w)
+    shape = spline_shape(rd.v)
+    shape["effective_dof"] = edf
+    shape["prior_sd_lbf_ft"] = opt.spline_prior_lbf_ft
+    rms_d = rms(target, ev_d)
+    gain = {c: baseline.rms[c] - rms_d[c] for c in rms_d}
+    rel = {c: gain[c] / baseline.rms[c] for c in gain if baseline.rms[c] > 0}
+    shape["fixes_channel"] = max(rel, key=rel.get) if rel else None
+    disc = Fitted(
+        "moment_spline",
+        rd.v,
+        ev_d,
+        chi2_d,
+        edf,
+        chi2_d + edf * lnN,
+        rms_d,
+        {
+            "moment_spline_lbf_ft": shape["weights_lbf_ft"],
+            "peak_time_s": shape["peak_time_s"],
+            "peak_lbf_ft": shape["peak_lbf_ft"],
+            "effective_dof": edf,
+        },
+        _base_values(target, rd.v),
+        rd.message,
+    )
+    say(
+        f"  discrepancy chi2 {chi2_d:.1f} (edf {edf:.2f}), peak {shape['peak_lbf_ft']:.0f} lbf ft"
+        f" at t {shape['peak_time_s']:+.2f} s; rms " + _fmt_rms(rms_d)
+    )
+
+    # 4. candidates
+    say(f"stage 4/5: nonlinear refits of the top {opt.n_candidates} candidates")
+    cands: list[Fitted] = []
+    for n in ranked[: opt.n_candidates]:
+        vc = v_base.copy()
+        amp = amplitude_indices(n)
+        vc[amp] += proj[n]["_step"]
+        vc = _clip_effects(vc)
+        cols = list(range(N_BASE)) + effect_indices(n)
+        rc = lm(problem, vc, cols, w, max_iter=opt.max_iter, name=n, say=lm_say)
+        if _chi2(rc.ev, w) > chi2_0:  # the GN start was worse: restart from the baseline
+            rc = lm(problem, v_base, cols, w, max_iter=opt.max_iter, name=n, say=lm_say)
+        chi2_c = _chi2(rc.ev, w)
+        k = N_BASE + len(effect_indices(n))
+        f = Fitted(
+            n,
+            rc.v,
+            rc.ev,
+            chi2_c,
+            k,
+            chi2_c + k * lnN,
+            rms(target, rc.ev),
+            values_dict(rc.v, n),
+            _base_values(target, rc.v),
+            rc.message,
+        )
+        cands.append(f)
+        say(
+            f"  {n}: chi2 {chi2_c:.1f}, BIC {f.bic:.1f} (baseline {baseline.bic:.1f}), "
+            + ", ".join(f"{a}={b}" for a, b in f.parameters.items())
+        )
+
+    # 5. selection
+    say("stage 5/5: model selection (BIC)")
+    best = min(cands, key=lambda c: c.bic) if cands else None
+    d_disc = chi2_0 - chi2_d
+    disc_ok = baseline.bic - disc.bic > opt.bic_margin
+    lib_ok = best is not None and baseline.bic - best.bic > opt.bic_margin
+    frac = (chi2_0 - best.chi2) / d_disc if (best is not None and d_disc > 0) else 0.0
+    if lib_ok and (not disc_ok or frac >= opt.attribution_fraction or best.bic <= disc.bic):
+        ident = {
+            "name": best.name,
+            "parameters": best.parameters,
+            "description": EFFECT_PARAMS[best.name][3],
+            "category": CATEGORY[best.name],
+            "delta_bic": baseline.bic - best.bic,
+            "fraction_of_discrepancy": frac,
+        }
+        aug = best
+    elif disc_ok:
+        ident = {
+            "name": "unattributed",
+            "parameters": disc.parameters,
+            "description": "no library effect explains the residual; generic spline pitch "
+            f"moment peaking at {shape['peak_lbf_ft']:.0f} lbf ft at t-RC "
+            f"{shape['peak_time_s']:+.2f} s",
+            "category": CATEGORY["moment_spline"],
+            "delta_bic": baseline.bic - disc.bic,
+            "fraction_of_discrepancy": frac,
+            "best_library": best.name if best else None,
+        }
+        aug = disc
+    else:
+        ident = {
+            "name": "none",
+            "parameters": {},
+            "description": "no effect lowers the BIC by more than the margin: the declared "
+            "model suffices",
+            "category": None,
+            "delta_bic": 0.0,
+        }
+        aug = baseline
+    say(f"  identified effect: {ident['name']}; augmented rms " + _fmt_rms(aug.rms))
+    return CloseLoopResult(
+        test_id=target.test_id,
+        n_residuals=N,
+        baseline=baseline,
+        candidates=cands,
+        discrepancy=disc,
+        identified_effect=_jsonable(ident),
+        augmented=aug,
+        projection=proj,
+        analysis=analysis,
+        discrepancy_shape=shape,
+        target=target,
+        wall_s=time.perf_counter() - t0,
+    )
+
+
+def _fmt_rms(r: dict[str, float]) -> str:
+    return ", ".join(f"{k} {v:.4g}" for k, v in r.items())

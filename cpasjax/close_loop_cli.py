@@ -1,0 +1,314 @@
+"""``cpasjax close-loop FLIGHT_DIR --out DIR``: residual -> missing effect -> add it (issue 5).
+
+Writes ``DIR/report.json`` ({"flight", "baseline": {"rms", "parameters"}, "candidates": [{"name",
+"rms", "bic", "parameters"}], "identified_effect": {"name", "parameters", "description"},
+"augmented": {"rms", "parameters"}} plus the projection / analysis details) and ``DIR/report.md``
+with PNG plots (pitch and pitch rate before / after, residuals vs time with event markers, the
+fitted discrepancy moment). Every file is written atomically (temporary file, then os.replace).
+
+Registration (cli.py ``Subcommand`` pattern)::
+
+    Subcommand(name="close-loop", help=CLOSE_LOOP_HELP, add_parser=add_close_loop_parser,
+               run=cmd_close_loop)
+
+Exit status: 0 done, 2 bad input (data error, missing folder, bad --params).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+CLOSE_LOOP_HELP = (
+    "find the effect the model lacks from a flight's fit residual, add it, and report the error "
+    "before and after"
+)
+_LABELS = {
+    "pitch_deg": "pitch, deg",
+    "q_dps": "pitch rate, deg/s",
+    "ax_g": "ax, g",
+    "az_g": "az, g",
+    "vx_fps": "vx, ft/s",
+    "vz_fps": "vz, ft/s",
+    "line_load_lbf": "line load, lbf",
+}
+_EVENT_SHORT = {
+    "first_motion_s": "FM",
+    "ramp_clear_s": "RC",
+    "separation_command_s": "cmd",
+    "physical_separation_s": "sep",
+}
+
+
+def add_close_loop_parser(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``cpasjax close-loop`` (the cli.py Subcommand ``add_parser`` hook)."""
+    parser.add_argument("flight_dir", metavar="FLIGHT_DIR", help="flight folder")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    parser.add_argument(
+        "--line",
+        choices=("massless", "lumped"),
+        default="massless",
+        help="extraction-line model (default: massless)",
+    )
+    parser.add_argument(
+        "--params",
+        metavar="START.json",
+        help="baseline start parameters ({name: value} or a fit.json)",
+    )
+    parser.add_argument(
+        "--max-iter", type=int, default=15, metavar="N", help="LM iterations per refit (15)"
+    )
+    parser.add_argument(
+        "--candidates",
+        type=int,
+        default=3,
+        metavar="N",
+        help="top-ranked library candidates refitted (3)",
+    )
+    parser.add_argument(
+        "--stride", type=int, default=1, metavar="K", help="fit every K-th BET frame (1)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+
+
+def _error(message: str) -> None:
+    print(f"error: {message}", file=sys.stderr)
+
+
+def _atomic(path: Path, writer) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        writer(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path: Path, text: str) -> None:
+    def w(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+
+    _atomic(Path(path), w)
+
+
+def write_json(path: Path, obj) -> None:
+    import json
+
+    from .fit_cli import _clean
+
+    write_text(path, json.dumps(_clean(obj), indent=2, allow_nan=False) + "\n")
+
+
+def report_dict(result) -> dict:
+    """report.json content (schema of the issue, plus details)."""
+    return result.to_dict()
+
+
+def make_plots(result, out: Path) -> list[tuple[str, str]]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import fit
+
+    tg = result.target
+    n = tg.n_frames
+    t = tg.t_s[:n]
+    files = []
+
+    def marks(ax):
+        for k, s in _EVENT_SHORT.items():
+            j = fit.EVENTS.index(k)
+            if tg.event_present[j]:
+                ax.axvline(tg.event_obs_s[j], color="0.6", lw=0.7, ls=":")
+                ax.text(tg.event_obs_s[j], ax.get_ylim()[1], s, fontsize=7, va="top")
+
+    def save(fig, name, title):
+        path = out / name
+        _atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+        plt.close(fig)
+        files.append((name, title))
+
+    fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for ax, c in zip(axs, ("pitch_deg", "q_dps"), strict=True):
+        i = fit.CHANNELS.index(c)
+        m = tg.present[i, :n]
+        ax.plot(t[m], tg.values[i, :n][m], "k.", ms=2, label="data")
+        ax.plot(t, result.baseline.ev.channels[i, :n], "C0", lw=1, label="baseline")
+        ax.plot(
+            t,
+            result.augmented.ev.channels[i, :n],
+            "C3",
+            lw=1,
+            label=f"augmented ({result.augmented.name})",
+        )
+        ax.set_ylabel(_LABELS[c])
+        ax.legend(fontsize=7)
+        marks(ax)
+    axs[-1].set_xlabel("t - ramp clear, s")
+    save(fig, "pitch_before_after.png", "pitch and pitch rate, before / after")
+
+    chans = [c for c in fit.CHANNELS if tg.present[fit.CHANNELS.index(c)].any()]
+    fig, axs = plt.subplots(len(chans), 1, figsize=(9, 1.6 * len(chans)), sharex=True)
+    for ax, c in zip(np.atleast_1d(axs), chans, strict=True):
+        i = fit.CHANNELS.index(c)
+        m = tg.present[i, :n]
+        for f, col in ((result.baseline, "C0"), (result.augmented, "C3")):
+            ax.plot(t[m], (f.ev.channels[i, :n] - tg.values[i, :n])[m], col, lw=0.8, label=f.name)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_ylabel(_LABELS[c].split(",")[0] + " res.", fontsize=8)
+        marks(ax)
+    np.atleast_1d(axs)[0].legend(fontsize=7)
+    np.atleast_1d(axs)[-1].set_xlabel("t - ramp clear, s")
+    save(fig, "residuals.png", "residual (sim - data) vs time, baseline and augmented")
+
+    sh = result.discrepancy_shape
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.plot(sh["t_s"], np.asarray(sh["moment_lbf_ft"]) / 1e3, "C2")
+    ax.plot(sh["knot_centers_s"], np.asarray(sh["weights_lbf_ft"]) / 1e3, "C2o", ms=3)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("t - ramp clear, s")
+    ax.set_ylabel("pitch moment, 1000 lbf ft")
+    marks(ax)
+    save(fig, "discrepancy_moment.png", "fitted discrepancy pitch moment (spline)")
+    return files
+
+
+def _f(v, d=4):
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.{d}g}"
+
+
+def report_markdown(result, files, *, line: str) -> str:
+    b, a = result.baseline, result.augmented
+    ie = result.identified_effect
+    L = [
+        f"# Close the loop: {result.test_id}",
+        "",
+        f"Line model: {line}. N = {result.n_residuals} weighted residuals; BIC = chi^2 + k ln N.",
+        "",
+    ]
+    L += ["## Identified effect", "", f"**{ie['name']}** — {ie['description']}", ""]
+    if ie.get("parameters"):
+        L += [
+            f"- {k}: {v if not isinstance(v, float) else _f(v)}"
+            for k, v in ie["parameters"].items()
+            if k != "moment_spline_lbf_ft"
+        ]
+        L.append("")
+    L += [
+        "## Error before and after",
+        "",
+        "| channel | baseline rms | augmented rms |",
+        "|---|---|---|",
+    ]
+    L += [f"| {c} | {_f(b.rms[c])} | {_f(a.rms.get(c))} |" for c in b.rms]
+    L += [
+        "",
+        "## Evidence",
+        "",
+        "Gauss-Newton projection of the baseline residual onto each "
+        "candidate's sensitivity columns (augmented with the 9 base columns):",
+        "",
+        "| candidate | kind | predicted chi^2 reduction | fraction |",
+        "|---|---|---|---|",
+    ]
+    pr = result.projection
+    for k in sorted(pr, key=lambda k: -pr[k]["predicted_chi2_reduction"]):
+        L.append(
+            f"| {k} | {pr[k]['category']} | {pr[k]['predicted_chi2_reduction']:.1f} | "
+            f"{pr[k]['fraction']:.1%} |"
+        )
+    L += [
+        "",
+        "Refits (nonlinear LM, base + effect parameters):",
+        "",
+        "| model | chi^2 | k | BIC | q rms | pitch rms |",
+        "|---|---|---|---|---|---|",
+        f"| baseline | {b.chi2:.1f} | {b.k} | {b.bic:.1f} | {_f(b.rms['q_dps'])} | "
+        f"{_f(b.rms['pitch_deg'])} |",
+    ]
+    for c in result.candidates + [result.discrepancy]:
+        L.append(
+            f"| {c.name} | {c.chi2:.1f} | {c.k:.2f} | {c.bic:.1f} | {_f(c.rms['q_dps'])} | "
+            f"{_f(c.rms['pitch_deg'])} |"
+        )
+    an = result.analysis
+    L += ["", "Where the residual concentrates (share of each channel's weighted chi^2):", ""]
+    for c, d in an["per_channel"].items():
+        L.append(
+            f"- {c}: mostly in {d['concentrated_in']} "
+            f"({d['segments'][d['concentrated_in']]['share']:.0%}), densest in "
+            f"{d['densest']}"
+        )
+    sp = an["q_spectrum"]
+    sh = result.discrepancy_shape
+    L += [
+        "",
+        f"Dominant frequency of the pitch-rate residual after ramp clear: "
+        f"{_f(sp['dominant_hz'], 3)} Hz (amplitude ~{_f(sp['amplitude_dps'], 2)} deg/s).",
+        "",
+        f"Discrepancy moment (ridge prior sd {sh['prior_sd_lbf_ft']:.0f} lbf ft per weight, "
+        f"effective dof {sh['effective_dof']:.2f}): peak {sh['peak_lbf_ft']:.0f} lbf ft at "
+        f"t-RC {sh['peak_time_s']:+.2f} s; it mostly fixes {sh['fixes_channel']}.",
+        "",
+    ]
+    for name, title in files:
+        L += [f"### {title}", "", f"![{title}]({name})", ""]
+    return "\n".join(L)
+
+
+def run_close_loop(args: argparse.Namespace) -> int:
+    import cpasjax as cj
+
+    from . import close_loop as cl
+    from . import fit
+    from .errors import DataError
+
+    out = Path(args.out)
+    try:
+        flight = cj.load_flight(args.flight_dir)
+        target = fit.target_from_flight(flight, stride=max(int(args.stride), 1))
+        start = None
+        if getattr(args, "params", None):
+            from .fit_cli import read_start_params
+
+            start = read_start_params(args.params, target.nominal)
+    except (DataError, OSError, ValueError) as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    opt = cl.CloseLoopOptions(
+        line=args.line, max_iter=args.max_iter, n_candidates=args.candidates, verbose=not args.quiet
+    )
+    print(f"close-loop {target.test_id}: {args.line} line, {target.n_frames} frames", flush=True)
+    res = cl.close_loop(target, start=start, options=opt)
+    out.mkdir(parents=True, exist_ok=True)
+    print("writing report.json", flush=True)
+    write_json(out / "report.json", report_dict(res))
+    print("writing plots and report.md", flush=True)
+    files = make_plots(res, out)
+    write_text(out / "report.md", report_markdown(res, files, line=args.line))
+    print(
+        f"identified effect: {res.identified_effect['name']}; wrote {out}/report.json, "
+        f"report.md ({res.wall_s:.0f} s)",
+        flush=True,
+    )
+    return EXIT_OK
+
+
+def cmd_close_loop(args: argparse.Namespace) -> int:
+    """Run ``cpasjax close-loop`` (the cli.py Subcommand ``run`` hook)."""
+    return run_close_loop(args)

@@ -1,0 +1,335 @@
+"""Reconstruction fit (cpasjax.fit, cpasjax.fit_cli): recovery, covariance, failures, CLI schema.
+
+Every test uses the massless line on CDT39's grid with the same FitOptions, so the whole module
+shares ONE compiled residual + Jacobian function (checked with fit.trace_count()).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cpasjax as cj
+from cpasjax import fit, fit_cli
+
+FLIGHTS = Path(__file__).parent.parent / "flights"
+OPT = fit.FitOptions(line="massless", verbose=False)
+#: Known parameters of the synthetic flight (near CDT39's reconstruction, all inside the bounds).
+TRUTH = {
+    "cds_ft2": 440.0,
+    "n_fill": 4.6,
+    "expopen": 1.15,
+    "ck": 1.17,
+    "t_inflation_s": -2.43,
+    "cmq_wake": 5.5,
+    "cmq": 0.6,
+    "wake_distance_in": 1100.0,
+    "kcm_ptv": 0.95,
+}
+#: Recovery tolerance: |fit - truth| <= REL_TOL x max(|truth|, 5 % of the bound range)
+#: (and <= 3 sigma); t_inflation (a time) within T_TOL_S.
+REL_TOL = 0.05
+T_TOL_S = 0.02
+
+
+@pytest.fixture(scope="module")
+def base():
+    flight = cj.load_flight(FLIGHTS / "CDT39")
+    target = fit.target_from_flight(flight)
+    problem = fit.make_problem(target, OPT)
+    return flight, target, problem
+
+
+@pytest.fixture(scope="module")
+def truth(base):
+    _, target, _ = base
+    return target.nominal.replace(**TRUTH)
+
+
+@pytest.fixture(scope="module")
+def clean_synthetic(base, truth):
+    """Noise-free synthetic CDT39 from cpasjax's own simulator at TRUTH."""
+    _, target, problem = base
+    return fit.synthetic_target(target, truth, noise=False, problem=problem)
+
+
+def _tolerance(name: str, value: float, bounds: dict) -> float:
+    if name == "t_inflation_s":
+        return T_TOL_S
+    lo, hi = bounds[name]
+    return REL_TOL * max(abs(value), 0.05 * (hi - lo))
+
+
+# ---------------------------------------------------------------------------------------------
+# pure pieces (no simulation)
+# ---------------------------------------------------------------------------------------------
+
+
+def test_reparametrisation_roundtrip_and_bounds() -> None:
+    b = fit.default_bounds(-2.446)
+    d = b.as_dict()
+    assert d["t_inflation_s"] == pytest.approx((-2.946, -1.946))
+    assert d["cds_ft2"] == (200.0, 800.0) and d["ck"] == (1.0, 2.0)
+    x = np.array([460.0, 4.5, 1.2, 1.2, -2.446, 5.6, 0.5, 1000.0, 1.0])
+    u = fit.to_unconstrained(x, b)
+    assert np.allclose(np.asarray(fit.to_physical(u, b)), x, rtol=1e-12)
+    # any u maps inside the bounds; values at a bound are pulled inside, not to +-inf
+    lo, hi = np.asarray(b.lo), np.asarray(b.hi)
+    for big in (-50.0, 50.0):
+        xb = np.asarray(fit.to_physical(np.full(9, big), b))
+        assert np.all(xb >= lo) and np.all(xb <= hi)
+    assert np.all(np.isfinite(fit.to_unconstrained(lo, b)))
+    # chain rule factor of the reparametrisation against finite differences
+    h = 1e-6
+    fd = (np.asarray(fit.to_physical(u + h, b)) - np.asarray(fit.to_physical(u - h, b))) / (2 * h)
+    assert np.allclose(fit.dphysical_du(u, b), fd, rtol=1e-6)
+
+
+def test_stage_weights_fixed_size_and_zero_where_missing(base) -> None:
+    _, target, _ = base
+    n = len(fit.CHANNELS) * fit.N_FRAMES_PAD + len(fit.EVENTS)
+    for weighting in ("ramp", "pitch", "joint"):
+        w = fit.stage_weights(target, weighting)
+        assert w.shape == (n,)
+        frames = w[: -len(fit.EVENTS)].reshape(len(fit.CHANNELS), -1)
+        assert np.all(frames[~target.present] == 0.0)
+    joint = fit.stage_weights(target, "joint")[: -len(fit.EVENTS)].reshape(len(fit.CHANNELS), -1)
+    ip, iax = fit.CHANNELS.index("pitch_deg"), fit.CHANNELS.index("ax_g")
+    # pitch is the primary objective after ramp clear
+    after = target.present[ip] & (target.t_s > 0.5) & (target.t_s < 2.0)
+    assert np.all(joint[ip][after] >= joint[iax][after])
+    with pytest.raises(ValueError):
+        fit.stage_weights(target, "nonsense")
+
+
+# ---------------------------------------------------------------------------------------------
+# residual, Jacobian, single compile
+# ---------------------------------------------------------------------------------------------
+
+
+def test_residual_fixed_size_masked_and_finite(base) -> None:
+    _, target, problem = base
+    u0 = fit.to_unconstrained(fit.params_to_vector(target.nominal), target.bounds)
+    ev = fit.evaluate(problem, u0)
+    traces = fit.trace_count()
+    n = len(fit.CHANNELS) * fit.N_FRAMES_PAD + len(fit.EVENTS)
+    assert ev.e.shape == (n,) and ev.jac.shape == (n, len(cj.PARAM_NAMES))
+    assert int(ev.status) == 0 and ev.finite()
+    frames = ev.e[: -len(fit.EVENTS)].reshape(len(fit.CHANNELS), -1)
+    assert np.all(frames[~target.present] == 0.0)
+    # every parameter moves the residual
+    assert np.all(np.linalg.norm(ev.jac, axis=0) > 0.0)
+    ev2 = fit.evaluate(problem, u0 + 0.01)
+    assert fit.trace_count() == traces  # same compiled function at another point
+    assert not np.allclose(ev2.e, ev.e)
+
+
+# ---------------------------------------------------------------------------------------------
+# parameter recovery on synthetic data
+# ---------------------------------------------------------------------------------------------
+
+
+def test_parameter_recovery_from_perturbed_start(base, truth, clean_synthetic) -> None:
+    _, target, _ = base
+    synth = fit.add_noise(clean_synthetic, seed=7)
+    problem = fit.make_problem(synth, OPT)
+    signs = np.array([1, -1, 1, 1, -1, 1, -1, -1, 1], dtype=float)
+    start = {}
+    for s, k in zip(signs, cj.PARAM_NAMES, strict=True):
+        v = TRUTH[k]
+        if k == "t_inflation_s":
+            start[k] = v + 0.15 * s  # 30 % of the +-0.5 s bound
+        elif k == "ck":
+            start[k] = 1.0 + (v - 1.0) * (1.0 + 0.3 * s)  # 30 % of the overinflation
+        else:
+            start[k] = v * (1.0 + 0.3 * s)
+    traces = fit.trace_count()
+    res = fit.fit(synth, start=target.nominal.replace(**start), options=OPT, problem=problem)
+    assert fit.trace_count() == traces, "a staged fit must reuse the one compiled function"
+    assert res.converged, res.message
+    assert 0.5 < res.s2 < 2.0  # noise at the stated sigmas
+    bounds = target.bounds.as_dict()
+    for k in cj.PARAM_NAMES:
+        err = res.values[k] - TRUTH[k]
+        sig = res.sigmas[k]
+        assert sig is not None and sig > 0.0
+        assert abs(err) <= 3.0 * sig, f"{k}: error {err:.3g} > 3 sigma ({sig:.3g})"
+        assert abs(err) <= _tolerance(k, TRUTH[k], bounds), f"{k}: error {err:.3g}"
+    assert res.rms["pitch_deg"] < 0.15 and res.rms["q_dps"] < 0.45
+
+
+@pytest.mark.slow
+def test_covariance_sigma_matches_spread_over_noise(truth, clean_synthetic) -> None:
+    """RMS of (fit - truth) over 20 noise realisations vs the covariance sigma, within 1.5x.
+
+    Cheap version: the four aero parameters, each realisation one LM iteration from the truth
+    with lambda0 ~ 0 (from the truth, that Gauss-Newton step is the least-squares estimate) and
+    the truth evaluation shared (fit.restandardize): one simulation per realisation. 20
+    realisations because the per-parameter RMS of n samples has a relative standard error of
+    ~1/sqrt(2n) (16 % here): the factor-1.5 band is ~2.5 of them."""
+    free = ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv")
+    mask = np.array([k in free for k in cj.PARAM_NAMES])
+    opt = fit.FitOptions(line="massless", verbose=False, max_iter=1, lambda0=1e-9)
+    w = fit.stage_weights(clean_synthetic, "joint")
+    u_truth = fit.to_unconstrained(fit.params_to_vector(truth), clean_synthetic.bounds)
+    at_truth = fit.evaluate(fit.make_problem(clean_synthetic, opt), u_truth)
+    errs, sigs = [], []
+    for seed in range(100, 120):
+        synth = fit.add_noise(clean_synthetic, seed=seed)
+        problem = fit.make_problem(synth, opt)
+        start = fit.restandardize(at_truth, clean_synthetic, synth)
+        u, ev, stage = fit.levenberg_marquardt(
+            lambda x, p=problem: fit.evaluate(p, x), u_truth, mask, w, opt, start=start
+        )
+        assert stage.iterations == 1 and stage.evaluations == 1 and int(ev.status) == 0
+        cov = fit.covariance(ev, w, u, mask, synth.bounds)
+        assert 0.8 < cov["s2"] < 1.25
+        x = np.asarray(fit.to_physical(u, synth.bounds))
+        errs.append([x[cj.PARAM_NAMES.index(k)] - TRUTH[k] for k in free])
+        sigs.append([cov["sigma"][k] for k in free])
+    spread = np.sqrt(np.mean(np.square(errs), axis=0))
+    sigma = np.mean(sigs, axis=0)
+    ratio = spread / sigma
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(free, ratio, strict=True))
+
+
+# ---------------------------------------------------------------------------------------------
+# failures are reported, not returned as garbage
+# ---------------------------------------------------------------------------------------------
+
+
+def test_bad_start_at_bounds_converges_or_says_why(base) -> None:
+    _, target, problem = base
+    lo = np.asarray(target.bounds.lo)
+    start = fit.params_from_vector(lo)
+    opt = fit.FitOptions(line="massless", verbose=False, max_iter=2)
+    res = fit.fit(target, start=start, options=opt, problem=problem)
+    if not res.converged:
+        reasons = ("simulator status", "non-finite", "max iterations", "no decrease")
+        assert any(r in res.message for r in reasons), res.message
+    if res.status != 0:
+        assert not res.converged and cj.STATUS[res.status] in res.message
+    json.dumps(fit_cli._clean(res.to_dict()), allow_nan=False)
+
+
+def test_unknown_free_parameter_is_a_data_error(base) -> None:
+    _, target, problem = base
+    with pytest.raises(cj.DataError):
+        fit.fit(target, free=["cmq_wake", "bogus"], options=OPT, problem=problem)
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------------------------
+
+
+def _parse(argv):
+    parser = argparse.ArgumentParser(prog="cpasjax")
+    sub = parser.add_subparsers(dest="command", required=True)
+    fit_cli.add_fit_parser(sub)
+    return parser.parse_args(argv)
+
+
+def test_cli_writes_fit_json_and_report(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    args = _parse(
+        [
+            "fit",
+            str(FLIGHTS / "CDT39"),
+            "--out",
+            str(out),
+            "--max-iter",
+            "1",
+            "--free",
+            "cmq_wake,kcm_ptv",
+            "--line",
+            "massless",
+            "--quiet",
+        ]
+    )
+    rc = args.run(args)
+    assert rc in (fit_cli.EXIT_OK, fit_cli.EXIT_NOT_CONVERGED)
+    doc = json.loads((out / "fit.json").read_text())
+    for key in (
+        "flight",
+        "parameters",
+        "correlation",
+        "rms",
+        "event_time_errors_s",
+        "converged",
+        "iterations",
+        "wall_s",
+        "undetermined",
+        "stages",
+    ):
+        assert key in doc, key
+    assert doc["flight"] == "CDT39"
+    assert set(doc["parameters"]) == set(cj.PARAM_NAMES)
+    for k, p in doc["parameters"].items():
+        assert {"value", "sigma", "unit"} <= set(p)
+        assert p["unit"] == cj.PARAM_UNITS[k]
+        assert isinstance(p["value"], float)
+        assert (p["sigma"] is None) == (k not in ("cmq_wake", "kcm_ptv"))
+    assert doc["correlation"]["names"] == ["cmq_wake", "kcm_ptv"]
+    m = np.asarray(doc["correlation"]["matrix"])
+    assert m.shape == (2, 2) and np.allclose(np.diag(m), 1.0) and np.allclose(m, m.T)
+    assert set(doc["rms"]) >= {"pitch_deg", "q_dps", "ax_g", "az_g", "line_load_lbf"}
+    assert set(doc["event_time_errors_s"]) >= {
+        "first_motion_s",
+        "ramp_clear_s",
+        "separation_command_s",
+    }
+    assert isinstance(doc["converged"], bool) and isinstance(doc["iterations"], int)
+    assert isinstance(doc["wall_s"], float) and isinstance(doc["undetermined"], list)
+    assert [s["name"] for s in doc["stages"]] == ["2-aero", "3-joint"]
+    report = (out / "report.md").read_text()
+    for png in ("timeseries.png", "phase.png", "residuals.png"):
+        assert f"]({png})" in report
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary files left"
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_cli_data_errors_exit_2(tmp_path: Path, capsys) -> None:
+    # corrupted flight
+    folder = tmp_path / "CDT39"
+    shutil.copytree(FLIGHTS / "CDT39", folder)
+    path = folder / "bet.csv"
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    rows[5][1] = "abc"
+    with path.open("w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    args = _parse(["fit", str(folder), "--out", str(tmp_path / "o1")])
+    assert args.run(args) == fit_cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "bet.csv" in err
+    # bad --free and bad --params, missing folder
+    args = _parse(["fit", str(FLIGHTS / "CDT39"), "--out", str(tmp_path / "o2"), "--free", "x"])
+    assert args.run(args) == fit_cli.EXIT_BAD_INPUT
+    assert "--free" in capsys.readouterr().err
+    start = tmp_path / "start.json"
+    start.write_text('{"cmq_wake": 5.0, "nonsense": 1}')
+    args = _parse(
+        ["fit", str(FLIGHTS / "CDT39"), "--out", str(tmp_path / "o3"), "--params", str(start)]
+    )
+    assert args.run(args) == fit_cli.EXIT_BAD_INPUT
+    assert "nonsense" in capsys.readouterr().err
+    args = _parse(["fit", str(tmp_path / "missing"), "--out", str(tmp_path / "o4")])
+    assert args.run(args) == fit_cli.EXIT_BAD_INPUT
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o3").exists()
+
+
+def test_read_start_params_accepts_fit_json(tmp_path: Path) -> None:
+    base = cj.nominal_params_for(FLIGHTS / "CDT39")
+    p = tmp_path / "fit.json"
+    p.write_text(json.dumps({"parameters": {"cmq": {"value": 0.25, "sigma": 0.1}}}))
+    assert float(fit_cli.read_start_params(str(p), base).cmq) == 0.25
+    p.write_text(json.dumps({"cds_ft2": 500.0}))
+    assert float(fit_cli.read_start_params(str(p), base).cds_ft2) == 500.0
