@@ -21,7 +21,7 @@ def test_notebooks_exist_and_are_stripped():
                 assert cell.get("execution_count") is None, f"{path.name}: execution counts"
 
 
-@pytest.mark.slow
+@pytest.mark.extended
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes(path):
