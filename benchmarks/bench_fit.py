@@ -16,7 +16,7 @@ budget:
 Not a test. Usage::
 
     .venv/bin/python benchmarks/bench_fit.py [--flight flights/CDT39] [--line massless]
-        [--nm-maxfev 1500] [--lsq-maxfev 600] [--skip-optx] [--json out.json]
+        [--nm-maxfev 600] [--lsq-maxfev 400] [--skip-optx] [--json out.json]
 """
 
 from __future__ import annotations
@@ -77,8 +77,8 @@ def main(argv=None) -> int:
     ap.add_argument("--flight", default=str(ROOT / "flights" / "CDT39"))
     ap.add_argument("--line", default="massless", choices=("massless", "lumped"))
     ap.add_argument("--slack", type=float, default=0.01, help="target = fit cost x (1 + slack)")
-    ap.add_argument("--nm-maxfev", type=int, default=1500)
-    ap.add_argument("--lsq-maxfev", type=int, default=600)
+    ap.add_argument("--nm-maxfev", type=int, default=600)
+    ap.add_argument("--lsq-maxfev", type=int, default=400)
     ap.add_argument("--skip-optx", action="store_true")
     ap.add_argument("--skip-joint", action="store_true")
     ap.add_argument("--json", default=None)

@@ -88,6 +88,7 @@ __all__ = [
     "Target",
     "covariance",
     "default_bounds",
+    "default_line",
     "evaluate",
     "fit",
     "levenberg_marquardt",
@@ -146,6 +147,9 @@ DENSITY_PAD = 16
 RATE_PAD = 128
 #: Standardized residual given to a data frame / event the simulation does not reach.
 INVALID_PENALTY = 30.0
+#: Largest believable |d e / d u| (standardized residual per unit of u). Sane fits stay below
+#: ~1e5; the massless line on backstop flights gives tangents growing like exp(16 t) to 1e24.
+JAC_MAX = 1e10
 #: Fraction of the range from a bound under which a start is pulled in / a value is "at bound".
 BOUND_EPS = 1e-4
 AT_BOUND_FRACTION = 1e-3
@@ -196,6 +200,13 @@ class Bounds(eqx.Module):
     def as_dict(self) -> dict[str, tuple[float, float]]:
         lo, hi = np.asarray(self.lo), np.asarray(self.hi)
         return {k: (float(lo[i]), float(hi[i])) for i, k in enumerate(PARAM_NAMES)}
+
+
+def default_line(configuration: str) -> str:
+    """Line model the fit uses by default: massless on standard flights; lumped on
+    backstop_reposition flights, whose massless-line forward sensitivities are unstable (they grow
+    like exp(16 t) after the confluence release on CDT310, at any tolerance)."""
+    return "lumped" if configuration == "backstop_reposition" else "massless"
 
 
 def default_bounds(bag_strip_s: float) -> Bounds:
@@ -670,6 +681,17 @@ def levenberg_marquardt(
             return f"simulator status {int(ev.status)}: {STATUS.get(int(ev.status), 'unknown')}"
         if not ev.finite():
             return "non-finite residual or Jacobian"
+        jmax = float(np.max(np.abs(ev.jac)))
+        if jmax > JAC_MAX:
+            return (
+                f"Jacobian blow-up (max |de/du| = {jmax:.1e} > {JAC_MAX:.0e}): unstable forward "
+                "sensitivities"
+                + (
+                    " (massless line on a backstop flight: use the lumped line)"
+                    if "lumped" not in str(options.line)
+                    else ""
+                )
+            )
         return None
 
     def result(conv, msg, it, c0, c1):

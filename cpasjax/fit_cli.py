@@ -52,9 +52,10 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--line",
-        choices=("massless", "lumped"),
-        default="massless",
-        help="extraction-line model (default: massless)",
+        choices=("auto", "massless", "lumped"),
+        default="auto",
+        help="extraction-line model (default auto: massless on standard flights, lumped on "
+        "backstop_reposition flights, whose massless-line sensitivities are unstable)",
     )
     parser.add_argument(
         "--max-iter", type=int, default=25, metavar="N", help="LM iterations per stage (25)"
@@ -411,11 +412,12 @@ def run_fit(args: argparse.Namespace) -> int:
     free = parse_free(args.free)
     if args.max_iter < 0:
         raise cj.DataError("--max-iter", None, f"is {args.max_iter}", "an integer >= 0")
-    opt = F.FitOptions(line=args.line, max_iter=args.max_iter, verbose=not args.quiet)
+    line = F.default_line(flight.configuration) if args.line == "auto" else args.line
+    opt = F.FitOptions(line=line, max_iter=args.max_iter, verbose=not args.quiet)
     result = F.fit(flight, start=start, free=free, options=opt)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = result.to_dict() | {"line": args.line}
+    doc = result.to_dict() | {"line": line}
     write_json_atomic(out / "fit.json", doc)
     files = make_plots(result, out)
     cmd = "cpasjax fit " + " ".join(
@@ -427,9 +429,7 @@ def run_fit(args: argparse.Namespace) -> int:
             + ["--line", args.line, "--max-iter", args.max_iter]
         )
     )
-    write_text_atomic(
-        out / "report.md", report_markdown(result, files, line=args.line, command=cmd)
-    )
+    write_text_atomic(out / "report.md", report_markdown(result, files, line=line, command=cmd))
     print(
         f"{result.test_id}: {'converged' if result.converged else 'NOT converged'} "
         f"({result.message}); wrote {out / 'fit.json'} and {out / 'report.md'}"

@@ -45,7 +45,7 @@ from .errors import DataError
 FORMAT = "cpasjax-dispersions/1"
 RUN_FORMAT = "cpasjax-montecarlo/1"
 DEFAULT_DISPERSIONS = "data/dispersions_default.json"
-DEFAULT_LANES = 32
+DEFAULT_LANES = 64
 DEFAULT_BATCH = 64
 TRAJECTORY_CASES = 64
 """Cases with an index below this keep their pitch / rate histories (plots)."""

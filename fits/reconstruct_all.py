@@ -2,12 +2,17 @@
 
 Usage::
 
-    .venv/bin/python fits/reconstruct_all.py [--line massless|lumped] [--max-iter N]
-        [--flights CDT33,CDT39] [--out fits/results]
+    .venv/bin/python fits/reconstruct_all.py [--line auto|massless|lumped] [--max-iter N]
+        [--flights CDT33,CDT39] [--out fits/results] [--reuse]
+
+``--line auto`` (default): massless line on standard flights, lumped line on the two
+backstop_reposition flights (their massless-line forward sensitivities are unstable, see
+``fit.default_line``). ``--reuse`` keeps an existing ``<out>/<TEST>.json`` fitted with the same
+line and only fits the others.
 
 Writes ``<out>/table2.md``, ``<out>/table2.csv`` and one ``<out>/<TEST>.json`` (the fit.json
 content) per flight. Uses only the public API (``import cpasjax as cj``, ``from cpasjax import
-fit``). Flights of one configuration share one compiled residual + Jacobian function.
+fit``). Flights of one configuration and line share one compiled residual + Jacobian function.
 """
 
 from __future__ import annotations
@@ -53,7 +58,7 @@ def _write_atomic(path: Path, text: str) -> None:
 def _clean(obj):
     if isinstance(obj, dict):
         return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
+    if isinstance(obj, list | tuple):
         return [_clean(v) for v in obj]
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
@@ -66,27 +71,49 @@ def _pm(value, sigma, digits):
     return f"{value:.{digits}g} ± {sigma:.2g}"
 
 
+def _num(v, fmt):
+    return "" if v is None else format(v, fmt)
+
+
+def fit_flight(test_id: str, line: str, max_iter: int, quiet: bool) -> dict:
+    flight = cj.load_flight(ROOT / "flights" / test_id)
+    if line == "auto":
+        line = fit.default_line(flight.configuration)
+    print(f"=== {test_id} ({flight.configuration}, {line} line)", flush=True)
+    opt = fit.FitOptions(line=line, max_iter=max_iter, verbose=not quiet)
+    res = fit.fit(flight, options=opt)
+    print(f"=== {test_id}: {res.message}; {res.wall_s:.1f} s", flush=True)
+    return res.to_dict() | {"line": line, "configuration": flight.configuration}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--line", choices=("massless", "lumped"), default="massless")
+    ap.add_argument("--line", choices=("auto", "massless", "lumped"), default="auto")
     ap.add_argument("--max-iter", type=int, default=25)
     ap.add_argument("--flights", default=",".join(ORDER))
     ap.add_argument("--out", default=str(ROOT / "fits" / "results"))
+    ap.add_argument("--reuse", action="store_true", help="keep existing fits with the same line")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     out = Path(args.out)
     ref = cj.reference()["tests"]
-    opt = fit.FitOptions(line=args.line, max_iter=args.max_iter, verbose=not args.quiet)
-    rows = []
+    docs = []
     t_all = time.perf_counter()
     for test_id in [s.strip() for s in args.flights.split(",") if s.strip()]:
-        flight = cj.load_flight(ROOT / "flights" / test_id)
-        print(f"=== {test_id} ({flight.configuration}, {args.line} line)", flush=True)
-        res = fit.fit(flight, options=opt)
-        doc = res.to_dict() | {"line": args.line}
-        _write_atomic(out / f"{test_id}.json", json.dumps(_clean(doc), indent=2) + "\n")
-        rows.append((test_id, flight.configuration, res))
-        print(f"=== {test_id}: {res.message}; {res.wall_s:.1f} s", flush=True)
+        path = out / f"{test_id}.json"
+        if args.reuse and path.exists():
+            doc = json.loads(path.read_text())
+            cfg = (
+                doc.get("configuration") or cj.load_flight(ROOT / "flights" / test_id).configuration
+            )
+            want = fit.default_line(cfg) if args.line == "auto" else args.line
+            if doc.get("line") == want:
+                print(f"=== {test_id}: reusing {path} ({want} line)", flush=True)
+                docs.append(doc | {"configuration": cfg})
+                continue
+        doc = fit_flight(test_id, args.line, args.max_iter, args.quiet)
+        _write_atomic(path, json.dumps(_clean(doc), indent=2) + "\n")
+        docs.append(doc)
     wall = time.perf_counter() - t_all
 
     # CSV: one row per flight, value / sigma / Table 2 per parameter
@@ -109,56 +136,57 @@ def main(argv=None) -> int:
         "message",
     ]
     w.writerow(head)
-    for test_id, config, res in rows:
-        row = [test_id, config, args.line]
+    for d in docs:
+        tid, par, rms = d["flight"], d["parameters"], d["rms"]
+        row = [tid, d["configuration"], d["line"]]
         for _, p, key, _ in COLUMNS:
-            s = res.sigmas[p]
-            row += [f"{res.values[p]:.6g}", "" if s is None else f"{s:.3g}"]
+            row += [f"{par[p]['value']:.6g}", _num(par[p]["sigma"], ".3g")]
             if key:
-                row.append(ref.get(test_id, {}).get(key, ""))
+                row.append(ref.get(tid, {}).get(key, ""))
+        row += [_num(rms.get(c), ".4g") for c in ("pitch_deg", "q_dps", "ax_g", "az_g")]
         row += [
-            f"{res.rms.get(c, float('nan')):.4g}" for c in ("pitch_deg", "q_dps", "ax_g", "az_g")
-        ]
-        ll = res.rms.get("line_load_lbf")
-        row += [
-            "" if ll is None else f"{ll:.4g}",
-            res.converged,
-            res.iterations,
-            res.evaluations,
-            f"{res.wall_s:.1f}",
-            ";".join(res.undetermined),
-            res.message,
+            _num(rms.get("line_load_lbf"), ".4g"),
+            d["converged"],
+            d["iterations"],
+            d["evaluations"],
+            f"{d['wall_s']:.1f}",
+            ";".join(u["name"] for u in d["undetermined"]),
+            d["message"],
         ]
         w.writerow(row)
     _write_atomic(out / "table2.csv", buf.getvalue())
 
     # Markdown
+    lines = sorted({d["line"] for d in docs})
     md = [
         "# Table 2 reconstructed by the staged gradient fit",
         "",
-        f"Line model: **{args.line}**; staged Levenberg-Marquardt (cpasjax.fit defaults, "
-        f"max {args.max_iter} iterations per stage); values ± 1-sigma (Gauss-Newton covariance, "
-        "standardized-residual variance). Paper Table 2 values in brackets (the paper gives no "
-        "inflation parameters). Total wall time "
+        f"Line model: {', '.join(f'**{x}**' for x in lines)} (per flight below); staged "
+        f"Levenberg-Marquardt (cpasjax.fit defaults, max {args.max_iter} iterations per stage); "
+        "values ± 1-sigma (Gauss-Newton covariance, standardized-residual variance s^2; the "
+        "residuals are not white, so these are lower bounds). Paper Table 2 values in brackets "
+        "(the paper gives no inflation parameters). Wall time of this run "
         f"{wall:.0f} s.",
         "",
-        "| test | "
+        "| test | line | "
         + " | ".join(h for h, _, _, _ in COLUMNS)
         + " | RMS pitch (deg) | RMS q (deg/s) | converged |",
-        "|---" * (len(COLUMNS) + 4) + "|",
+        "|---" * (len(COLUMNS) + 5) + "|",
     ]
-    for test_id, _, res in rows:
+    for d in docs:
+        tid, par = d["flight"], d["parameters"]
         cells = []
         for _, p, key, dig in COLUMNS:
-            c = _pm(res.values[p], res.sigmas[p], dig)
-            if key and key in ref.get(test_id, {}):
-                c += f" [{ref[test_id][key]:g}]"
+            c = _pm(par[p]["value"], par[p]["sigma"], dig)
+            if key and key in ref.get(tid, {}):
+                c += f" [{ref[tid][key]:g}]"
             cells.append(c)
-        star = "*" if rows and res.target.configuration == "backstop_reposition" else ""
+        star = "*" if d["configuration"] == "backstop_reposition" else ""
         md.append(
-            f"| {test_id}{star} | "
+            f"| {tid}{star} | {d['line']} | "
             + " | ".join(cells)
-            + f" | {res.rms['pitch_deg']:.3f} | {res.rms['q_dps']:.3f} | {res.converged} |"
+            + f" | {_num(d['rms'].get('pitch_deg'), '.3f')} | {_num(d['rms'].get('q_dps'), '.3f')}"
+            f" | {d['converged']} |"
         )
     md += [
         "",
@@ -170,20 +198,21 @@ def main(argv=None) -> int:
         "RMS line load (lbf) | event errors (ms) | undetermined | message |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for test_id, _, res in rows:
+    for d in docs:
         ev = ", ".join(
-            f"{k.removesuffix('_s')} {1e3 * v:+.0f}" for k, v in res.event_time_errors_s.items()
+            f"{k.removesuffix('_s')} {1e3 * v:+.0f}" for k, v in d["event_time_errors_s"].items()
         )
-        ll = res.rms.get("line_load_lbf")
-        und = "; ".join(f"{k} ({', '.join(v)})" for k, v in res.undetermined.items()) or "-"
+        und = "; ".join(f"{u['name']} ({', '.join(u['reasons'])})" for u in d["undetermined"])
+        rms = d["rms"]
         md.append(
-            f"| {test_id} | {res.iterations} | {res.evaluations} | {res.wall_s:.1f} | "
-            f"{res.s2:.3g} | {res.rms['ax_g']:.4f} | {res.rms['az_g']:.4f} | "
-            f"{'-' if ll is None else f'{ll:.0f}'} | {ev} | {und} | {res.message} |"
+            f"| {d['flight']} | {d['iterations']} | {d['evaluations']} | {d['wall_s']:.1f} | "
+            f"{d['residual_variance_s2']:.3g} | {_num(rms.get('ax_g'), '.4f')} | "
+            f"{_num(rms.get('az_g'), '.4f')} | {_num(rms.get('line_load_lbf'), '.0f')} | {ev} | "
+            f"{und or '-'} | {d['message']} |"
         )
     _write_atomic(out / "table2.md", "\n".join(md) + "\n")
     print(f"wrote {out / 'table2.md'} and {out / 'table2.csv'} ({wall:.0f} s)")
-    return 0 if all(r.converged for _, _, r in rows) else 1
+    return 0 if all(d["converged"] for d in docs) else 1
 
 
 if __name__ == "__main__":

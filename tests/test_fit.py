@@ -108,6 +108,48 @@ def test_stage_weights_fixed_size_and_zero_where_missing(base) -> None:
         fit.stage_weights(target, "nonsense")
 
 
+def _toy_fun(A, b, status=0, scale=1.0):
+    """Linear toy residual e(u) = A u - b as an Evaluation (no simulation)."""
+
+    def fun(u):
+        return fit.Evaluation(
+            e=A @ u - b,
+            jac=A * scale,
+            channels=np.zeros((len(fit.CHANNELS), 1)),
+            valid=np.ones(1, dtype=bool),
+            events=np.zeros(len(fit.EVENTS)),
+            status=status,
+            steps=0,
+        )
+
+    return fun
+
+
+def test_levenberg_marquardt_toy_problem_and_failure_reasons() -> None:
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((40, 9))
+    b = rng.standard_normal(40)
+    w = np.ones(40)
+    free = np.zeros(9, dtype=bool)
+    free[[0, 3, 5]] = True
+    opt = fit.FitOptions(verbose=False, lambda0=1e-3)
+    u, ev, st = fit.levenberg_marquardt(_toy_fun(A, b), np.zeros(9), free, w, opt)
+    assert st.converged, st.message
+    x_ls = np.linalg.lstsq(A[:, free], b, rcond=None)[0]
+    assert np.allclose(u[free], x_ls, atol=1e-6) and np.all(u[~free] == 0.0)
+    # failures say why
+    _, _, st = fit.levenberg_marquardt(
+        _toy_fun(A, b), np.zeros(9), free, w, fit.FitOptions(verbose=False, max_iter=0)
+    )
+    assert not st.converged and "max iterations" in st.message
+    _, _, st = fit.levenberg_marquardt(_toy_fun(A, b, status=3), np.zeros(9), free, w, opt)
+    assert not st.converged and cj.STATUS[3] in st.message
+    _, _, st = fit.levenberg_marquardt(_toy_fun(A, b * np.nan), np.zeros(9), free, w, opt)
+    assert not st.converged and "non-finite" in st.message
+    _, _, st = fit.levenberg_marquardt(_toy_fun(A, b, scale=1e12), np.zeros(9), free, w, opt)
+    assert not st.converged and "Jacobian blow-up" in st.message
+
+
 # ---------------------------------------------------------------------------------------------
 # residual, Jacobian, single compile
 # ---------------------------------------------------------------------------------------------

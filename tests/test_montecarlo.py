@@ -25,6 +25,7 @@ CDT39 = str(FLIGHTS / "CDT39")
 # warns about any fork once its backend runs. No JAX code runs in those children (the workers are
 # fresh interpreters started by the raylet), so the warning is ignored here.
 pytestmark = pytest.mark.filterwarnings(r"ignore:os\.fork\(\) was called:RuntimeWarning")
+WORKER_TEST = "test_two_worker_processes_equal_single_process"
 COMMON = ["--line", "massless", "--lanes", "4", "--seed", "3", "--no-plots"]
 
 
@@ -78,8 +79,11 @@ def worker_run(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def base_run(worker_run, tmp_path_factory):
-    """8 cases in 2 chunks of 4, in process (compiles the shared function)."""
+def base_run(request, tmp_path_factory):
+    """8 cases in 2 chunks of 4, in process (compiles the shared function). Where the worker
+    test is selected, its run starts first, so both compile at the same time."""
+    if any(WORKER_TEST in item.nodeid for item in request.session.items):
+        request.getfixturevalue("worker_run")
     out = tmp_path_factory.mktemp("mc") / "base"
     assert run_cli([CDT39, "--n", "8", "--batch", "4", "--out", str(out), *COMMON]) == 0
     return out
@@ -288,6 +292,7 @@ def test_failed_cases_counted_with_reason(tmp_path):
     assert status.count(lock) == n_lock
 
 
+@pytest.mark.slow
 def test_two_worker_processes_equal_single_process(base_run, worker_run):
     out, thread, box = worker_run
     thread.join(timeout=900)
