@@ -29,7 +29,9 @@ Pieces (all pure functions of their inputs; the only state is a trace counter):
   (``FitOptions.quantize_command``: the straight-through estimator's Jacobian does not describe
   the frame-quantised function near its own optimum).
 * **Weights** (:func:`stage_weights`): per channel x phase x stage multipliers on ``e``; pitch and
-  pitch rate are the primary objective (paper VI.G), tip-off pitch motion on the deck counts half.
+  pitch rate are the primary objective (paper VI.G), tip-off pitch motion on the deck counts half;
+  channels that jump at a switching event are not fitted within +-40 ms of it
+  (:data:`JUMP_CHANNELS`).
 * **Staged strategy** (:data:`DEFAULT_STAGES`, paper II.C): (1) CdS, n, expopen, Ck, t_inflation
   against the on-ramp events, ax, vx and line load; (2) Mated_cmq_wake, Mated_cmq, D, KCm_ptv
   against pitch / q (+ az) after ramp clear and the separation times; (3) all jointly. The free
@@ -177,6 +179,16 @@ EVENT_WEIGHTS = {
     "physical_separation_s": math.sqrt(0.5),
 }
 RAMP_EVENTS = ("first_motion_s", "aft_edge_off_s", "cg_over_edge_s", "ramp_clear_s")
+#: Channels that jump at a switching event (lock release; contact off / aero on / EPJD release;
+#: mated CG -> PTV CG). Frames within JUMP_MASK_S of the observed event are not fitted in them:
+#: the simulated jump moves with the simulated event, and a frame crossing it makes the cost
+#: discontinuous (seen as cost jumps of ~2 % for 1e-4 steps on CDT310).
+JUMP_CHANNELS = {
+    "first_motion_s": ("ax_g", "az_g"),
+    "ramp_clear_s": ("ax_g", "az_g", "line_load_lbf"),
+    "physical_separation_s": ("ax_g", "az_g", "vx_fps", "vz_fps"),
+}
+JUMP_MASK_S = 0.04
 
 _TRACES = {"evaluate": 0}
 
@@ -513,6 +525,8 @@ class Stage:
     weighting: str  # "ramp", "pitch" or "joint"
     ftol: float | None = None
     """Relative cost-reduction tolerance of this stage (None: FitOptions.ftol)."""
+    iter_factor: float = 1.0
+    """This stage may run iter_factor x FitOptions.max_iter iterations."""
 
 
 #: Paper II.C: ramp performance first, then the pitch motion, then everything together. The
@@ -520,9 +534,10 @@ class Stage:
 DEFAULT_STAGES = (
     Stage("1-inflation", ("cds_ft2", "n_fill", "expopen", "ck", "t_inflation_s"), "ramp", 1e-3),
     Stage("2-aero", ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv"), "pitch", 1e-3),
-    Stage("3-joint", PARAM_NAMES, "joint"),
+    # large-residual problem: Gauss-Newton converges only linearly in curved valleys (CDT311)
+    Stage("3-joint", PARAM_NAMES, "joint", None, 2.0),
 )
-JOINT_ONLY = (Stage("joint", PARAM_NAMES, "joint"),)
+JOINT_ONLY = (Stage("joint", PARAM_NAMES, "joint", None, 2.0),)
 
 
 def _phase_of(target: Target) -> np.ndarray:
@@ -566,6 +581,10 @@ def stage_weights(target: Target, weighting: str = "joint") -> np.ndarray:
             we[EVENTS.index(k)] = EVENT_WEIGHTS[k]
     else:
         raise ValueError(f"unknown weighting {weighting!r}; expected ramp, pitch or joint")
+    for event, channels in JUMP_CHANNELS.items():
+        near = np.abs(target.t_s - target.phase_times_s[event]) <= JUMP_MASK_S + 1e-9
+        for c in channels:
+            w[ci[c], near] = 0.0
     w = np.where(target.present, w, 0.0)
     we = np.where(target.event_present, we, 0.0)
     return np.concatenate([w.reshape(-1), we])
@@ -586,7 +605,7 @@ class FitOptions:
 
     line: str = "massless"
     max_iter: int = 25
-    """Maximum LM iterations per stage."""
+    """Maximum LM iterations per stage (times the stage's iter_factor: 2 for the joint stage)."""
     ftol: float = 1e-5
     """Converged when an accepted step lowers the cost by less than ftol x cost (stages may
     override it)."""
@@ -660,6 +679,7 @@ def levenberg_marquardt(
     name: str = "lm",
     start: Evaluation | None = None,
     ftol: float | None = None,
+    max_iter: int | None = None,
 ) -> tuple[np.ndarray, Evaluation, StageResult]:
     """Minimise 0.5 ||w * e(u)||^2 over the ``free`` (bool mask) entries of ``u``.
 
@@ -668,6 +688,7 @@ def levenberg_marquardt(
     """
     t_start = time.perf_counter()
     ftol = options.ftol if ftol is None else ftol
+    max_iter = options.max_iter if max_iter is None else max_iter
     idx = np.flatnonzero(free)
     u = np.asarray(u0, dtype=float).copy()
     n_eval = 0
@@ -716,7 +737,7 @@ def levenberg_marquardt(
     cost0 = cost
     lam, nu = options.lambda0, 2.0
     options.say(f"  [{name}] iter   0  cost {cost:.6e}")
-    for it in range(1, options.max_iter + 1):
+    for it in range(1, max_iter + 1):
         r = w * cur.e
         J = w[:, None] * cur.jac[:, idx]
         g = J.T @ r
@@ -772,9 +793,7 @@ def levenberg_marquardt(
     return (
         u,
         cur,
-        result(
-            False, f"max iterations ({options.max_iter}) reached", options.max_iter, cost0, cost
-        ),
+        result(False, f"max iterations ({max_iter}) reached", max_iter, cost0, cost),
     )
 
 
@@ -1098,7 +1117,15 @@ def fit(
         w = stage_weights(target, st.weighting)
         opt.say(f"stage {st.name}: free {', '.join(PARAM_NAMES[i] for i in np.flatnonzero(mask))}")
         u, cur, sr = levenberg_marquardt(
-            fun, u, mask, w, opt, name=st.name, start=cur, ftol=st.ftol
+            fun,
+            u,
+            mask,
+            w,
+            opt,
+            name=st.name,
+            start=cur,
+            ftol=st.ftol,
+            max_iter=int(round(st.iter_factor * opt.max_iter)),
         )
         stages.append(sr)
         last_free = mask

@@ -3,12 +3,16 @@
 Usage::
 
     .venv/bin/python fits/reconstruct_all.py [--line auto|massless|lumped] [--max-iter N]
-        [--flights CDT33,CDT39] [--out fits/results] [--reuse]
+        [--flights CDT33,CDT39] [--out fits/results] [--reuse] [--effect tipoff_moment]
 
 ``--line auto`` (default): massless line on standard flights, lumped line on the two
 backstop_reposition flights (their massless-line forward sensitivities are unstable, see
 ``fit.default_line``). ``--reuse`` keeps an existing ``<out>/<TEST>.json`` fitted with the same
 line and only fits the others.
+
+``--effect NAME``: the same flights fitted with a close-the-loop library effect switched on
+(``close_loop.fit_with_effect``), tabulated beside the declared-model fit in
+``<out>/table2_<NAME>.md/.csv`` (per flight ``<out>/<TEST>_<NAME>.json``).
 
 Writes ``<out>/table2.md``, ``<out>/table2.csv`` and one ``<out>/<TEST>.json`` (the fit.json
 content) per flight. Uses only the public API (``import cpasjax as cj``, ``from cpasjax import
@@ -86,6 +90,83 @@ def fit_flight(test_id: str, line: str, max_iter: int, quiet: bool) -> dict:
     return res.to_dict() | {"line": line, "configuration": flight.configuration}
 
 
+def fit_flight_effect(test_id: str, effect: str, line: str, max_iter: int, quiet: bool) -> dict:
+    from cpasjax import close_loop
+
+    flight = cj.load_flight(ROOT / "flights" / test_id)
+    if line == "auto":
+        line = fit.default_line(flight.configuration)
+    print(f"=== {test_id} ({flight.configuration}, {line} line) + {effect}", flush=True)
+    opt = close_loop.CloseLoopOptions(line=line, max_iter=max_iter, verbose=not quiet)
+    res = close_loop.fit_with_effect(flight, effect, options=opt)
+    print(f"=== {test_id}: {res.message}; {res.wall_s:.1f} s", flush=True)
+    return res.to_dict() | {"line": line, "configuration": flight.configuration}
+
+
+def effect_table(docs: list[dict], effect: str, out: Path) -> None:
+    """Markdown + CSV: Table 2 parameters with the effect on beside the declared-model fit."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    fields = list(docs[0]["effect"]["parameters"]) if docs else []
+    head = ["test_id", "line"] + fields + [f"{f}_sigma" for f in fields]
+    for _, p, _, _ in COLUMNS:
+        head += [f"{p}_declared", p, f"{p}_sigma"]
+    head += [
+        "rms_q_dps_declared",
+        "rms_q_dps",
+        "rms_pitch_deg_declared",
+        "rms_pitch_deg",
+        "delta_bic",
+        "converged",
+    ]
+    w.writerow(head)
+    md = [
+        f"# Table 2 with `{effect}` switched on (cpasjax fit --effect {effect})",
+        "",
+        "Each cell: declared-model fit -> fit with the effect (± 1-sigma of the latter). The "
+        "declared-model column is the same staged fit as table2.md, rerun inside the effect fit.",
+        "",
+        "| test | line | "
+        + " | ".join(fields)
+        + " | "
+        + " | ".join(h for h, _, _, _ in COLUMNS)
+        + " | RMS pitch (deg) | RMS q (deg/s) | ΔBIC | converged |",
+        "|---" * (len(fields) + len(COLUMNS) + 6) + "|",
+    ]
+    for d in docs:
+        eff, par, dm = d["effect"]["parameters"], d["parameters"], d["declared_model"]
+        row = [d["flight"], d["line"]]
+        row += [json.dumps(eff[f]["value"]) for f in fields]
+        row += [json.dumps(eff[f]["sigma"]) for f in fields]
+        cells = [f"{d['flight']}", d["line"]]
+        for f in fields:
+            v, sg = eff[f]["value"], eff[f]["sigma"]
+            cells.append(f"{v:.4g} ± {sg:.2g}" if isinstance(v, float) else f"{v}")
+        for _, p, _, dig in COLUMNS:
+            a, b, sg = dm["parameters"][p], par[p]["value"], par[p]["sigma"]
+            row += [f"{a:.6g}", f"{b:.6g}", _num(sg, ".3g")]
+            cells.append(f"{a:.{dig}g} -> {_pm(b, sg, dig)}")
+        row += [
+            f"{dm['rms']['q_dps']:.4g}",
+            f"{d['rms']['q_dps']:.4g}",
+            f"{dm['rms']['pitch_deg']:.4g}",
+            f"{d['rms']['pitch_deg']:.4g}",
+            f"{dm['bic'] - d['bic']:.1f}",
+            d["converged"],
+        ]
+        cells += [
+            f"{dm['rms']['pitch_deg']:.3f} -> {d['rms']['pitch_deg']:.3f}",
+            f"{dm['rms']['q_dps']:.3f} -> {d['rms']['q_dps']:.3f}",
+            f"{dm['bic'] - d['bic']:.0f}",
+            str(d["converged"]),
+        ]
+        w.writerow(row)
+        md.append("| " + " | ".join(cells) + " |")
+    _write_atomic(out / f"table2_{effect}.csv", buf.getvalue())
+    _write_atomic(out / f"table2_{effect}.md", "\n".join(md) + "\n")
+    print(f"wrote {out / f'table2_{effect}.md'} and .csv")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--line", choices=("auto", "massless", "lumped"), default="auto")
@@ -94,9 +175,28 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "fits" / "results"))
     ap.add_argument("--reuse", action="store_true", help="keep existing fits with the same line")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument(
+        "--effect",
+        default="none",
+        help="fit with a library effect switched on (e.g. tipoff_moment): writes "
+        "<TEST>_<effect>.json and table2_<effect>.md/.csv instead",
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     ref = cj.reference()["tests"]
+    if args.effect != "none":
+        docs = []
+        for test_id in [s.strip() for s in args.flights.split(",") if s.strip()]:
+            path = out / f"{test_id}_{args.effect}.json"
+            if args.reuse and path.exists():
+                print(f"=== {test_id}: reusing {path}", flush=True)
+                docs.append(json.loads(path.read_text()))
+                continue
+            doc = fit_flight_effect(test_id, args.effect, args.line, args.max_iter, args.quiet)
+            _write_atomic(path, json.dumps(_clean(doc), indent=2) + "\n")
+            docs.append(doc)
+        effect_table(docs, args.effect, out)
+        return 0 if all(d["converged"] for d in docs) else 1
     docs = []
     t_all = time.perf_counter()
     for test_id in [s.strip() for s in args.flights.split(",") if s.strip()]:
@@ -165,8 +265,8 @@ def main(argv=None) -> int:
         f"Levenberg-Marquardt (cpasjax.fit defaults, max {args.max_iter} iterations per stage); "
         "values ± 1-sigma (Gauss-Newton covariance, standardized-residual variance s^2; the "
         "residuals are not white, so these are lower bounds). Paper Table 2 values in brackets "
-        "(the paper gives no inflation parameters). Wall time of this run "
-        f"{wall:.0f} s.",
+        "(the paper gives no inflation parameters). Sum of the per-flight fit wall times "
+        f"(compile included, see below): {sum(d['wall_s'] for d in docs):.0f} s."
         "",
         "| test | line | "
         + " | ".join(h for h, _, _, _ in COLUMNS)
