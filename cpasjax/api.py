@@ -16,6 +16,7 @@ from .config import (
     nominal_params,
 )
 from .flight import Flight, load_flight
+from .model.effects import Effects
 from .model.simulate import SimOptions, Simulator, Solution
 
 
@@ -93,8 +94,10 @@ def simulate(
     line: str = "lumped",
     options: SimOptions | None = None,
     loads: bool = False,
+    effects: Effects | None = None,
 ) -> Solution:
-    """Simulate a flight's conditions on its BET time base (and loads.csv base if ``loads``)."""
+    """Simulate a flight's conditions on its BET time base (and loads.csv base if ``loads``);
+    ``effects``: model effects beyond the declared model switched on (default none)."""
     fl = as_flight(flight)
     cond = conditions_from_flight(fl)
     params = nominal_params_for(fl) if params is None else params
@@ -103,4 +106,4 @@ def simulate(
     loads_ts, n_loads = (None, None)
     if loads and fl.loads is not None:
         loads_ts, n_loads = pad_grid(fl.loads.time_s, 4096)
-    return sim(params, cond, ts, loads_ts).trim(n, n_loads)
+    return sim(params, cond, ts, loads_ts, effects=effects).trim(n, n_loads)

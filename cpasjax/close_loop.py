@@ -42,6 +42,7 @@ import numpy as np
 
 from . import fit
 from .config import PARAM_NAMES, Params
+from .errors import DataError
 from .model.effects import EFFECT_PARAMS, LIBRARY, N_SPLINE, Effects, spline_centers_s
 
 __all__ = [
@@ -49,6 +50,7 @@ __all__ = [
     "BIC_MARGIN",
     "CloseLoopOptions",
     "CloseLoopResult",
+    "EffectFit",
     "EFFECT_SCALES",
     "SPLINE_PRIOR_LBF_FT",
     "analyse",
@@ -56,6 +58,7 @@ __all__ = [
     "close_loop",
     "effects_from_values",
     "evaluate_ext",
+    "fit_with_effect",
     "lm",
     "make_ext_problem",
     "synthetic_with_effect",
@@ -74,6 +77,8 @@ _COORDS: list[tuple[str, int | None, float]] = [
     ("cg_offset_in", 1, 1.0),
     ("rate_gyro_bias_dps", None, 0.2),
 ] + [("moment_spline_lbf_ft", k, 1.0e4) for k in range(N_SPLINE)]
+# outside the library, never fitted: lets synthetic flights carry an undeclared gust
+_COORDS.append(("gust_vz_fps", None, 10.0))
 N_BASE = len(PARAM_NAMES)
 N_EFF = len(_COORDS)
 N_ALL = N_BASE + N_EFF
@@ -778,23 +783,7 @@ def close_loop(
 
     # 1. baseline
     say(f"[close-loop {target.test_id}] stage 1/5: baseline fit (9 parameters)")
-    cur = None
-    stages = fit.DEFAULT_STAGES if opt.baseline_stages else fit.JOINT_ONLY
-    for st in stages:
-        cols = [PARAM_NAMES.index(k) for k in st.free]
-        ws = fit.stage_weights(target, st.weighting)
-        res = lm(
-            problem,
-            v,
-            cols,
-            ws,
-            max_iter=opt.max_iter,
-            name=f"baseline {st.name}",
-            say=lm_say,
-            ftol=st.ftol or 1e-4,
-        )
-        v, cur = res.v, res.ev
-    assert cur is not None
+    v, cur, res, _ = _baseline_fit(problem, target, v, opt, lm_say)
     v_base = v.copy()
     chi2_0 = _chi2(cur, w)
     baseline = Fitted(
@@ -979,3 +968,226 @@ def close_loop(
 
 def _fmt_rms(r: dict[str, float]) -> str:
     return ", ".join(f"{k} {v:.4g}" for k, v in r.items())
+
+
+# ---------------------------------------------------------------------------------------------
+# A reconstruction with a library effect switched on (the effect as a model option)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class EffectFit:
+    """Staged fit of the 9 base parameters, then a joint fit with one library effect."""
+
+    test_id: str
+    effect: str
+    baseline: Fitted
+    fitted: Fitted
+    sigmas: dict[str, float]
+    """1-sigma of every fitted coordinate (base names; effect fields, vectors as name[i])."""
+    correlation_names: list[str]
+    correlation: np.ndarray
+    event_time_errors_s: dict[str, float]
+    converged: bool
+    message: str
+    evaluations: int
+    wall_s: float
+    target: fit.Target = field(repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """fit.json layout (+ "effect" and the declared-model baseline for comparison)."""
+        from .config import PARAM_UNITS
+
+        params = {
+            k: {
+                "value": self.fitted.base_values[k],
+                "sigma": self.sigmas.get(k),
+                "unit": PARAM_UNITS[k],
+                "free": True,
+            }
+            for k in PARAM_NAMES
+        }
+        fields, units, _, desc = EFFECT_PARAMS[self.effect]
+        eff = {}
+        for f, u in zip(fields, units, strict=True):
+            val = self.fitted.parameters[f]
+            if isinstance(val, list):
+                sig = [self.sigmas.get(f"{f}[{i}]") for i in range(len(val))]
+            else:
+                sig = self.sigmas.get(f)
+            eff[f] = {"value": val, "sigma": sig, "unit": u}
+        return {
+            "flight": self.test_id,
+            "parameters": params,
+            "effect": {"name": self.effect, "description": desc, "parameters": eff},
+            "correlation": {
+                "names": self.correlation_names,
+                "matrix": np.asarray(self.correlation).tolist(),
+            },
+            "rms": self.fitted.rms,
+            "event_time_errors_s": self.event_time_errors_s,
+            "converged": self.converged,
+            "message": self.message,
+            "iterations": None,
+            "evaluations": self.evaluations,
+            "wall_s": self.wall_s,
+            "bic": self.fitted.bic,
+            "declared_model": {
+                "rms": self.baseline.rms,
+                "parameters": self.baseline.base_values,
+                "bic": self.baseline.bic,
+            },
+        }
+
+
+def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say):
+    cur, res, n_eval = None, None, 0
+    stages = fit.DEFAULT_STAGES if opt.baseline_stages else fit.JOINT_ONLY
+    for st in stages:
+        cols = [PARAM_NAMES.index(k) for k in st.free]
+        res = lm(
+            problem,
+            v,
+            cols,
+            fit.stage_weights(target, st.weighting),
+            max_iter=int(round(opt.max_iter * st.iter_factor)),
+            name=f"baseline {st.name}",
+            say=lm_say,
+            ftol=st.ftol or 1e-4,
+        )
+        v, cur = res.v, res.ev
+        n_eval += res.evaluations
+    return v, cur, res, n_eval
+
+
+def effect_covariance(ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bounds):
+    """Gauss-Newton covariance (s^2 (J^T J)^+) of the fitted coordinates ``cols`` of v in
+    physical units; returns (names, sigma, correlation)."""
+    used = w > 0
+    p = len(cols)
+    s2 = float(np.sum(ev.e[used] ** 2) / max(int(used.sum()) - p, 1))
+    dx = np.ones(p)
+    names = []
+    Db = fit.dphysical_du(v[:N_BASE], bounds)
+    for j, i in enumerate(cols):
+        if i < N_BASE:
+            dx[j] = Db[i]
+            names.append(PARAM_NAMES[i])
+        else:
+            f, c, s = _COORDS[i - N_BASE]
+            dx[j] = s
+            names.append(f if c is None else f"{f}[{c}]")
+    Jx = (w[:, None] * ev.jac) / dx[None, :]
+    scale = np.linalg.norm(Jx, axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    U, S, Vt = np.linalg.svd(Jx / scale, full_matrices=False)
+    keep = S > fit.SV_RTOL * float(S.max())
+    Sinv2 = np.where(keep, 1.0 / np.where(keep, S, 1.0) ** 2, 0.0)
+    cov = s2 * ((Vt.T * Sinv2) @ Vt) / np.outer(scale, scale)
+    sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = np.where(np.outer(sig, sig) > 0, cov / np.outer(sig, sig), 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return names, {k: float(s) for k, s in zip(names, sig, strict=True)}, corr
+
+
+def fit_with_effect(
+    flight_or_target,
+    effect: str,
+    *,
+    start: Params | None = None,
+    options: CloseLoopOptions | None = None,
+    problem: fit.Problem | None = None,
+) -> EffectFit:
+    """Reconstruction with the library ``effect`` on: the declared model's staged fit, then the 9
+    parameters and the effect's fields jointly (starting from the Gauss-Newton projection of the
+    residual onto the effect). Same compiled function as :func:`close_loop`."""
+    if effect not in EFFECT_PARAMS:
+        raise DataError(
+            "--effect", None, f"{effect!r} is not a library effect", "one of " + ", ".join(LIBRARY)
+        )
+    t0 = time.perf_counter()
+    opt = options or CloseLoopOptions()
+    target = (
+        flight_or_target
+        if isinstance(flight_or_target, fit.Target)
+        else fit.target_from_flight(flight_or_target)
+    )
+    problem = (
+        make_ext_problem(target, fit.FitOptions(line=opt.line, verbose=False))
+        if problem is None
+        else bind_target(problem, target)
+    )
+    w = fit.stage_weights(target, "joint")
+    lnN = math.log(int(np.sum(w > 0)))
+    start = target.nominal if start is None else start
+    v = initial_v(fit.to_unconstrained(fit.params_to_vector(start), target.bounds))
+    lm_say = opt.say if opt.verbose else None
+    opt.say(f"[fit {target.test_id} + {effect}] 1/3: declared-model staged fit")
+    v_base, ev0, res0, n_eval = _baseline_fit(problem, target, v, opt, lm_say)
+    chi2_0 = _chi2(ev0, w)
+    baseline = Fitted(
+        "baseline",
+        v_base,
+        ev0,
+        chi2_0,
+        N_BASE,
+        chi2_0 + N_BASE * lnN,
+        rms(target, ev0),
+        {},
+        _base_values(target, v_base),
+        res0.message,
+    )
+    opt.say(f"  declared model: rms {_fmt_rms(baseline.rms)}")
+    opt.say(f"2/3: Gauss-Newton projection of the residual onto {effect}")
+    proj, _ = project_candidates(target, problem, v_base, w)
+    vc = v_base.copy()
+    vc[amplitude_indices(effect)] += proj[effect]["_step"]
+    vc = _clip_effects(vc)
+    cols = list(range(N_BASE)) + effect_indices(effect)
+    opt.say(f"3/3: joint fit, 9 parameters + {', '.join(EFFECT_PARAMS[effect][0])}")
+    rc = lm(problem, vc, cols, w, max_iter=2 * opt.max_iter, name=effect, say=lm_say)
+    if _chi2(rc.ev, w) > chi2_0:  # the projected start was worse: restart at the baseline
+        rc = lm(problem, v_base, cols, w, max_iter=2 * opt.max_iter, name=effect, say=lm_say)
+    n_eval += rc.evaluations + 2
+    chi2_c = _chi2(rc.ev, w)
+    k = N_BASE + len(effect_indices(effect))
+    fitted = Fitted(
+        effect,
+        rc.v,
+        rc.ev,
+        chi2_c,
+        k,
+        chi2_c + k * lnN,
+        rms(target, rc.ev),
+        values_dict(rc.v, effect),
+        _base_values(target, rc.v),
+        rc.message,
+    )
+    names, sig, corr = effect_covariance(rc.ev, w, rc.v, cols, target.bounds)
+    evs = np.asarray(rc.ev.events, dtype=float)
+    ev_err = {
+        k_: float(evs[j] - target.event_obs_s[j])
+        for j, k_ in enumerate(fit.EVENTS)
+        if target.event_present[j] and np.isfinite(evs[j])
+    }
+    converged = rc.message.startswith("converged") and int(rc.ev.status) == 0
+    opt.say(
+        f"  {effect}: {', '.join(f'{a}={b}' for a, b in fitted.parameters.items())}; "
+        f"rms {_fmt_rms(fitted.rms)}; BIC {fitted.bic:.1f} (declared {baseline.bic:.1f})"
+    )
+    return EffectFit(
+        test_id=target.test_id,
+        effect=effect,
+        baseline=baseline,
+        fitted=fitted,
+        sigmas=sig,
+        correlation_names=names,
+        correlation=corr,
+        event_time_errors_s=ev_err,
+        converged=converged,
+        message=rc.message,
+        evaluations=n_eval,
+        wall_s=time.perf_counter() - t0,
+        target=target,
+    )

@@ -58,7 +58,18 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         "backstop_reposition flights, whose massless-line sensitivities are unstable)",
     )
     parser.add_argument(
-        "--max-iter", type=int, default=25, metavar="N", help="LM iterations per stage (25)"
+        "--max-iter",
+        type=int,
+        default=25,
+        metavar="N",
+        help="LM iterations per stage (25; the joint stage gets 2N)",
+    )
+    parser.add_argument(
+        "--effect",
+        default="none",
+        metavar="NAME",
+        help="switch on a close-the-loop library effect and fit its parameters with the nine "
+        "(e.g. tipoff_moment; default none: the declared model)",
     )
     parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")
 
@@ -198,8 +209,11 @@ def _savefig(fig, path: Path) -> None:
     _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
 
 
-def make_plots(result, out: Path) -> list[tuple[str, str]]:
-    """Write the PNGs of a FitResult into ``out``; returns [(title, file name)]."""
+def make_plots(
+    result, out: Path, start_label: str = "start", fit_label: str = "fit"
+) -> list[tuple[str, str]]:
+    """Write the PNGs of a FitResult (or anything with ``target``, ``final_eval`` and
+    ``start_eval``) into ``out``; returns [(title, file name)]."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -222,12 +236,14 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
         m = tg.present[i, :n]
         ax.plot(t[m], tg.values[i, :n][m], ".", ms=2, color="0.3", label="BET")
         if st is not None:
-            ax.plot(t, st.channels[i, :n], "-", lw=1, color="tab:blue", alpha=0.7, label="start")
-        ax.plot(t, fin.channels[i, :n], "-", lw=1.3, color="tab:red", label="fit")
+            ax.plot(
+                t, st.channels[i, :n], "-", lw=1, color="tab:blue", alpha=0.7, label=start_label
+            )
+        ax.plot(t, fin.channels[i, :n], "-", lw=1.3, color="tab:red", label=fit_label)
         ax.set_ylabel(_LABELS[c])
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    axes[0].set_title(f"{tg.test_id}: BET vs fit vs start")
+    axes[0].set_title(f"{tg.test_id}: BET vs {fit_label} vs {start_label}")
     axes[-1].set_xlabel("t - RC, s")
     fig.tight_layout()
     _savefig(fig, out / "timeseries.png")
@@ -249,9 +265,11 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
             lw=1,
             color="tab:blue",
             alpha=0.7,
-            label="start",
+            label=start_label,
         )
-    ax.plot(fin.channels[ip, :n], fin.channels[iq, :n], "-", lw=1.3, color="tab:red", label="fit")
+    ax.plot(
+        fin.channels[ip, :n], fin.channels[iq, :n], "-", lw=1.3, color="tab:red", label=fit_label
+    )
     ax.add_patch(
         matplotlib.patches.Rectangle(
             (pb[0], rb[0]),
@@ -274,12 +292,15 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
     files.append(("Pitch vs pitch rate with the separation logic window", "phase.png"))
 
     fit_chans = [c for c in F.CHANNELS if c != "line_load_lbf" or tg.line_load_instrumented]
+    wj = F.stage_weights(tg, "joint")[: len(F.CHANNELS) * len(tg.t_s)].reshape(len(F.CHANNELS), -1)
     fig, axes = plt.subplots(len(fit_chans), 1, figsize=(9, 1.7 * len(fit_chans)), sharex=True)
     for ax, c in zip(axes, fit_chans, strict=True):
         i = F.CHANNELS.index(c)
         m = tg.present[i, :n] & fin.valid[:n]
         r = (fin.channels[i, :n] - tg.values[i, :n]) / tg.sigma[i, :n]
-        ax.plot(t[m], r[m], "-", lw=0.8, color="tab:red")
+        used = m & (wj[i, :n] > 0)
+        ax.plot(t[m], np.where(used[m], r[m], np.nan), "-", lw=0.8, color="tab:red")
+        ax.plot(t[m & ~used], r[m & ~used], ".", ms=2, color="0.6")
         ax.axhline(0.0, color="0.5", lw=0.5)
         for j, k in enumerate(F.EVENTS):
             if tg.event_present[j]:
@@ -296,11 +317,16 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
                     )
         ax.set_ylabel(c + "\n(fit-BET)/sigma", fontsize=8)
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("t - RC, s (dashed: observed events)")
+    axes[-1].set_xlabel("t - RC, s (dashed: observed events; grey: frames with zero weight)")
     fig.tight_layout()
     _savefig(fig, out / "residuals.png")
     plt.close(fig)
-    files.append(("Standardized residuals vs time, observed events dashed", "residuals.png"))
+    files.append(
+        (
+            "Standardized residuals vs time (observed events dashed, unweighted frames grey)",
+            "residuals.png",
+        )
+    )
     return files
 
 
@@ -395,6 +421,50 @@ def report_markdown(result, files, *, line: str, command: str = "") -> str:
     return "\n".join(out) + "\n"
 
 
+def table2_text(result, line: str) -> str:
+    """The fit as a terminal table in the form of paper Table 2 (+ inflation parameters)."""
+    from cpasjax import api
+    from cpasjax import fit as F
+    from cpasjax.config import PARAM_NAMES, PARAM_UNITS
+
+    tg = result.target
+    ref = api.reference()["tests"].get(tg.test_id, {})
+    t2 = {
+        "cmq_wake": ref.get("table2_mated_cmq_wake_nd"),
+        "cmq": ref.get("table2_mated_cmq_nd"),
+        "wake_distance_in": ref.get("table2_wake_distance_in"),
+        "kcm_ptv": ref.get("table2_kcm_ptv_nd"),
+    }
+    head = (
+        f"{'parameter':18s} {'paper name':16s} {'unit':6s} {'fit':>11s} {'1-sigma':>9s} "
+        f"{'Table 2':>8s}"
+    )
+    rows = [
+        f"{tg.test_id} reconstruction ({tg.configuration}, {line} line), paper Table 2 form:",
+        head,
+        "-" * len(head),
+    ]
+    for k in PARAM_NAMES:
+        s = result.sigmas[k]
+        ref_v = t2.get(k)
+        rows.append(
+            f"{k:18s} {F.PAPER_NAMES[k]:16s} {PARAM_UNITS[k]:6s} {result.values[k]:11.5g} "
+            f"{('fixed' if s is None else format(s, '.2g')):>9s} "
+            f"{('' if ref_v is None else format(ref_v, 'g')):>8s}"
+        )
+    rms = ", ".join(f"{k} {v:.3g}" for k, v in result.rms.items())
+    rows.append(f"RMS fit - BET: {rms}")
+    ev = ", ".join(
+        f"{k.removesuffix('_s')} {1e3 * v:+.0f} ms" for k, v in result.event_time_errors_s.items()
+    )
+    rows.append(f"event time errors: {ev}")
+    rows.append(
+        f"{result.iterations} iterations, {result.evaluations} evaluations, "
+        f"{result.wall_s:.1f} s wall (compile included)"
+    )
+    return "\n".join(rows)
+
+
 # ---------------------------------------------------------------------------------------------
 # command
 # ---------------------------------------------------------------------------------------------
@@ -413,6 +483,10 @@ def run_fit(args: argparse.Namespace) -> int:
     if args.max_iter < 0:
         raise cj.DataError("--max-iter", None, f"is {args.max_iter}", "an integer >= 0")
     line = F.default_line(flight.configuration) if args.line == "auto" else args.line
+    if args.effect != "none":
+        if free is not None:
+            raise cj.DataError("--free", None, "cannot be combined with --effect", "one of them")
+        return run_effect_fit(args, flight, start, line)
     opt = F.FitOptions(line=line, max_iter=args.max_iter, verbose=not args.quiet)
     result = F.fit(flight, start=start, free=free, options=opt)
     out = Path(args.out)
@@ -430,11 +504,75 @@ def run_fit(args: argparse.Namespace) -> int:
         )
     )
     write_text_atomic(out / "report.md", report_markdown(result, files, line=line, command=cmd))
+    print(table2_text(result, line))
+    state = "" if result.converged else "NOT CONVERGED: "
     print(
-        f"{result.test_id}: {'converged' if result.converged else 'NOT converged'} "
-        f"({result.message}); wrote {out / 'fit.json'} and {out / 'report.md'}"
+        f"{result.test_id}: {state}{result.message}; wrote {out / 'fit.json'}, {out / 'report.md'}"
     )
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+
+
+def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
+    """``cpasjax fit --effect NAME``: the declared-model fit, then the nine parameters and the
+    effect's fields jointly; fit.json gains "effect" and "declared_model"."""
+    from types import SimpleNamespace
+
+    from cpasjax import close_loop as CL
+    from cpasjax.config import PARAM_UNITS
+
+    opt = CL.CloseLoopOptions(line=line, max_iter=args.max_iter, verbose=not args.quiet)
+    res = CL.fit_with_effect(flight, args.effect, start=start, options=opt)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = res.to_dict() | {"line": line}
+    write_json_atomic(out / "fit.json", doc)
+    files = make_plots(
+        SimpleNamespace(target=res.target, final_eval=res.fitted.ev, start_eval=res.baseline.ev),
+        out,
+        start_label="declared model",
+        fit_label=f"with {res.effect}",
+    )
+    md = [
+        f"# Reconstruction fit with `{res.effect}`: {res.test_id}",
+        "",
+        f"- line model: {line}; converged: **{res.converged}** ({res.message}); "
+        f"{res.evaluations} evaluations; {res.wall_s:.1f} s wall (compile included)",
+        f"- effect: {doc['effect']['description']}",
+        f"- BIC {res.fitted.bic:.1f} (declared model {res.baseline.bic:.1f})",
+        "",
+        "| parameter | unit | declared model | with effect | 1-sigma |",
+        "|---|---|---|---|---|",
+    ]
+    for k in CL.PARAM_NAMES:
+        md.append(
+            f"| {k} | {PARAM_UNITS[k]} | {_fmt(res.baseline.base_values[k], 5)} | "
+            f"{_fmt(res.fitted.base_values[k], 5)} | {_fmt(res.sigmas.get(k), 2)} |"
+        )
+    for f, d in doc["effect"]["parameters"].items():
+        md.append(f"| {f} | {d['unit']} | 0 | {d['value']} | {d['sigma']} |")
+    md += ["", "| RMS | declared model | with effect |", "|---|---|---|"]
+    for c, v in res.fitted.rms.items():
+        md.append(f"| {c} | {_fmt(res.baseline.rms.get(c))} | {_fmt(v)} |")
+    md += ["", "## Plots", ""]
+    for title, f in files:
+        md += [f"### {title}", "", f"![{title}]({f})", ""]
+    write_text_atomic(out / "report.md", "\n".join(md) + "\n")
+    print(f"{res.test_id} with {res.effect} ({line} line):")
+    for f, d in doc["effect"]["parameters"].items():
+        print(f"  {f:22s} {d['value']} +- {d['sigma']} {d['unit']}")
+    for k in CL.PARAM_NAMES:
+        print(
+            f"  {k:22s} {res.fitted.base_values[k]:11.5g} +- {_fmt(res.sigmas.get(k), 2):>8s}"
+            f"   (declared model {res.baseline.base_values[k]:.5g})"
+        )
+    print(
+        "  RMS pitch / q: "
+        f"{res.baseline.rms['pitch_deg']:.3f} / {res.baseline.rms['q_dps']:.3f} (declared) -> "
+        f"{res.fitted.rms['pitch_deg']:.3f} / {res.fitted.rms['q_dps']:.3f} deg, deg/s"
+    )
+    state = "" if res.converged else "NOT CONVERGED: "
+    print(f"{res.test_id}: {state}{res.message}; wrote {out / 'fit.json'}, {out / 'report.md'}")
+    return EXIT_OK if res.converged else EXIT_NOT_CONVERGED
 
 
 def cmd_fit(args: argparse.Namespace) -> int:

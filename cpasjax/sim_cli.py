@@ -14,7 +14,11 @@ from .errors import DataError
 def add_simulate_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("flight_dir", metavar="FLIGHT_DIR")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--params", metavar="PARAMS.json", help="parameter values (name -> value)")
+    p.add_argument(
+        "--params",
+        metavar="PARAMS.json",
+        help="parameter values (name -> value) or a fit.json (its effect, if any, is switched on)",
+    )
     p.add_argument("--line", choices=("lumped", "massless"), default="lumped")
 
 
@@ -40,6 +44,31 @@ def read_params_json(path, base):
     return Params.from_dict(doc, base, source=str(path))
 
 
+def read_effects_json(path):
+    """The ``effect`` of a fit.json written by ``cpasjax fit --effect`` as an Effects (None when
+    the file has none)."""
+    from .model.effects import EFFECT_PARAMS, Effects
+
+    doc = json.loads(Path(path).read_text())
+    eff = doc.get("effect") if isinstance(doc, dict) else None
+    if not eff:
+        return None
+    name = eff.get("name")
+    if name not in EFFECT_PARAMS:
+        raise DataError(str(path), "effect.name", f"{name!r}", "a library effect name")
+    kw = {}
+    for f, d in (eff.get("parameters") or {}).items():
+        if f not in EFFECT_PARAMS[name][0]:
+            raise DataError(
+                str(path),
+                f"effect.parameters.{f}",
+                "unknown field",
+                ", ".join(EFFECT_PARAMS[name][0]),
+            )
+        kw[f] = d["value"] if isinstance(d, dict) else d
+    return Effects(**kw)
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from . import api
     from .model.simulate import STATUS
@@ -47,11 +76,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     fl = api.as_flight(args.flight_dir)
     params = api.nominal_params_for(fl)
+    effects = None
     if args.params:
         params = read_params_json(args.params, params)
-    print(f"[simulate] {fl.test_id}: {args.line} lines, compiling + solving ...", flush=True)
+        effects = read_effects_json(args.params)
+    extra = "" if effects is None else " + the fit's effect"
+    print(f"[simulate] {fl.test_id}: {args.line} lines{extra}, compiling + solving ...", flush=True)
     t0 = time.perf_counter()
-    sol = api.simulate(fl, params, line=args.line, loads=fl.loads is not None)
+    sol = api.simulate(fl, params, line=args.line, loads=fl.loads is not None, effects=effects)
     status = int(sol.status)
     wall = time.perf_counter() - t0
     if status != 0:

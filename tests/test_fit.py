@@ -365,6 +365,26 @@ def test_cli_data_errors_exit_2(tmp_path: Path, capsys) -> None:
     assert "nonsense" in capsys.readouterr().err
     args = _parse(["fit", str(tmp_path / "missing"), "--out", str(tmp_path / "o4")])
     assert args.run(args) == fit_cli.EXIT_BAD_INPUT
+    # --effect: not a library name; combined with --free
+    args = _parse(["fit", str(FLIGHTS / "CDT39"), "--out", str(tmp_path / "o5"), "--effect", "x"])
+    assert args.run(args) == fit_cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "--effect" in err and "tipoff_moment" in err
+    args = _parse(
+        [
+            "fit",
+            str(FLIGHTS / "CDT39"),
+            "--out",
+            str(tmp_path / "o6"),
+            "--effect",
+            "tipoff_moment",
+            "--free",
+            "cmq",
+        ]
+    )
+    assert args.run(args) == fit_cli.EXIT_BAD_INPUT
+    assert "--free" in capsys.readouterr().err
+    assert not (tmp_path / "o5").exists() and not (tmp_path / "o6").exists()
     assert not (tmp_path / "o1").exists() and not (tmp_path / "o3").exists()
 
 

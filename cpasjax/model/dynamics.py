@@ -5,7 +5,8 @@ that translates with the aircraft CG (constant velocity V0 along x, origin at th
 keeps positions and velocities small, so relative tolerances mean the same everywhere (in earth
 coordinates x reaches thousands of ft and the altitude 35,000 ft, and rtol x |x| would exceed the
 contact penetration). Air-relative velocity = v + (V0, 0); altitude = -(z + z_ac). Body frame as
-MODEL.md Sec. 1; body-to-earth rotation R(theta) = [[cos, sin], [-sin, cos]]. Planar moment of F at r (relative to the CG):
+MODEL.md Sec. 1; body-to-earth rotation R(theta) = [[cos, sin], [-sin, cos]]. Planar moment of F
+at r (relative to the CG):
 M = r_z F_x - r_x F_z (nose-up positive).
 """
 
@@ -180,6 +181,8 @@ def evaluate(
     # --- chute drag (Eqs. 27-31) ---------------------------------------------------------------
     k = net.drag_node
     v_wind = jnp.stack([cond.velocity_fps, 0.0])  # carried-frame velocity of still air is -V0
+    if effects is not None:
+        v_wind = v_wind - effects.wind_fps(t)  # air moving with the gust
     v_c = y.node_vel_fps[k] + v_wind
     speed_c = jnp.sqrt(jnp.sum(v_c * v_c) + 1e-12)
     rho_c = cond.density(-(y.node_pos_ft[k, 1] + ctx.ac_z_ft))

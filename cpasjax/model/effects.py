@@ -15,6 +15,7 @@ Library (names used everywhere, CLI/JSON/API):
   (dx, dz) [in, body frame] (paper Sec. II.C: the line of action varies from test to test).
 - ``cg_offset``: mated CG error (dx, dz) [in, body frame] applied as a CPSS CG shift.
 - ``rate_gyro_bias``: constant bias of the measured pitch rate [deg/s] (a sensor effect).
+Outside the library (synthetic tests only): ``gust_vz_fps`` (a vertical gust pulse).
 Generic discrepancy: ``moment_spline``: pitch moment on the body, sum_k w_k B_k(t) over cubic
 B-splines on uniform knots [lbf ft], regularised when fitted.
 """
@@ -63,6 +64,12 @@ class Effects(eqx.Module):
     cg_offset_in: Any = eqx.field(default_factory=lambda: jnp.zeros(2))
     rate_gyro_bias_dps: Any = 0.0
     moment_spline_lbf_ft: Any = eqx.field(default_factory=lambda: jnp.zeros(N_SPLINE))
+    # Outside the library (never a close-the-loop candidate; used to make synthetic flights with
+    # an effect the loop cannot name): a vertical gust w(t) = W0 exp(-((t - tc)/w)^2 / 2) [ft/s,
+    # earth axes, + down] acting on the bodies and the chute.
+    gust_vz_fps: Any = 0.0
+    gust_center_s: Any = 1.5
+    gust_width_s: Any = 0.4
 
     def body_moment(self, t, kind):
         """Extra pitch moment on body 0 (mated, or PTV after separation), lbf ft."""
@@ -86,6 +93,11 @@ class Effects(eqx.Module):
         if kind in ("locked", "deck"):
             f = f + jnp.stack([0.0, 1.0]) * self.chute_downdraft_lbf
         return f
+
+    def wind_fps(self, t):
+        """Velocity of the air mass, earth axes (x forward, z down), ft/s."""
+        w = self.gust_vz_fps * _bump(t, self.gust_center_s, self.gust_width_s)
+        return jnp.stack([jnp.zeros_like(w), w])
 
     def attach_offset_ft(self):
         return jnp.asarray(self.line_offset_in) / 12.0
