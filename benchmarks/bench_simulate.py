@@ -33,8 +33,14 @@ def bench(fid: str, line: str, repeats: int = 5):
         jax.block_until_ready(sim(q, cond, fl.bet.time_s))
         warm.append(time.perf_counter() - t0)
     w = min(warm)
-    return {"flight": fid, "line": line, "compile_s": first - w, "warm_s": w,
-            "steps": int(sol.steps), "us_per_step": 1e6 * w / int(sol.steps)}
+    return {
+        "flight": fid,
+        "line": line,
+        "compile_s": first - w,
+        "warm_s": w,
+        "steps": int(sol.steps),
+        "us_per_step": 1e6 * w / int(sol.steps),
+    }
 
 
 def main(argv):
@@ -44,19 +50,26 @@ def main(argv):
         for line in ("massless", "lumped"):
             r = bench(fid, line)
             rows.append(r)
-            print(f"{fid:7s} {line:9s} compile {r['compile_s']:6.1f} s  warm {r['warm_s']:7.3f} s  "
-                  f"steps {r['steps']:6d}  {r['us_per_step']:6.1f} us/step", flush=True)
+            print(
+                f"{fid:7s} {line:9s} compile {r['compile_s']:6.1f} s  warm {r['warm_s']:7.3f} s  "
+                f"steps {r['steps']:6d}  {r['us_per_step']:6.1f} us/step",
+                flush=True,
+            )
     print()
     print("| flight | line | compile s | warm s | solver steps | us/step |")
     print("|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['flight']} | {r['line']} | {r['compile_s']:.1f} | {r['warm_s']:.3f} | "
-              f"{r['steps']} | {r['us_per_step']:.1f} |")
+        print(
+            f"| {r['flight']} | {r['line']} | {r['compile_s']:.1f} | {r['warm_s']:.3f} | "
+            f"{r['steps']} | {r['us_per_step']:.1f} |"
+        )
     for fid in flights:
         a = next(r for r in rows if r["flight"] == fid and r["line"] == "massless")
         b = next(r for r in rows if r["flight"] == fid and r["line"] == "lumped")
-        print(f"{fid}: lumped/massless warm time ratio {b['warm_s'] / a['warm_s']:.1f}x, "
-              f"steps ratio {b['steps'] / a['steps']:.1f}x")
+        print(
+            f"{fid}: lumped/massless warm time ratio {b['warm_s'] / a['warm_s']:.1f}x, "
+            f"steps ratio {b['steps'] / a['steps']:.1f}x"
+        )
 
 
 if __name__ == "__main__":

@@ -22,8 +22,8 @@ def run(fl, solver, line, rtol):
     cond = cj.conditions_from_flight(fl)
     p = cj.nominal_params_for(fl)
     sim = cj.make_simulator(
-        fl.configuration, cj.sim_options(line, solver=solver, rtol=rtol, atol=rtol,
-                                         max_steps=200000)
+        fl.configuration,
+        cj.sim_options(line, solver=solver, rtol=rtol, atol=rtol, max_steps=200000),
     )
     ts, n = cj.pad_grid(fl.bet.time_s, 1024)
     t0 = time.perf_counter()
@@ -42,8 +42,10 @@ def main(argv):
     ref, _, _ = run(fl, "tsit5", line, 1e-9)
     keys = ("ramp_clear_s", "physical_separation_s")
     print(f"{fid}, {line} lines; reference Tsit5 rtol=atol=1e-9")
-    print("| solver | rtol | compile s | warm s | steps | d ramp clear s | d separation s | "
-          "d min pitch deg | status |")
+    print(
+        "| solver | rtol | compile s | warm s | steps | d ramp clear s | d separation s | "
+        "d min pitch deg | status |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     combos = [("tsit5", 1e-6), ("dopri5", 1e-6), ("kvaerno5", 1e-6), ("tsit5", 1e-8)]
     if len(argv) > 2:
@@ -52,8 +54,11 @@ def main(argv):
         s, comp, warm = run(fl, solver, line, rtol)
         d = [abs(float(s.events[k]) - float(ref.events[k])) for k in keys]
         dp = abs(float(s.outputs["min_pitch_deg"]) - float(ref.outputs["min_pitch_deg"]))
-        print(f"| {solver} | {rtol:g} | {comp:.1f} | {warm:.3f} | {int(s.steps)} | {d[0]:.1e} | "
-              f"{d[1]:.1e} | {dp:.1e} | {s.status_message()} |", flush=True)
+        print(
+            f"| {solver} | {rtol:g} | {comp:.1f} | {warm:.3f} | {int(s.steps)} | {d[0]:.1e} | "
+            f"{d[1]:.1e} | {dp:.1e} | {s.status_message()} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -334,7 +334,8 @@ def conditions_from_table1(
 
 
 def mean_aircraft_rate(ref: dict, altitude_ft: float, first_motion_s: float, factor: float = 1.0):
-    """Prediction profile (REF aircraft.pitch_rate): mean profile x factor, anchored at first motion.
+    """Prediction profile (REF aircraft.pitch_rate): mean profile x factor, anchored at first
+    motion.
 
     Returned on the t-RC axis of a flight whose first motion is at ``first_motion_s``.
     """

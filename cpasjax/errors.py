@@ -1,4 +1,7 @@
-"""Error types. Every data error names the file, the field or column, the row and what was expected."""
+"""Error types.
+
+Every data error names the file, the field or column, the row and what was expected.
+"""
 
 from __future__ import annotations
 

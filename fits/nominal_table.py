@@ -17,8 +17,9 @@ import cpasjax as cj
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHTS = ("CDT33", "CDT35", "CDT37", "CDT39", "CDT310", "CDT311", "CDT315")
 PAPER = (
-    "Paper ranges: bag strip -2.5 s-RC, first motion -2.2, aft edge off -0.4 (Sec. V.B.2); min pitch "
-    "-30..-45 deg (VI.E); max pitch rate 30..60 deg/s about 1 s after the gravity turn (VI.A); "
+    "Paper ranges: bag strip -2.5 s-RC, first motion -2.2, aft edge off -0.4 (Sec. V.B.2); "
+    "min pitch -30..-45 deg (VI.E); max pitch rate 30..60 deg/s about 1 s after the gravity turn "
+    "(VI.A); "
     "window entry pitch -5..-11 deg (VI.E), window 1.0-4.0 s-RC."
 )
 
@@ -48,7 +49,9 @@ def main(argv=None):
         sol = cj.simulate(fl, line=args.line)
         ev = {k: float(v) for k, v in sol.events.items()}
         out = {k: float(v) for k, v in sol.outputs.items()}
-        print(f"[{fid}] {time.perf_counter() - t0:.1f} s, status {sol.status_message()}", flush=True)
+        print(
+            f"[{fid}] {time.perf_counter() - t0:.1f} s, status {sol.status_message()}", flush=True
+        )
         obs = fl.events
         rows.append(
             [
@@ -87,7 +90,12 @@ def main(argv=None):
         "|" + "---|" * len(head),
     ]
     md += ["| " + " | ".join(r) + " |" for r in rows]
-    md += ["", PAPER, "", "sim / observed (BET); RMS over the valid BET frames, before any fitting."]
+    md += [
+        "",
+        PAPER,
+        "",
+        "sim / observed (BET); RMS over the valid BET frames, before any fitting.",
+    ]
     out = ROOT / "fits" / "results" / f"nominal_{args.line}.md"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(md) + "\n")

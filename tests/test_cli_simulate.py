@@ -15,8 +15,18 @@ def test_simulate_writes_trajectory_events_plots(tmp_path, capsys):
     params = tmp_path / "p.json"
     params.write_text(json.dumps({"cmq_wake": 5.0, "kcm_ptv": 0.95}))
     out = tmp_path / "out"
-    rc = main(["simulate", str(FLIGHTS / "CDT39"), "--out", str(out), "--params", str(params),
-               "--line", "massless"])
+    rc = main(
+        [
+            "simulate",
+            str(FLIGHTS / "CDT39"),
+            "--out",
+            str(out),
+            "--params",
+            str(params),
+            "--line",
+            "massless",
+        ]
+    )
     assert rc == 0
     with open(out / "trajectory.csv") as fh:
         rows = list(csv.reader(fh))
@@ -25,10 +35,22 @@ def test_simulate_writes_trajectory_events_plots(tmp_path, capsys):
     n_bet = len((FLIGHTS / "CDT39" / "bet.csv").read_text().splitlines())
     assert len(rows) == n_bet  # same 100 Hz time base as the BET
     ev = json.loads((out / "events.json").read_text())
-    for k in ("bag_strip_s", "first_motion_s", "aft_edge_off_s", "ramp_clear_s",
-              "separation_command_s", "physical_separation_s", "programmer_line_stretch_s",
-              "min_pitch_deg", "max_q_dps", "window_entry_pitch_deg", "window_entry_q_dps",
-              "handover_alpha_deg", "handover_class", "peak_loads_lbf"):
+    for k in (
+        "bag_strip_s",
+        "first_motion_s",
+        "aft_edge_off_s",
+        "ramp_clear_s",
+        "separation_command_s",
+        "physical_separation_s",
+        "programmer_line_stretch_s",
+        "min_pitch_deg",
+        "max_q_dps",
+        "window_entry_pitch_deg",
+        "window_entry_q_dps",
+        "handover_alpha_deg",
+        "handover_class",
+        "peak_loads_lbf",
+    ):
         assert k in ev
     assert ev["parameters"]["cmq_wake"] == 5.0
     assert ev["handover_class"] in ("apex_forward", "heat_shield_forward", "over_rotating")
@@ -50,8 +72,18 @@ def test_simulate_writes_trajectory_events_plots(tmp_path, capsys):
 def test_simulate_bad_params_file(tmp_path, capsys, content, expected):
     params = tmp_path / "p.json"
     params.write_text(content)
-    rc = main(["simulate", str(FLIGHTS / "CDT39"), "--out", str(tmp_path / "o"), "--params",
-               str(params), "--line", "massless"])
+    rc = main(
+        [
+            "simulate",
+            str(FLIGHTS / "CDT39"),
+            "--out",
+            str(tmp_path / "o"),
+            "--params",
+            str(params),
+            "--line",
+            "massless",
+        ]
+    )
     assert rc == 2
     err = capsys.readouterr().err
     assert expected in err and "Traceback" not in err

@@ -1,4 +1,8 @@
-"""Execute every notebook in notebooks/ (committed without outputs); an error fails the test."""
+"""Execute every notebook in notebooks/ (committed without outputs); an error fails the test.
+
+The kernels inherit the test environment (``make test``: the persistent XLA cache), so the
+notebooks reuse what the test process compiled for the same functions (CDT39 fits, close-loop).
+"""
 
 from pathlib import Path
 
@@ -21,7 +25,6 @@ def test_notebooks_exist_and_are_stripped():
                 assert cell.get("execution_count") is None, f"{path.name}: execution counts"
 
 
-@pytest.mark.extended
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes(path):

@@ -104,11 +104,12 @@ def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)
     ts = jnp.asarray(cdt39.bet.time_s)
-    batch = jax.tree_util.tree_map(
-        lambda x: jnp.stack([x, x, x]), p0
+    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), p0)
+    batch = eqx.tree_at(
+        lambda p: (p.cmq_wake, p.cds_ft2),
+        batch,
+        (jnp.array([5.6, 3.0, 7.0]), jnp.array([460.0, 430.0, 490.0])),
     )
-    batch = eqx.tree_at(lambda p: (p.cmq_wake, p.cds_ft2), batch,
-                        (jnp.array([5.6, 3.0, 7.0]), jnp.array([460.0, 430.0, 490.0])))
 
     @eqx.filter_jit
     @eqx.debug.assert_max_traces(max_traces=1)
@@ -117,11 +118,17 @@ def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
 
     out = run_batch(batch)
     for i in range(3):
-        one = massless_std(jax.tree_util.tree_map(lambda x: x[i], batch), cond, ts)
-        np.testing.assert_allclose(out.channels["pitch_deg"][i], one.channels["pitch_deg"],
-                                   rtol=1e-6, atol=1e-5, equal_nan=True)  # solver tolerance
+        one = massless_std(jax.tree_util.tree_map(lambda x, i=i: x[i], batch), cond, ts)
+        np.testing.assert_allclose(
+            out.channels["pitch_deg"][i],
+            one.channels["pitch_deg"],
+            rtol=1e-6,
+            atol=1e-5,
+            equal_nan=True,
+        )  # solver tolerance
         assert float(out.events["physical_separation_s"][i]) == pytest.approx(
-            float(one.events["physical_separation_s"]), abs=1e-6)
+            float(one.events["physical_separation_s"]), abs=1e-6
+        )
     # new values, same shapes: no second trace (assert_max_traces raises otherwise)
     out2 = run_batch(eqx.tree_at(lambda p: p.cmq, batch, batch.cmq + 0.1))
     assert not np.allclose(out2.channels["pitch_deg"], out.channels["pitch_deg"], equal_nan=True)
@@ -145,9 +152,15 @@ def test_tolerance_convergence(cdt39):
             "standard", cj.sim_options("massless", rtol=tol, atol=tol, quantize_command=False)
         )
         s = sim(p0, cond, ts)
-        res.append(np.array([float(s.events[k]) for k in
-                             ("first_motion_s", "ramp_clear_s", "physical_separation_s")]
-                            + [float(s.outputs["min_pitch_deg"])]))
+        res.append(
+            np.array(
+                [
+                    float(s.events[k])
+                    for k in ("first_motion_s", "ramp_clear_s", "physical_separation_s")
+                ]
+                + [float(s.outputs["min_pitch_deg"])]
+            )
+        )
     e1 = np.abs(res[0] - res[2])
     e2 = np.abs(res[1] - res[2])
     assert np.all(e2 <= e1 + 1e-9)

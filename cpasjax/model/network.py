@@ -1,7 +1,8 @@
 """Line networks: free point masses joined by tension-only segments, with body attach points.
 
 A network is static (numpy) topology plus per-segment constants; the state equations use it through
-dense incidence matrices, so there is no scatter in the right-hand side. Lines follow MODEL.md Sec. 6:
+dense incidence matrices, so there is no scatter in the right-hand side. Lines follow MODEL.md
+Sec. 6:
 a line with N lumped masses has N+1 equal segments with A_s = (N+1)^2 A, B_s = (N+1) B,
 c_s = (N+1) c (n_parallel lines multiply A, B, c and the mass).
 """

@@ -1,8 +1,8 @@
 """The extraction-separation sequence (MODEL.md Sec. 4) as a chain of diffrax solves.
 
 Each phase is one ``diffeqsolve``; phase switches (lock release, ramp clear, confluence release,
-window entry) are terminating ``diffrax.Event`` s with real-valued conditions root-found by Newton on
-the dense output, so event times and the states after them are differentiable in every parameter.
+window entry) are terminating ``diffrax.Event`` s with real-valued conditions root-found by Newton
+on the dense output, so event times and the states after them are differentiable in every parameter.
 Recorded (non-switching) events (aft edge off, CG over edge, programmer line stretch) are zero
 crossings of smooth signals located by linear interpolation between 100 Hz output frames.
 

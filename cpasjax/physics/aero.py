@@ -1,7 +1,7 @@
 """Aerodynamic coefficient tables and body-axis forces/moments (paper Eqs. 1-2, 8; MODEL.md Sec. 5).
 
-Tables are linear in alpha (deg), periodic over -180..180. Body axes: x forward along the platform, z
-down; force = qbar S (-CA, -CN); moment about the MRC = qbar S L Cm (nose-up positive).
+Tables are linear in alpha (deg), periodic over -180..180. Body axes: x forward along the platform,
+z down; force = qbar S (-CA, -CN); moment about the MRC = qbar S L Cm (nose-up positive).
 """
 
 from __future__ import annotations

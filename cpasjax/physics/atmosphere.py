@@ -1,4 +1,4 @@
-"""US Standard Atmosphere 1976 (geometric altitude in ft, imperial outputs) and day-of-flight density.
+"""US Standard Atmosphere 1976 (geometric altitude in ft, imperial outputs), day-of-flight density.
 
 Layers 0-71 km geopotential (enough for any drop test; tables are required to 50 kft). All functions
 are pure JAX, differentiable in altitude and vmappable.
@@ -25,7 +25,7 @@ _TB_K = np.array([288.15, 216.65, 216.65, 228.65, 270.65, 270.65, 214.65])
 _LB_K_PER_M = np.array([-0.0065, 0.0, 0.001, 0.0028, 0.0, -0.0028, -0.002])
 _PB_PA = np.array([101325.0, 22632.06, 5474.889, 868.0187, 110.9063, 66.93887, 3.956420])
 
-#: Highest geometric altitude the table covers, ft (71 km geopotential ~ 236 kft; we stop at 200 kft).
+#: Highest geometric altitude the table covers, ft (71 km geopotential ~ 236 kft; stop at 200 kft).
 MAX_ALTITUDE_FT = 200000.0
 MIN_ALTITUDE_FT = -5000.0
 

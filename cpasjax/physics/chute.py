@@ -1,4 +1,4 @@
-"""Extraction-parachute centre of pressure and centre of gravity (paper Eqs. 23-26). Lengths in ft."""
+"""Extraction-parachute centre of pressure and centre of gravity (paper Eqs. 23-26), in ft."""
 
 from __future__ import annotations
 

@@ -91,8 +91,8 @@ def segment_tension_lbf(
 ):
     """Tension-only non-linear spring-damper: T = A d^2 + B d + c d' for d > 0, else 0; T >= 0.
 
-    Smooth at slack: the deflection enters through ``smooth_relu(d, slack_width_ft)``, the damping term
-    is gated by a tanh step of the same width, and the total is floored smoothly at 0 with
+    Smooth at slack: the deflection enters through ``smooth_relu(d, slack_width_ft)``, the damping
+    term is gated by a tanh step of the same width, and the total is floored smoothly at 0 with
     ``tension_width_lbf``. Both widths are far below anything the dynamics resolve (1e-4 ft of
     stretch is ~1 lbf on the extraction line).
     """

@@ -1,12 +1,14 @@
 # %% [markdown]
-# # 03 — A small Monte Carlo dispersion study of the separation window
+# # 03 — A Monte Carlo dispersion study of the separation window
 #
 # Before a drop test the team disperses the aircraft deck angle and pitch-rate profile, the
 # inflation and aero parameters, mass and CG and the separation lag, and looks at how often the
 # mated vehicle enters the smart-separation window and how the PTV is handed over (paper Secs. II,
-# VI.A). Massless lines keep this notebook fast; the case count is kept modest for CI.
+# VI.A). Two studies of 1536 cases each (CDT39 conditions, the default dispersion file), massless
+# lines to keep the notebook quick; `line="lumped"` gives the same study with line dynamics.
 
 # %%
+import csv
 import json
 import tempfile
 from pathlib import Path
@@ -17,24 +19,24 @@ import numpy as np
 from cpasjax import montecarlo as mc
 
 FLIGHT = "../flights/CDT39"
-N = 256
+N = 1536
 work = Path(tempfile.mkdtemp(prefix="cpasjax_mc_"))
-summary = mc.run_montecarlo(FLIGHT, work / "nominal", n=N, seed=1, line="massless", plots=False)
-print(json.dumps({k: summary[k] for k in list(summary)[:8]}, indent=1, default=str)[:2000])
+nominal = mc.run_montecarlo(FLIGHT, work / "nominal", n=N, seed=1, line="massless",
+                            batch=512, plots=False)
+print(json.dumps({k: nominal[k] for k in ("counts", "failures_by_reason",
+                                          "window_entry_fraction", "handover_class_fractions")},
+                 indent=1))
 
 # %% [markdown]
 # ## Window-entry states and hand-over classes
+#
+# `cases.csv` has one row per case: the drawn inputs, event times (s from the case's ramp clear),
+# the window-entry state, the hand-over angle of attack and class, and the solver status.
 
 # %%
-import csv
-
 def read_cases(path):
     with open(path / "cases.csv") as fh:
-        rows = list(csv.DictReader(fh))
-    return rows
-
-rows = read_cases(work / "nominal")
-print(rows[0].keys())
+        return list(csv.DictReader(fh))
 
 
 def col(rows, k):
@@ -47,21 +49,44 @@ def col(rows, k):
     return np.array(out)
 
 
+rows = read_cases(work / "nominal")
+cls = np.array([r["handover_class"] for r in rows])
 fig, ax = plt.subplots(figsize=(6, 5))
-ax.scatter(col(rows, "window_entry_pitch_deg"), col(rows, "window_entry_q_dps"), s=8)
-ax.add_patch(plt.Rectangle((-11, 5), 13, 70, fill=False, ec="tab:red"))
+for c, color in (("apex_forward", "tab:green"), ("heat_shield_forward", "tab:blue"),
+                 ("over_rotating", "tab:orange")):
+    m = cls == c
+    ax.scatter(col(rows, "window_entry_pitch_deg")[m], col(rows, "window_entry_q_dps")[m], s=5,
+               color=color, label=f"{c} ({m.mean():.0%})")
+ax.add_patch(plt.Rectangle((-11, 5), 13, 70, fill=False, ec="tab:red", label="logic window"))
 ax.set_xlabel("window-entry pitch, deg")
 ax.set_ylabel("window-entry pitch rate, deg/s")
+ax.legend(fontsize=8)
 ax.grid(alpha=0.3)
 
 # %% [markdown]
+# ## Separation time and hand-over angle
+
+# %%
+fig, axs = plt.subplots(1, 2, figsize=(10, 3.5))
+axs[0].hist(col(rows, "physical_separation_s"), bins=40)
+axs[0].set_xlabel("physical separation, s after ramp clear")
+axs[1].hist(col(rows, "handover_alpha_deg"), bins=40)
+for a in (90, 150):
+    axs[1].axvline(a, color="k", lw=0.8)
+axs[1].set_xlabel("|alpha| of the capsule at hand-over, deg (90 / 150: class limits)")
+for ax in axs:
+    ax.grid(alpha=0.3)
+print("physical separation percentiles (s):", nominal["physical_separation_s"])
+
+# %% [markdown]
 # ## Widen one dispersion: the aircraft pitch-rate dispersion factor 0.7-1.3 -> 0.4-1.6
+#
+# Same seed, so every case draws the same uniforms: only the widened input moves.
 
 # %%
 disp = json.loads(mc.default_dispersions_text())
-print({k: v for k, v in disp.items() if k != "variables"})
 var = disp["variables"]["ac_rate_factor"]
-print("before:", var)
+print("default:", var)
 var_w = dict(var)
 for key in ("range", "25kft", "35kft"):
     if key in var_w and isinstance(var_w[key], list):
@@ -70,6 +95,12 @@ disp["variables"]["ac_rate_factor"] = var_w
 path = work / "wide.json"
 path.write_text(json.dumps(disp))
 wide = mc.run_montecarlo(FLIGHT, work / "wide", n=N, seed=1, line="massless", dispersions=path,
-                         plots=False)
-for name, s in (("nominal", summary), ("wide ac rate", wide)):
-    print(name, {k: s[k] for k in s if "fraction" in k})
+                         batch=512, plots=False)
+print(f"{'':22s} {'window entry':>12s} {'apex fwd':>9s} {'heat shield':>11s} {'over-rot.':>9s}"
+      f" {'sep p50 s':>9s} {'sep p99 s':>9s}")
+for name, s in (("default dispersions", nominal), ("wide ac-rate factor", wide)):
+    h = s["handover_class_fractions"]
+    print(f"{name:22s} {s['window_entry_fraction']['of_all_cases']:12.3f} "
+          f"{h['apex_forward']:9.3f} {h['heat_shield_forward']:11.3f} {h['over_rotating']:9.3f}"
+          f" {s['physical_separation_s']['p50']:9.3f} {s['physical_separation_s']['p99']:9.3f}")
+assert nominal["counts"]["cases"] == wide["counts"]["cases"] == N

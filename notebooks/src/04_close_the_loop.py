@@ -24,9 +24,24 @@ print("augmented RMS:", {k: round(v, 3) for k, v in res.augmented.rms.items()})
 # ## Evidence: projections of the baseline residual onto each candidate's sensitivities
 
 # %%
-for name, d in res.projection.items():
-    print(f"{name:24s}", {k: v for k, v in d.items() if not k.startswith("_")})
-print("discrepancy shape:", res.discrepancy_shape)
+for name, d in sorted(res.projection.items(), key=lambda kv: -kv[1]["fraction"]):
+    print(f"{name:24s} predicted chi2 reduction {d['predicted_chi2_reduction']:9.1f} "
+          f"({d['fraction']:6.1%})")
+shape = res.discrepancy_shape
+print("discrepancy (spline pitch moment): peak", round(shape["peak_lbf_ft"]), "lbf ft at t-RC",
+      round(shape["peak_time_s"], 3), "s; fixes most:", shape["fixes_channel"])
+
+# %% [markdown]
+# ## Where the residual concentrates (per segment between events, sigma units)
+
+# %%
+segs = list(res.analysis["segments_s"])
+print(f"{'channel':14s}" + "".join(f"{s:>14s}" for s in segs) + "   (share of chi2, mean residual)")
+for c, d in res.analysis["per_channel"].items():
+    cells = "".join(f"{d['segments'][s]['share']:7.0%} {d['segments'][s]['mean_std']:+5.1f}"
+                    for s in segs)
+    print(f"{c:14s}{cells}   densest: {d['densest']}")
+print("q residual spectrum after ramp clear:", res.analysis["q_spectrum"])
 
 # %% [markdown]
 # ## Candidates: BIC and RMS

@@ -1,3 +1,8 @@
+"""Convert a percent-format source (notebooks/src/NN_name.py) into a stripped notebook.
+
+    python notebooks/src/py2nb.py notebooks/src/01_quickstart.py notebooks/01_quickstart.ipynb
+"""
+
 import sys, nbformat
 src = open(sys.argv[1]).read()
 cells = []
@@ -8,6 +13,8 @@ for block in src.split("# %%")[1:]:
         cells.append(nbformat.v4.new_markdown_cell("\n".join(lines).strip()))
     else:
         cells.append(nbformat.v4.new_code_cell(block.strip("\n")))
+for i, c in enumerate(cells):
+    c.id = f"cell-{i:02d}"  # stable ids: regenerating leaves unchanged notebooks unchanged
 nb = nbformat.v4.new_notebook(cells=cells)
 nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 nbformat.write(nb, sys.argv[2])
