@@ -50,6 +50,7 @@ __all__ = [
     "BIC_MARGIN",
     "CloseLoopOptions",
     "CloseLoopResult",
+    "EVIDENCE_EFFECT",
     "EffectFit",
     "EFFECT_SCALES",
     "SPLINE_PRIOR_LBF_FT",
@@ -89,6 +90,10 @@ _SCALE = np.array([s for _, _, s in _COORDS])
 _DEFAULT_EFF = Effects()
 SPLINE_PRIOR_LBF_FT = 3.0e4
 """Ridge prior sd of each spline weight (lbf ft): penalty rows w_k / SPLINE_PRIOR_LBF_FT."""
+#: The effect the shipped flights' evidence selects, by configuration (fits/results/close_loop.md:
+#: tipoff_moment is BIC-selected on CDT33, CDT35, CDT37 and CDT39; the backstop-reposition flights
+#: give no library effect a clear case). ``cpasjax fit --effect auto`` switches it on.
+EVIDENCE_EFFECT = {"standard": "tipoff_moment", "backstop_reposition": "none"}
 BIC_MARGIN = 10.0
 ATTRIBUTION_FRACTION = 0.5
 TIPOFF_HALF_WINDOW_S = (0.2, 0.3)
@@ -753,6 +758,35 @@ def spline_shape(v: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _refit_with(problem, target, v_base, step, name, w, chi2_0, lnN, max_iter, lm_say):
+    """LM over the base + ``name``'s coordinates from the projected start ``v_base + step``
+    (restarting at the baseline when that start is worse); returns (Fitted, evaluations, cols)."""
+    vc = v_base.copy()
+    vc[amplitude_indices(name)] += step
+    vc = _clip_effects(vc)
+    cols = list(range(N_BASE)) + effect_indices(name)
+    rc = lm(problem, vc, cols, w, max_iter=max_iter, name=name, say=lm_say)
+    n_eval = rc.evaluations
+    if _chi2(rc.ev, w) > chi2_0:  # the projected start was worse: restart at the baseline
+        rc = lm(problem, v_base, cols, w, max_iter=max_iter, name=name, say=lm_say)
+        n_eval += rc.evaluations
+    chi2_c = _chi2(rc.ev, w)
+    k = N_BASE + len(effect_indices(name))
+    fitted = Fitted(
+        name,
+        rc.v,
+        rc.ev,
+        chi2_c,
+        k,
+        chi2_c + k * lnN,
+        rms(target, rc.ev),
+        values_dict(rc.v, name),
+        _base_values(target, rc.v),
+        rc.message,
+    )
+    return fitted, n_eval, cols
+
+
 def close_loop(
     flight_or_target,
     *,
@@ -881,28 +915,10 @@ def close_loop(
     say(f"stage 4/5: nonlinear refits of the top {opt.n_candidates} candidates")
     cands: list[Fitted] = []
     for n in ranked[: opt.n_candidates]:
-        vc = v_base.copy()
-        amp = amplitude_indices(n)
-        vc[amp] += proj[n]["_step"]
-        vc = _clip_effects(vc)
-        cols = list(range(N_BASE)) + effect_indices(n)
-        rc = lm(problem, vc, cols, w, max_iter=opt.max_iter, name=n, say=lm_say)
-        if _chi2(rc.ev, w) > chi2_0:  # the GN start was worse: restart from the baseline
-            rc = lm(problem, v_base, cols, w, max_iter=opt.max_iter, name=n, say=lm_say)
-        chi2_c = _chi2(rc.ev, w)
-        k = N_BASE + len(effect_indices(n))
-        f = Fitted(
-            n,
-            rc.v,
-            rc.ev,
-            chi2_c,
-            k,
-            chi2_c + k * lnN,
-            rms(target, rc.ev),
-            values_dict(rc.v, n),
-            _base_values(target, rc.v),
-            rc.message,
+        f, _, _ = _refit_with(
+            problem, target, v_base, proj[n]["_step"], n, w, chi2_0, lnN, opt.max_iter, lm_say
         )
+        chi2_c = f.chi2
         cands.append(f)
         say(
             f"  {n}: chi2 {chi2_c:.1f}, BIC {f.bic:.1f} (baseline {baseline.bic:.1f}), "
@@ -1141,37 +1157,27 @@ def fit_with_effect(
     opt.say(f"  declared model: rms {_fmt_rms(baseline.rms)}")
     opt.say(f"2/3: Gauss-Newton projection of the residual onto {effect}")
     proj, _ = project_candidates(target, problem, v_base, w)
-    vc = v_base.copy()
-    vc[amplitude_indices(effect)] += proj[effect]["_step"]
-    vc = _clip_effects(vc)
-    cols = list(range(N_BASE)) + effect_indices(effect)
-    opt.say(f"3/3: joint fit, 9 parameters + {', '.join(EFFECT_PARAMS[effect][0])}")
-    rc = lm(problem, vc, cols, w, max_iter=2 * opt.max_iter, name=effect, say=lm_say)
-    if _chi2(rc.ev, w) > chi2_0:  # the projected start was worse: restart at the baseline
-        rc = lm(problem, v_base, cols, w, max_iter=2 * opt.max_iter, name=effect, say=lm_say)
-    n_eval += rc.evaluations + 2
-    chi2_c = _chi2(rc.ev, w)
-    k = N_BASE + len(effect_indices(effect))
-    fitted = Fitted(
+    fitted, n_fit, cols = _refit_with(
+        problem,
+        target,
+        v_base,
+        proj[effect]["_step"],
         effect,
-        rc.v,
-        rc.ev,
-        chi2_c,
-        k,
-        chi2_c + k * lnN,
-        rms(target, rc.ev),
-        values_dict(rc.v, effect),
-        _base_values(target, rc.v),
-        rc.message,
+        w,
+        chi2_0,
+        lnN,
+        2 * opt.max_iter,
+        lm_say,
     )
-    names, sig, corr = effect_covariance(rc.ev, w, rc.v, cols, target.bounds)
-    evs = np.asarray(rc.ev.events, dtype=float)
+    n_eval += n_fit + 2
+    names, sig, corr = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
+    evs = np.asarray(fitted.ev.events, dtype=float)
     ev_err = {
         k_: float(evs[j] - target.event_obs_s[j])
         for j, k_ in enumerate(fit.EVENTS)
         if target.event_present[j] and np.isfinite(evs[j])
     }
-    converged = rc.message.startswith("converged") and int(rc.ev.status) == 0
+    converged = fitted.message.startswith("converged") and int(fitted.ev.status) == 0
     opt.say(
         f"  {effect}: {', '.join(f'{a}={b}' for a, b in fitted.parameters.items())}; "
         f"rms {_fmt_rms(fitted.rms)}; BIC {fitted.bic:.1f} (declared {baseline.bic:.1f})"
@@ -1186,7 +1192,7 @@ def fit_with_effect(
         correlation=corr,
         event_time_errors_s=ev_err,
         converged=converged,
-        message=rc.message,
+        message=fitted.message,
         evaluations=n_eval,
         wall_s=time.perf_counter() - t0,
         target=target,

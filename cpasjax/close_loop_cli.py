@@ -17,12 +17,12 @@ Exit status: 0 done, 2 bad input (data error, missing folder, bad --params).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import atomic_write, atomic_write_text
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -82,26 +82,8 @@ def _error(message: str) -> None:
     print(f"error: {message}", file=sys.stderr)
 
 
-def _atomic(path: Path, writer) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        writer(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_text(path: Path, text: str) -> None:
-    def w(tmp):
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-
-    _atomic(Path(path), w)
+    atomic_write_text(path, text)
 
 
 def write_json(path: Path, obj) -> None:
@@ -139,7 +121,7 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
 
     def save(fig, name, title):
         path = out / name
-        _atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+        atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
         plt.close(fig)
         files.append((name, title))
 

@@ -21,12 +21,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import atomic_savefig, atomic_write_text
 
 EXIT_OK = 0
 EXIT_NOT_CONVERGED = 1
@@ -66,10 +66,13 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--effect",
-        default="none",
+        default="auto",
         metavar="NAME",
-        help="switch on a close-the-loop library effect and fit its parameters with the nine "
-        "(e.g. tipoff_moment; default none: the declared model)",
+        help="a close-the-loop library effect to switch on and fit with the nine parameters: "
+        "auto (default) = the effect the shipped flights' evidence selects for the flight's "
+        "configuration (close_loop.EVIDENCE_EFFECT: tipoff_moment on standard flights, none on "
+        "backstop_reposition ones; none when --free is given), none = the declared model, or "
+        "a library name",
     )
     parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")
 
@@ -95,26 +98,8 @@ def _error(message: str) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
-def _atomic_write(path: Path, writer) -> None:
-    """``writer(tmp_path)`` fills a temporary file next to ``path``, then it replaces ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        writer(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_text_atomic(path: Path, text: str) -> None:
-    def w(tmp):
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-
-    _atomic_write(Path(path), w)
+    atomic_write_text(path, text)
 
 
 def _clean(obj):
@@ -206,7 +191,7 @@ _EVENT_SHORT = {
 
 
 def _savefig(fig, path: Path) -> None:
-    _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+    atomic_savefig(fig, path, close=False)
 
 
 def make_plots(
@@ -336,19 +321,25 @@ def _fmt(v, digits=4):
     return f"{v:.{digits}g}"
 
 
-def report_markdown(result, files, *, line: str, command: str = "") -> str:
+def table2_reference(test_id: str) -> dict[str, float | None]:
+    """The paper's Table 2 values of a flight (reference file), by parameter name."""
     from cpasjax import api
-    from cpasjax import fit as F
-    from cpasjax.config import PARAM_NAMES, PARAM_UNITS
 
-    tg = result.target
-    ref = api.reference()["tests"].get(tg.test_id, {})
-    t2 = {
+    ref = api.reference()["tests"].get(test_id, {})
+    return {
         "cmq_wake": ref.get("table2_mated_cmq_wake_nd"),
         "cmq": ref.get("table2_mated_cmq_nd"),
         "wake_distance_in": ref.get("table2_wake_distance_in"),
         "kcm_ptv": ref.get("table2_kcm_ptv_nd"),
     }
+
+
+def report_markdown(result, files, *, line: str, command: str = "") -> str:
+    from cpasjax import fit as F
+    from cpasjax.config import PARAM_NAMES, PARAM_UNITS
+
+    tg = result.target
+    t2 = table2_reference(tg.test_id)
     b = tg.bounds.as_dict()
     start = result.start.to_dict()
     out = [
@@ -423,20 +414,13 @@ def report_markdown(result, files, *, line: str, command: str = "") -> str:
 
 def table2_text(result, line: str) -> str:
     """The fit as a terminal table in the form of paper Table 2 (+ inflation parameters)."""
-    from cpasjax import api
     from cpasjax import fit as F
     from cpasjax.config import PARAM_NAMES, PARAM_UNITS
 
     tg = result.target
-    ref = api.reference()["tests"].get(tg.test_id, {})
-    t2 = {
-        "cmq_wake": ref.get("table2_mated_cmq_wake_nd"),
-        "cmq": ref.get("table2_mated_cmq_nd"),
-        "wake_distance_in": ref.get("table2_wake_distance_in"),
-        "kcm_ptv": ref.get("table2_kcm_ptv_nd"),
-    }
+    t2 = table2_reference(tg.test_id)
     head = (
-        f"{'parameter':18s} {'paper name':16s} {'unit':6s} {'fit':>11s} {'1-sigma':>9s} "
+        f"{'parameter':18s} {'paper name':16s} {'unit':8s} {'fit':>11s} {'1-sigma':>9s} "
         f"{'Table 2':>8s}"
     )
     rows = [
@@ -448,7 +432,7 @@ def table2_text(result, line: str) -> str:
         s = result.sigmas[k]
         ref_v = t2.get(k)
         rows.append(
-            f"{k:18s} {F.PAPER_NAMES[k]:16s} {PARAM_UNITS[k]:6s} {result.values[k]:11.5g} "
+            f"{k:18s} {F.PAPER_NAMES[k]:16s} {PARAM_UNITS[k]:8s} {result.values[k]:11.5g} "
             f"{('fixed' if s is None else format(s, '.2g')):>9s} "
             f"{('' if ref_v is None else format(ref_v, 'g')):>8s}"
         )
@@ -483,7 +467,13 @@ def run_fit(args: argparse.Namespace) -> int:
     if args.max_iter < 0:
         raise cj.DataError("--max-iter", None, f"is {args.max_iter}", "an integer >= 0")
     line = F.default_line(flight.configuration) if args.line == "auto" else args.line
-    if args.effect != "none":
+    effect = args.effect
+    if effect == "auto":
+        from cpasjax.close_loop import EVIDENCE_EFFECT
+
+        effect = "none" if free is not None else EVIDENCE_EFFECT.get(flight.configuration, "none")
+    if effect != "none":
+        args.effect = effect
         if free is not None:
             raise cj.DataError("--free", None, "cannot be combined with --effect", "one of them")
         return run_effect_fit(args, flight, start, line)
@@ -510,6 +500,53 @@ def run_fit(args: argparse.Namespace) -> int:
         f"{result.test_id}: {state}{result.message}; wrote {out / 'fit.json'}, {out / 'report.md'}"
     )
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+
+
+def effect_table2_text(res, doc: dict, line: str) -> str:
+    """An effect fit as a terminal table in the form of paper Table 2, the declared-model fit and
+    the effect's fields beside it."""
+    from cpasjax import fit as F
+    from cpasjax.config import PARAM_NAMES, PARAM_UNITS
+
+    t2 = table2_reference(res.test_id)
+    head = (
+        f"{'parameter':22s} {'paper name':16s} {'unit':8s} {'declared':>10s} {'with effect':>12s}"
+        f" {'1-sigma':>9s} {'Table 2':>8s}"
+    )
+    rows = [
+        f"{res.test_id} reconstruction with {res.effect} ({res.target.configuration}, {line} "
+        "line), paper Table 2 form:",
+        head,
+        "-" * len(head),
+    ]
+    for k in PARAM_NAMES:
+        ref_v = t2.get(k)
+        rows.append(
+            f"{k:22s} {F.PAPER_NAMES[k]:16s} {PARAM_UNITS[k]:8s} "
+            f"{res.baseline.base_values[k]:10.5g} {res.fitted.base_values[k]:12.5g} "
+            f"{_fmt(res.sigmas.get(k), 2):>9s} {('' if ref_v is None else format(ref_v, 'g')):>8s}"
+        )
+    for f, d in doc["effect"]["parameters"].items():
+        vals = d["value"] if isinstance(d["value"], list) else [d["value"]]
+        sigs = d["sigma"] if isinstance(d["sigma"], list) else [d["sigma"]]
+        for i, (v, sg) in enumerate(zip(vals, sigs, strict=True)):
+            name = f if len(vals) == 1 else f"{f}[{i}]"
+            rows.append(
+                f"{name:22s} {'(effect)':16s} {d['unit']:8s} {0.0:10.5g} {v:12.5g} "
+                f"{_fmt(sg, 2):>9s}"
+            )
+    b, a = res.baseline.rms, res.fitted.rms
+    rows.append(
+        "RMS fit - BET, declared -> with effect: "
+        + ", ".join(f"{c} {b[c]:.3g} -> {a[c]:.3g}" for c in a)
+    )
+    rows.append(f"BIC {res.baseline.bic:.1f} -> {res.fitted.bic:.1f}")
+    ev = ", ".join(
+        f"{k.removesuffix('_s')} {1e3 * v:+.0f} ms" for k, v in res.event_time_errors_s.items()
+    )
+    rows.append(f"event time errors: {ev}")
+    rows.append(f"{res.evaluations} evaluations, {res.wall_s:.1f} s wall (compile included)")
+    return "\n".join(rows)
 
 
 def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
@@ -557,19 +594,7 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
     for title, f in files:
         md += [f"### {title}", "", f"![{title}]({f})", ""]
     write_text_atomic(out / "report.md", "\n".join(md) + "\n")
-    print(f"{res.test_id} with {res.effect} ({line} line):")
-    for f, d in doc["effect"]["parameters"].items():
-        print(f"  {f:22s} {d['value']} +- {d['sigma']} {d['unit']}")
-    for k in CL.PARAM_NAMES:
-        print(
-            f"  {k:22s} {res.fitted.base_values[k]:11.5g} +- {_fmt(res.sigmas.get(k), 2):>8s}"
-            f"   (declared model {res.baseline.base_values[k]:.5g})"
-        )
-    print(
-        "  RMS pitch / q: "
-        f"{res.baseline.rms['pitch_deg']:.3f} / {res.baseline.rms['q_dps']:.3f} (declared) -> "
-        f"{res.fitted.rms['pitch_deg']:.3f} / {res.fitted.rms['q_dps']:.3f} deg, deg/s"
-    )
+    print(effect_table2_text(res, doc, line))
     state = "" if res.converged else "NOT CONVERGED: "
     print(f"{res.test_id}: {state}{res.message}; wrote {out / 'fit.json'}, {out / 'report.md'}")
     return EXIT_OK if res.converged else EXIT_NOT_CONVERGED

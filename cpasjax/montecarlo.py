@@ -30,7 +30,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 import zlib
 from collections.abc import Callable, Iterable, Iterator
@@ -40,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from .atomic import atomic_savefig, atomic_write, atomic_write_text
 from .errors import DataError
 
 FORMAT = "cpasjax-dispersions/1"
@@ -569,17 +569,11 @@ def chunk_path(out_dir: Path, k: int) -> Path:
 
 
 def write_npz_atomic(path: Path, arrays: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as fh:  # a handle: np.savez would append ".npz" to a name
             np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    atomic_write(path, w)
 
 
 def read_chunk(path: Path, fingerprint: str, case_index: np.ndarray) -> dict | None:
@@ -1059,7 +1053,6 @@ def _montecarlo(
     plots: bool = True,
     progress: Callable[[str], None] = log,
 ) -> dict:
-    from .outputs import atomic_write_text
 
     out = Path(out_dir)
     s = setup(flight_dir, dispersions, seed=seed, line=line, lanes=lanes, options=options)
@@ -1216,13 +1209,7 @@ def _box(ax, pitch_box, rate_box, **kw):
 
 
 def _save(fig, path: Path):
-    import matplotlib.pyplot as plt
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name("." + path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    atomic_savefig(fig, path)
 
 
 def plot_montecarlo(res: dict, s: Setup, plot_dir: Path, max_traj: int = 50) -> list[Path]:
@@ -1376,7 +1363,6 @@ def tune_window(
     count as not heat-shield-forward). Each coordinate tries ``offsets`` x its step around the
     current best; the steps halve after each round. Ties: higher window-entry fraction, then the
     smaller move from the reference window."""
-    from .outputs import atomic_write_text
 
     if n < 1:
         raise DataError("--n", None, f"{n}", "a positive number of cases")

@@ -12,14 +12,13 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import os
-import tempfile
 import time
 from pathlib import Path
 
 import cpasjax as cj
 from cpasjax import close_loop as cl
 from cpasjax import close_loop_cli, fit
+from cpasjax.atomic import atomic_write_text
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHTS = ("CDT39", "CDT311", "CDT33", "CDT35", "CDT37", "CDT310", "CDT315")
@@ -37,15 +36,6 @@ COLS = [
     "top_projection",
     "wall_s",
 ]
-
-
-def _write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
 
 
 def _size(res: cl.CloseLoopResult) -> str:
@@ -86,7 +76,7 @@ def write_tables(rows: list[dict], note: str) -> None:
     w = csv.DictWriter(buf, fieldnames=COLS)
     w.writeheader()
     w.writerows(rows)
-    _write(OUT / "close_loop.csv", buf.getvalue())
+    atomic_write_text(OUT / "close_loop.csv", buf.getvalue())
     md = [
         "# Close the loop on the shipped flights (issue 5)",
         "",
@@ -96,7 +86,7 @@ def write_tables(rows: list[dict], note: str) -> None:
         "|" + "---|" * len(COLS),
     ]
     md += ["| " + " | ".join(str(r[c]) for c in COLS) + " |" for r in rows]
-    _write(OUT / "close_loop.md", "\n".join(md) + "\n")
+    atomic_write_text(OUT / "close_loop.md", "\n".join(md) + "\n")
 
 
 def main(argv=None) -> int:

@@ -26,14 +26,13 @@ import csv
 import io
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import cpasjax as cj
 from cpasjax import fit
+from cpasjax.atomic import atomic_write_text
 
 ROOT = Path(__file__).resolve().parent.parent
 ORDER = ("CDT33", "CDT35", "CDT37", "CDT39", "CDT310", "CDT311", "CDT315")
@@ -49,14 +48,6 @@ COLUMNS = (
     ("Ck", "ck", None, 3),
     ("t_inflation (s)", "t_inflation_s", None, 4),
 )
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
 
 
 def _clean(obj):
@@ -162,8 +153,8 @@ def effect_table(docs: list[dict], effect: str, out: Path) -> None:
         ]
         w.writerow(row)
         md.append("| " + " | ".join(cells) + " |")
-    _write_atomic(out / f"table2_{effect}.csv", buf.getvalue())
-    _write_atomic(out / f"table2_{effect}.md", "\n".join(md) + "\n")
+    atomic_write_text(out / f"table2_{effect}.csv", buf.getvalue())
+    atomic_write_text(out / f"table2_{effect}.md", "\n".join(md) + "\n")
     print(f"wrote {out / f'table2_{effect}.md'} and .csv")
 
 
@@ -193,7 +184,7 @@ def main(argv=None) -> int:
                 docs.append(json.loads(path.read_text()))
                 continue
             doc = fit_flight_effect(test_id, args.effect, args.line, args.max_iter, args.quiet)
-            _write_atomic(path, json.dumps(_clean(doc), indent=2) + "\n")
+            atomic_write_text(path, json.dumps(_clean(doc), indent=2) + "\n")
             docs.append(doc)
         effect_table(docs, args.effect, out)
         return 0 if all(d["converged"] for d in docs) else 1
@@ -212,7 +203,7 @@ def main(argv=None) -> int:
                 docs.append(doc | {"configuration": cfg})
                 continue
         doc = fit_flight(test_id, args.line, args.max_iter, args.quiet)
-        _write_atomic(path, json.dumps(_clean(doc), indent=2) + "\n")
+        atomic_write_text(path, json.dumps(_clean(doc), indent=2) + "\n")
         docs.append(doc)
     wall = time.perf_counter() - t_all
 
@@ -254,7 +245,7 @@ def main(argv=None) -> int:
             d["message"],
         ]
         w.writerow(row)
-    _write_atomic(out / "table2.csv", buf.getvalue())
+    atomic_write_text(out / "table2.csv", buf.getvalue())
 
     # Markdown
     lines = sorted({d["line"] for d in docs})
@@ -310,7 +301,7 @@ def main(argv=None) -> int:
             f"{_num(rms.get('az_g'), '.4f')} | {_num(rms.get('line_load_lbf'), '.0f')} | {ev} | "
             f"{und or '-'} | {d['message']} |"
         )
-    _write_atomic(out / "table2.md", "\n".join(md) + "\n")
+    atomic_write_text(out / "table2.md", "\n".join(md) + "\n")
     print(f"wrote {out / 'table2.md'} and {out / 'table2.csv'} ({wall:.0f} s)")
     return 0 if all(d["converged"] for d in docs) else 1
 
