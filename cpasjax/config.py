@@ -350,6 +350,27 @@ def mean_aircraft_rate(ref: dict, altitude_ft: float, first_motion_s: float, fac
     return t, q
 
 
+#: Fixed table lengths of Conditions (day-of-flight density, aircraft pitch rate): every flight's
+#: conditions then have the same shapes, so one compiled simulator serves all flights of a
+#: configuration (tables of the shipped flights: 10 density rows, 61-74 rate knots).
+DENSITY_ROWS = 256
+RATE_ROWS = 128
+
+
+def _pad_table(x, y, rows: int, dx: float, fill):
+    """Extend a table to ``rows`` knots past its end (x + k dx; y = last value, or ``fill``):
+    interpolation inside the table is unchanged; past its end it differs only within the padding
+    span (rows x dx: 256 ft of density held constant; 1e-4 s for the rate table, whose value
+    outside is 0 anyway). Longer tables are returned as they are."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    n = x.size
+    if n >= rows:
+        return x, y
+    k = np.arange(1, rows - n + 1)
+    y_pad = np.full(k.size, y[-1] if fill is None else fill)
+    return np.concatenate([x, x[-1] + dx * k]), np.concatenate([y, y_pad])
+
+
 def make_conditions(
     ref: dict,
     *,
@@ -378,6 +399,8 @@ def make_conditions(
         t_rate, q_rate = mean_aircraft_rate(ref, float(altitude_ft), bag_strip_s + 0.3)
     else:
         t_rate, q_rate = (np.asarray(x, dtype=float) for x in aircraft_rate)
+    alt, rho = _pad_table(alt, rho, DENSITY_ROWS, 1.0, None)
+    t_rate, q_rate = _pad_table(t_rate, q_rate, RATE_ROWS, 1e-6, 0.0)
     f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
     logic = ref["separation_logic"]
     return Conditions(

@@ -145,8 +145,6 @@ PAPER_NAMES = {
 }
 #: Fixed padded sizes shared by every flight (one compiled function per configuration).
 N_FRAMES_PAD = 768
-DENSITY_PAD = 16
-RATE_PAD = 128
 #: Standardized residual given to a data frame / event the simulation does not reach.
 INVALID_PENALTY = 30.0
 #: Largest believable |d e / d u| (standardized residual per unit of u). Sane fits stay below
@@ -297,34 +295,6 @@ class Target:
         return self.t_s[:n], self.values[i, :n], self.present[i, :n]
 
 
-def _pad_conditions(cond: Conditions) -> Conditions:
-    """Pad the density and aircraft-rate tables to fixed lengths without changing any value the
-    simulator reads: density points are prepended far below the table (interp clamps anyway), rate
-    points (0 deg/s) before its first sample (earlier than any simulation start)."""
-    alt = np.asarray(cond.density_alt_ft, dtype=float)
-    rho = np.asarray(cond.density_slug_per_ft3, dtype=float)
-    t = np.asarray(cond.ac_rate_t_rc_s, dtype=float)
-    q = np.asarray(cond.ac_rate_dps, dtype=float)
-    if alt.size > DENSITY_PAD or t.size > RATE_PAD:
-        raise DataError(
-            "meta.json",
-            "day_of_flight_density / aircraft_pitch_rate",
-            f"tables of {alt.size} / {t.size} points",
-            f"at most {DENSITY_PAD} / {RATE_PAD} points for the fit",
-        )
-    k = DENSITY_PAD - alt.size
-    alt = np.concatenate([alt[0] - 1000.0 * np.arange(k, 0, -1), alt])
-    rho = np.concatenate([np.full(k, rho[0]), rho])
-    k = RATE_PAD - t.size
-    t = np.concatenate([t[0] - 1.0 * np.arange(k, 0, -1), t])
-    q = np.concatenate([np.zeros(k), q])
-    return eqx.tree_at(
-        lambda c: (c.density_alt_ft, c.density_slug_per_ft3, c.ac_rate_t_rc_s, c.ac_rate_dps),
-        cond,
-        tuple(jnp.asarray(a) for a in (alt, rho, t, q)),
-    )
-
-
 def _line_load_sigma(reading, fraction, floor_lbf):
     return np.maximum(fraction * np.abs(np.nan_to_num(reading)), floor_lbf)
 
@@ -377,7 +347,7 @@ def target_from_flight(
         if name in ev and np.isfinite(ev[name]):
             ev_obs[j] = ev[name]
             ev_present[j] = True
-    cond = _pad_conditions(api.conditions_from_flight(fl))
+    cond = api.conditions_from_flight(fl)  # fixed table lengths (config.DENSITY_ROWS, RATE_ROWS)
     return Target(
         test_id=fl.test_id,
         configuration=fl.configuration,

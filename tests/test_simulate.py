@@ -78,10 +78,10 @@ def test_gradients_match_finite_differences_across_events(cdt39, grad_sim):
     assert abs(jac[6, 0]) > 1e-5 and abs(jac[8, 0]) > 1e-5 and abs(jac[9, 0]) > 1e-5
 
 
-def test_reverse_mode_gradient_of_min_pitch(cdt39):
-    sim = cj.make_simulator(
-        "standard", cj.sim_options("massless", quantize_command=False, rtol=1e-8, atol=1e-8)
-    )
+def test_reverse_mode_gradient_of_min_pitch(cdt39, massless_std):
+    # the default simulator (recursive checkpointing: discretise-then-differentiate, so the
+    # reverse gradient is that of the discrete solution, which central differences also see)
+    sim = massless_std
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)
     ts = jnp.asarray(cdt39.bet.time_s)

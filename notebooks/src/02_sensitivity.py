@@ -42,15 +42,18 @@ def unvec(v):
 
 
 def outputs(v):
+    """Scalar outputs, and the pitch and pitch-rate histories on the BET frames."""
     s = sim(unvec(v), cond, ts)
     o = dict(s.outputs, physical_separation_s=s.events["physical_separation_s"])
-    return jnp.stack([o[k] for k in OUT]), s.channels["pitch_deg"]
+    return jnp.stack([o[k] for k in OUT]), s.channels["pitch_deg"], s.channels["q_dps"]
 
 
+# two compiled functions for the whole notebook: the outputs, and their forward-mode Jacobian
+f_out = jax.jit(outputs)
+jac_out = jax.jit(jax.jacfwd(outputs))
 v0 = vec(p0)
-(y0, pitch0) = jax.jit(outputs)(v0)
-(J, Jpitch) = jax.jacfwd(outputs)(v0)
-J, Jpitch = np.asarray(J), np.asarray(Jpitch)
+y0, pitch0, q0 = f_out(v0)
+J, Jpitch, Jq = (np.asarray(a) for a in jac_out(v0))
 for k, y in zip(OUT, np.asarray(y0)):
     print(f"{k:24s} {y:10.3f}")
 
@@ -102,7 +105,10 @@ ax.grid(alpha=0.3)
 # ## Check a few entries against central finite differences
 
 # %%
-f = jax.jit(lambda v: outputs(v)[0])
+def f(v):
+    return f_out(v)[0]
+
+
 for k, h in (("cds_ft2", 1.0), ("cmq_wake", 0.05), ("kcm_ptv", 0.005)):
     j = names.index(k)
     e = np.zeros(len(names))
@@ -124,12 +130,7 @@ for k, h in (("cds_ft2", 1.0), ("cmq_wake", 0.05), ("kcm_ptv", 0.005)):
 # correlation matrix shows the same trade-offs, e.g. CdS against the inflation start).
 
 # %%
-def pitch_q(v):
-    s = sim(unvec(v), cond, ts)
-    return jnp.concatenate([s.channels["pitch_deg"][:n] / 0.1, s.channels["q_dps"][:n] / 0.3])
-
-
-Jr = np.nan_to_num(np.asarray(jax.jacfwd(pitch_q)(v0))) * scale[None, :]
+Jr = np.nan_to_num(np.concatenate([Jpitch[:n] / 0.1, Jq[:n] / 0.3])) * scale[None, :]
 sv = np.linalg.svd(Jr, compute_uv=False)
 print("singular values (per typical spread):", np.array2string(sv, precision=3))
 _, _, vt = np.linalg.svd(Jr, full_matrices=False)
