@@ -28,7 +28,6 @@ Pieces:
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -429,23 +428,7 @@ def synthetic_with_effect(
     ev = evaluate_ext(prob, v, ())
     if int(ev.status) != 0:
         raise ValueError(f"truth simulation failed: status {int(ev.status)}")
-    sim = np.asarray(ev.channels, dtype=float)
-    sigma = target.sigma.copy()
-    il = fit.CHANNELS.index("line_load_lbf")
-    sigma[il] = np.maximum(0.01 * np.abs(np.nan_to_num(sim[il])), 100.0)
-    ok = target.present & np.isfinite(sim) & ev.valid[None, :]
-    ev_t = np.asarray(ev.events, dtype=float)
-    ev_ok = target.event_present & np.isfinite(ev_t)
-    clean = dataclasses.replace(
-        target,
-        values=np.where(ok, sim, np.nan),
-        sigma=np.where(ok, sigma, 1.0),
-        present=ok,
-        event_obs_s=np.where(ev_ok, ev_t, 0.0),
-        event_present=ev_ok,
-        synthetic=True,
-    )
-    return fit.add_noise(clean, seed) if noise else clean
+    return fit.target_from_evaluation(target, ev, seed=seed, noise=noise)
 
 
 # ---------------------------------------------------------------------------------------------

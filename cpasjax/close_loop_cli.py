@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_write, atomic_write_text
+from .fit_cli import _LABELS
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -30,15 +31,6 @@ CLOSE_LOOP_HELP = (
     "find the effect the model lacks from a flight's fit residual, add it, and report the error "
     "before and after"
 )
-_LABELS = {
-    "pitch_deg": "pitch, deg",
-    "q_dps": "pitch rate, deg/s",
-    "ax_g": "ax, g",
-    "az_g": "az, g",
-    "vx_fps": "vx, ft/s",
-    "vz_fps": "vz, ft/s",
-    "line_load_lbf": "line load, lbf",
-}
 _EVENT_SHORT = {
     "first_motion_s": "FM",
     "ramp_clear_s": "RC",

@@ -878,6 +878,27 @@ def synthetic_target(
     ev = evaluate(problem, to_unconstrained(params_to_vector(truth), target.bounds))
     if int(ev.status) != 0:
         raise ValueError(f"truth simulation failed: {STATUS.get(int(ev.status), 'unknown')}")
+    return target_from_evaluation(
+        target,
+        ev,
+        seed=seed,
+        noise=noise,
+        line_load_fraction=line_load_fraction,
+        line_load_floor_lbf=line_load_floor_lbf,
+    )
+
+
+def target_from_evaluation(
+    target: Target,
+    ev: Evaluation,
+    *,
+    seed: int = 0,
+    noise: bool = True,
+    line_load_fraction: float = 0.01,
+    line_load_floor_lbf: float = 100.0,
+) -> Target:
+    """``target`` with the simulated channels and events of ``ev`` as its data (the synthetic
+    flight of :func:`synthetic_target` and of close_loop.synthetic_with_effect)."""
     sim = np.asarray(ev.channels, dtype=float)
     sigma = target.sigma.copy()
     il = CHANNELS.index("line_load_lbf")
