@@ -17,13 +17,17 @@ Pieces:
   where the weighted residual concentrates; the dominant frequency of the q residual; for every
   library candidate the Gauss-Newton predicted chi^2 reduction of adding its amplitude columns to
   the base Jacobian (projection of the baseline residual), plus a BET time-offset diagnostic.
-* **Discrepancy**: the 10-weight B-spline pitch moment fitted jointly with the base, ridge prior
-  ``w_k ~ N(0, SPLINE_PRIOR_LBF_FT^2)``; its effective dof is trace((A + R)^-1 A).
+* **Discrepancy**: a 10-weight B-spline pitch moment and a 10-weight B-spline body-z normal force
+  fitted jointly with the base, ridge priors ``w_k ~ N(0, SPLINE_PRIOR_LBF_FT^2)`` and
+  ``N(0, FORCE_PRIOR_LBF^2)``; its effective dof is trace((A + R)^-1 A) over the spline columns.
+  A second compiled function (:data:`K_DISC` tangents) serves it.
 * **Model selection** (:func:`close_loop`): BIC = chi^2 + k ln N (chi^2 = sum (w e)^2 with the
   joint fit weights, N = number of residuals with w > 0) of baseline, each refitted top candidate
-  and the discrepancy; the effect is adopted only if it lowers the BIC by more than BIC_MARGIN;
-  "unattributed" if the discrepancy is strongly supported but the best library effect captures
-  less than ATTRIBUTION_FRACTION of its chi^2 reduction; "none" otherwise.
+  and the discrepancy. The best library effect is named when it lowers the BIC by more than
+  BIC_MARGIN *and* is adequate: the discrepancy fitted on top of it (nested) does not lower the
+  BIC by more than BIC_MARGIN again (a library effect that only mimics an outside one leaves that
+  one's time signature in the residual). "unattributed" when the discrepancy (alone or on top of
+  the best library effect) is supported but no library effect is adequate; "none" otherwise.
 """
 
 from __future__ import annotations
@@ -42,16 +46,23 @@ import numpy as np
 from . import fit
 from .config import PARAM_NAMES, Params
 from .errors import DataError
-from .model.effects import EFFECT_PARAMS, LIBRARY, N_SPLINE, Effects, spline_centers_s
+from .model.effects import (
+    EFFECT_PARAMS,
+    LIBRARY,
+    N_SPLINE,
+    Effects,
+    spline_centers_s,
+    spline_support_s,
+)
 
 __all__ = [
-    "ATTRIBUTION_FRACTION",
     "BIC_MARGIN",
     "CloseLoopOptions",
     "CloseLoopResult",
     "EVIDENCE_EFFECT",
     "EffectFit",
     "EFFECT_SCALES",
+    "FORCE_PRIOR_LBF",
     "SPLINE_PRIOR_LBF_FT",
     "analyse",
     "bind_target",
@@ -68,6 +79,7 @@ __all__ = [
 _COORDS: list[tuple[str, int | None, float]] = [
     ("tipoff_moment_lbf_ft", None, 2.0e4),
     ("tipoff_center_s", None, 0.1),
+    ("tipoff_width_s", None, 0.1),
     ("chute_axial_force_lbf", None, 1.0e3),
     ("chute_axial_center_s", None, 0.2),
     ("chute_downdraft_lbf", None, 5.0e2),
@@ -77,24 +89,32 @@ _COORDS: list[tuple[str, int | None, float]] = [
     ("cg_offset_in", 1, 1.0),
     ("rate_gyro_bias_dps", None, 0.2),
 ] + [("moment_spline_lbf_ft", k, 1.0e4) for k in range(N_SPLINE)]
+_COORDS += [("force_spline_lbf", k, 1.0e3) for k in range(N_SPLINE)]
 # outside the library, never fitted: lets synthetic flights carry an undeclared gust
 _COORDS.append(("gust_vz_fps", None, 10.0))
 N_BASE = len(PARAM_NAMES)
 N_EFF = len(_COORDS)
 N_ALL = N_BASE + N_EFF
-#: Jacobian columns of the single compiled function: 9 base + 10 spline weights.
+#: Jacobian columns of the compiled function used by every fit with at most K free directions
+#: (baseline, library candidates, the effect as a model option): 9 base + 10.
 K = N_BASE + N_SPLINE
+#: Jacobian columns of the second compiled function (the spline discrepancy): 9 base + the
+#: moment and force spline weights + up to 3 coordinates of a library effect (nested test).
+K_DISC = N_BASE + 2 * N_SPLINE + 3
 EFFECT_SCALES = {f"{f}" + ("" if c is None else f"[{c}]"): s for f, c, s in _COORDS}
 _SCALE = np.array([s for _, _, s in _COORDS])
 _DEFAULT_EFF = Effects()
 SPLINE_PRIOR_LBF_FT = 3.0e4
-"""Ridge prior sd of each spline weight (lbf ft): penalty rows w_k / SPLINE_PRIOR_LBF_FT."""
+"""Ridge prior sd of each moment-spline weight (lbf ft): penalty rows w_k / SPLINE_PRIOR_LBF_FT."""
+FORCE_PRIOR_LBF = 3.0e3
+"""Ridge prior sd of each normal-force-spline weight (lbf): 3e3 lbf on the ~21,000 lbm mated
+vehicle is 0.14 g, i.e. 7x the 0.02 g accelerometer sigma; at the ~5 ft lever of the line attach
+point relative to the CG it is the same order as the moment prior's 3e4 lbf ft / 10 ft."""
 #: The effect the shipped flights' evidence selects, by configuration (fits/results/close_loop.md:
 #: tipoff_moment is BIC-selected on CDT33, CDT35, CDT37 and CDT39; the backstop-reposition flights
 #: give no library effect a clear case). ``cpasjax fit --effect auto`` switches it on.
 EVIDENCE_EFFECT = {"standard": "tipoff_moment", "backstop_reposition": "none"}
 BIC_MARGIN = 10.0
-ATTRIBUTION_FRACTION = 0.5
 TIPOFF_HALF_WINDOW_S = (0.2, 0.3)
 """Tip-off window: ramp clear - 0.2 s to ramp clear + 0.3 s."""
 CATEGORY = {
@@ -104,7 +124,7 @@ CATEGORY = {
     "line_of_action_offset": "force (line geometry)",
     "cg_offset": "mass property",
     "rate_gyro_bias": "sensor",
-    "moment_spline": "moment (generic)",
+    "spline_discrepancy": "moment and normal force (generic)",
     "bet_time_offset": "timing (diagnostic)",
 }
 
@@ -132,6 +152,8 @@ def amplitude_indices(name: str) -> list[int]:
 
 
 SPLINE_IDX = [_coord_index("moment_spline_lbf_ft", k) for k in range(N_SPLINE)]
+FORCE_IDX = [_coord_index("force_spline_lbf", k) for k in range(N_SPLINE)]
+DISC_IDX = SPLINE_IDX + FORCE_IDX
 _BOUNDS = np.full((N_EFF, 2), [-np.inf, np.inf])
 for _name, (_fields, _units, _bnds, _desc) in EFFECT_PARAMS.items():
     for _f, _b in zip(_fields, _bnds, strict=True):
@@ -155,12 +177,9 @@ def effects_from_values(x_eff) -> Effects:
     """Effects pytree from the N_EFF physical effect values (jnp or numpy)."""
     x = jnp.asarray(x_eff)
     kw: dict[str, Any] = {}
-    for j, (f, c, _) in enumerate(_COORDS):
-        if c is None:
-            kw[f] = x[j]
-    kw["line_offset_in"] = x[5:7]
-    kw["cg_offset_in"] = x[7:9]
-    kw["moment_spline_lbf_ft"] = x[10 : 10 + N_SPLINE]
+    for f in dict.fromkeys(ff for ff, _, _ in _COORDS):
+        js = [j for j, (ff, _, _) in enumerate(_COORDS) if ff == f]
+        kw[f] = x[js[0]] if _COORDS[js[0]][1] is None else x[js[0] : js[-1] + 1]
     return Effects(**kw)
 
 
@@ -250,7 +269,7 @@ def _residual_c(c, v0, D, problem: fit.Problem):
 @eqx.filter_jit
 def _evaluate_ext(problem, v0, D):
     _TRACES["ext"] += 1
-    c = jnp.zeros(K)
+    c = jnp.zeros(D.shape[1])
     jac, (res, sim, valid, ev, status, steps) = jax.jacfwd(_residual_c, has_aux=True)(
         c, v0, D, problem
     )
@@ -261,11 +280,12 @@ def _evaluate_ext(problem, v0, D):
 
 def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evaluation:
     """Residual at v and its Jacobian along the unit directions ``cols`` (indices into v, at most
-    K); jac is (n_res, len(cols))."""
+    K_DISC); jac is (n_res, len(cols)). Up to K directions use the first compiled function, more
+    the second (K_DISC tangents)."""
     cols = list(cols)
-    if len(cols) > K:
-        raise ValueError(f"at most {K} free directions, got {len(cols)}")
-    D = np.zeros((N_ALL, K))
+    if len(cols) > K_DISC:
+        raise ValueError(f"at most {K_DISC} free directions, got {len(cols)}")
+    D = np.zeros((N_ALL, K if len(cols) <= K else K_DISC))
     for j, i in enumerate(cols):
         D[i, j] = 1.0
     out = _evaluate_ext(problem, jnp.asarray(v, dtype=float), jnp.asarray(D))
@@ -303,11 +323,17 @@ class LMResult:
     message: str
 
 
+def disc_prior(moment_lbf_ft: float = SPLINE_PRIOR_LBF_FT, force_lbf: float = FORCE_PRIOR_LBF):
+    """Ridge prior sd of each DISC_IDX coordinate, physical units."""
+    return np.array([moment_lbf_ft] * N_SPLINE + [force_lbf] * N_SPLINE)
+
+
 def _ridge(v, cols, ridge_idx, prior):
-    """Penalty rows and their Jacobian (over cols) for the ridge coordinates."""
+    """Penalty rows and their Jacobian (over cols) for the ridge coordinates (prior: sd per
+    coordinate, physical units, or one for all)."""
     if not ridge_idx:
         return np.zeros(0), np.zeros((0, len(cols)))
-    scale = np.array([_SCALE[i - N_BASE] for i in ridge_idx]) / prior
+    scale = np.array([_SCALE[i - N_BASE] for i in ridge_idx]) / np.asarray(prior, dtype=float)
     p = v[ridge_idx] * scale
     Jp = np.zeros((len(ridge_idx), len(cols)))
     for r, i in enumerate(ridge_idx):
@@ -325,7 +351,7 @@ def lm(
     max_iter: int = 15,
     ftol: float = 1e-4,
     ridge_idx: Sequence[int] = (),
-    prior: float = SPLINE_PRIOR_LBF_FT,
+    prior: float | np.ndarray = SPLINE_PRIOR_LBF_FT,
     start: fit.Evaluation | None = None,
     name: str = "lm",
     say: Callable[[str], None] | None = None,
@@ -556,7 +582,7 @@ def project_candidates(
     lib_cols = sorted({i for n in LIBRARY for i in amplitude_indices(n)})
     base = list(range(N_BASE))
     ev_lib = evaluate_ext(problem, v, base + lib_cols)
-    ev_spl = evaluate_ext(problem, v, base + SPLINE_IDX)
+    ev_spl = evaluate_ext(problem, v, base + DISC_IDX)
     r = w * ev_lib.e
     chi2 = float(r @ r)
     J0 = w[:, None] * ev_lib.jac[:, :N_BASE]
@@ -580,11 +606,16 @@ def project_candidates(
         }
     Js = w[:, None] * ev_spl.jac[:, N_BASE:]
     red, _ = _gn_reduction(r, J0, Js)
-    out["moment_spline"] = {
+    out["spline_discrepancy"] = {
         "predicted_chi2_reduction": red,
         "fraction": red / chi2,
-        "category": CATEGORY["moment_spline"],
+        "category": CATEGORY["spline_discrepancy"],
     }
+    for part, idx in (("moment", SPLINE_IDX), ("normal_force", FORCE_IDX)):
+        cols_p = [N_BASE + DISC_IDX.index(i) for i in idx]
+        out["spline_discrepancy"][f"{part}_only_chi2_reduction"] = _gn_reduction(
+            r, J0, w[:, None] * ev_spl.jac[:, cols_p]
+        )[0]
     tc = _time_shift_column(target, ev_lib, w)[:, None]
     red, step = _gn_reduction(r, J0, tc)
     out["bet_time_offset"] = {
@@ -593,7 +624,7 @@ def project_candidates(
         "category": CATEGORY["bet_time_offset"],
         "gn_step": {"offset_s": float(step[0])},
     }
-    out["moment_spline"]["_ev"] = ev_spl
+    out["spline_discrepancy"]["_ev"] = ev_spl
     return out, ev_lib
 
 
@@ -612,8 +643,8 @@ class CloseLoopOptions:
     n_candidates: int = 3
     """How many top-ranked library candidates are refitted (nonlinear LM)."""
     bic_margin: float = BIC_MARGIN
-    attribution_fraction: float = ATTRIBUTION_FRACTION
     spline_prior_lbf_ft: float = SPLINE_PRIOR_LBF_FT
+    force_prior_lbf: float = FORCE_PRIOR_LBF
     verbose: bool = True
     log: Callable[[str], None] | None = None
 
@@ -646,6 +677,9 @@ class CloseLoopResult:
     baseline: Fitted
     candidates: list[Fitted]
     discrepancy: Fitted
+    nested: Fitted | None
+    """Best library effect + the spline discrepancy (the adequacy test); None without one."""
+    nested_shape: dict[str, Any] | None
     identified_effect: dict[str, Any]
     augmented: Fitted
     projection: dict[str, Any]
@@ -674,7 +708,9 @@ class CloseLoopResult:
                     "k": c.k,
                     "parameters": c.parameters,
                 }
-                for c in self.candidates + [self.discrepancy]
+                for c in self.candidates
+                + [self.discrepancy]
+                + ([self.nested] if self.nested is not None else [])
             ],
             "identified_effect": self.identified_effect,
             "augmented": fd(self.augmented) | {"name": self.augmented.name},
@@ -682,6 +718,7 @@ class CloseLoopResult:
             "projection": proj,
             "analysis": _jsonable(self.analysis),
             "discrepancy_shape": self.discrepancy_shape,
+            "nested_shape": self.nested_shape,
             "wall_s": self.wall_s,
         }
 
@@ -709,7 +746,7 @@ def _base_values(target, v):
 
 def _ridge_gn_start(v, cols, ev, w, prior):
     """One regularised Gauss-Newton step from v (base steps capped at 2 in u)."""
-    p, Jp = _ridge(v, cols, SPLINE_IDX, prior)
+    p, Jp = _ridge(v, cols, DISC_IDX, prior)
     J = np.vstack([w[:, None] * ev.jac, Jp])
     r = np.concatenate([w * ev.e, p])
     A = J.T @ J
@@ -726,18 +763,25 @@ def _ridge_gn_start(v, cols, ev, w, prior):
 def spline_shape(v: np.ndarray) -> dict[str, Any]:
     from .model.effects import SPLINE_SPAN_S, cubic_bspline_basis
 
+    """Fitted discrepancy histories on t-RC: the pitch moment (lbf ft) and the body-z normal
+    force (lbf), their weights and when each peaks."""
     wts = v[SPLINE_IDX] * _SCALE[SPLINE_IDX[0] - N_BASE]
-    ts = np.linspace(SPLINE_SPAN_S[0], SPLINE_SPAN_S[1], 401)
+    fw = v[FORCE_IDX] * _SCALE[FORCE_IDX[0] - N_BASE]
+    ts = np.round(np.linspace(*spline_support_s(), 743), 6)
     B = np.stack([np.asarray(cubic_bspline_basis(t, *SPLINE_SPAN_S, N_SPLINE)) for t in ts])
-    m = B @ wts
-    k = int(np.argmax(np.abs(m)))
+    m, f = B @ wts, B @ fw
+    k, kf = int(np.argmax(np.abs(m))), int(np.argmax(np.abs(f)))
     return {
         "weights_lbf_ft": [float(a) for a in wts],
+        "force_weights_lbf": [float(a) for a in fw],
         "knot_centers_s": [float(a) for a in spline_centers_s()],
         "t_s": [float(a) for a in ts],
         "moment_lbf_ft": [float(a) for a in m],
+        "force_lbf": [float(a) for a in f],
         "peak_time_s": float(ts[k]),
         "peak_lbf_ft": float(m[k]),
+        "force_peak_time_s": float(ts[kf]),
+        "force_peak_lbf": float(f[kf]),
     }
 
 
@@ -768,6 +812,126 @@ def _refit_with(problem, target, v_base, step, name, w, chi2_0, lnN, max_iter, l
         rc.message,
     )
     return fitted, n_eval, cols
+
+
+def _fmt_shape(sh: dict[str, Any]) -> str:
+    out = (
+        f"moment peak {sh['peak_lbf_ft']:.0f} lbf ft at t-RC {sh['peak_time_s']:+.2f} s, normal "
+        f"force peak {sh['force_peak_lbf']:.0f} lbf at t-RC {sh['force_peak_time_s']:+.2f} s; "
+        f"it mostly fixes {sh['fixes_channel']}"
+    )
+    if "chi2_gain" in sh:
+        g = sh["chi2_gain"]
+        seg = max(g["segment_share"], key=g["segment_share"].get)
+        out += (
+            f", its chi2 gain peaks at t-RC {g['peak_time_s']:+.2f} s "
+            f"({g['segment_share'][seg]:.0%} in {seg})"
+        )
+    return out
+
+
+def chi2_gain(target: fit.Target, w: np.ndarray, ev_ref, ev_new) -> dict[str, Any]:
+    """Where in time a model improves on a reference: per-frame chi^2 gain (all channels),
+    smoothed over 0.2 s; its peak time (t-RC) and the share of the gain in each event segment."""
+    C, N = len(fit.CHANNELS), target.t_s.size
+    r0 = np.nan_to_num(w * ev_ref.e)[: C * N].reshape(C, N)
+    r1 = np.nan_to_num(w * ev_new.e)[: C * N].reshape(C, N)
+    g = np.sum(r0 * r0 - r1 * r1, axis=0)
+    t = target.t_s
+    k = max(1, int(round(0.2 / float(np.median(np.diff(t))))))
+    gs = np.convolve(g, np.ones(k) / k, mode="same")
+    tot = float(np.sum(g))
+    share = {}
+    for name, (a, b) in segments(target).items():
+        m = (t >= a) & (t < b)
+        share[name] = float(np.sum(g[m]) / tot) if tot > 0 else 0.0
+    return {"peak_time_s": float(t[int(np.argmax(gs))]), "total": tot, "segment_share": share}
+
+
+def _fit_discrepancy(
+    problem, target, v0, effect, w, lnN, opt, lm_say, chi2_ref, rms_ref, start=None, ev_ref=None
+) -> tuple[Fitted, dict[str, Any]]:
+    """Ridge-regularised spline moment + normal force fitted jointly with the base (and with the
+    library ``effect``'s coordinates when given: the nested adequacy test) from ``v0``; the
+    spline dof counted as trace((A + R)^-1 A) over the spline columns."""
+    lib = effect_indices(effect) if effect else []
+    cols = list(range(N_BASE)) + lib + DISC_IDX
+    n0 = N_BASE + len(lib)
+    prior = disc_prior(opt.spline_prior_lbf_ft, opt.force_prior_lbf)
+    kw = dict(max_iter=opt.max_iter, ridge_idx=DISC_IDX, prior=prior, name="discrepancy")
+    if start is not None:  # GN step from the evaluation at v0 along cols
+        v_gn = _ridge_gn_start(v0, cols, start, w, prior)
+        rd = lm(problem, v_gn, cols, w, say=lm_say, **kw)
+        if rd.cost > 0.5 * chi2_ref:  # the GN start was worse than v0: restart there
+            rd = lm(problem, v0, cols, w, say=lm_say, start=start, **kw)
+    else:
+        rd = lm(problem, v0, cols, w, say=lm_say, **kw)
+    ev_d = rd.ev if rd.ev.jac.shape[1] == len(cols) else evaluate_ext(problem, rd.v, cols)
+    Jw = w[:, None] * ev_d.jac
+    A = Jw.T @ Jw
+    Rr = np.zeros_like(A)
+    for j, i in enumerate(DISC_IDX):
+        Rr[n0 + j, n0 + j] = (_SCALE[i - N_BASE] / prior[j]) ** 2
+    M = np.linalg.solve(A + Rr, A)
+    edf_spline = float(np.trace(M[n0:, n0:]))
+    k = n0 + edf_spline
+    chi2_d = _chi2(ev_d, w)
+    shape = spline_shape(rd.v)
+    shape["effective_dof"] = edf_spline
+    shape["prior_sd_lbf_ft"] = opt.spline_prior_lbf_ft
+    shape["force_prior_sd_lbf"] = opt.force_prior_lbf
+    rms_d = rms(target, ev_d)
+    rel = {c: (rms_ref[c] - rms_d[c]) / rms_ref[c] for c in rms_d if rms_ref.get(c, 0) > 0}
+    shape["fixes_channel"] = max(rel, key=rel.get) if rel else None
+    if ev_ref is not None:
+        shape["chi2_gain"] = chi2_gain(target, w, ev_ref, ev_d)
+    params = values_dict(rd.v, effect) if effect else {}
+    params |= {
+        "moment_spline_lbf_ft": shape["weights_lbf_ft"],
+        "force_spline_lbf": shape["force_weights_lbf"],
+        "peak_time_s": shape["peak_time_s"],
+        "peak_lbf_ft": shape["peak_lbf_ft"],
+        "force_peak_time_s": shape["force_peak_time_s"],
+        "force_peak_lbf": shape["force_peak_lbf"],
+        "effective_dof": edf_spline,
+    }
+    if ev_ref is not None:
+        params["gain_peak_time_s"] = shape["chi2_gain"]["peak_time_s"]
+    name = f"{effect}+spline_discrepancy" if effect else "spline_discrepancy"
+    fitted = Fitted(
+        name,
+        rd.v,
+        ev_d,
+        chi2_d,
+        k,
+        chi2_d + k * lnN,
+        rms_d,
+        params,
+        _base_values(target, rd.v),
+        rd.message,
+    )
+    return fitted, shape
+
+
+def _continue_fit(problem, target, f: Fitted, w, lnN, max_iter, lm_say) -> Fitted:
+    """LM continued from a library candidate's fit (same coordinates); the better of the two."""
+    cols = list(range(N_BASE)) + effect_indices(f.name)
+    rc = lm(problem, f.v, cols, w, max_iter=max_iter, name=f.name, say=lm_say)
+    chi2_c = _chi2(rc.ev, w)
+    if not chi2_c < f.chi2:
+        return f
+    return Fitted(
+        f.name,
+        rc.v,
+        rc.ev,
+        chi2_c,
+        f.k,
+        chi2_c + f.k * lnN,
+        rms(target, rc.ev),
+        values_dict(rc.v, f.name),
+        _base_values(target, rc.v),
+        rc.message,
+    )
 
 
 def close_loop(
@@ -822,77 +986,31 @@ def close_loop(
     proj, ev_lib = project_candidates(target, problem, v_base, w)
     analysis = analyse(target, problem, v_base, w, ev_lib)
     ranked = sorted(LIBRARY, key=lambda n: -proj[n]["predicted_chi2_reduction"])
-    for n in ranked + ["moment_spline", "bet_time_offset"]:
+    for n in ranked + ["spline_discrepancy", "bet_time_offset"]:
         say(
             f"  {n:24s} predicted chi2 reduction {proj[n]['predicted_chi2_reduction']:10.1f} "
             f"({proj[n]['fraction']:.1%})"
         )
 
     # 3. discrepancy
-    say("stage 3/5: ridge-regularised spline pitch moment (joint with the base)")
-    cols = list(range(N_BASE)) + SPLINE_IDX
-    ev_s = proj["moment_spline"].pop("_ev")
-    v_gn = _ridge_gn_start(v_base, cols, ev_s, w, opt.spline_prior_lbf_ft)
-    rd = lm(
+    say("stage 3/5: ridge-regularised spline pitch moment + normal force (joint with the base)")
+    ev_s = proj["spline_discrepancy"].pop("_ev")
+    disc, shape = _fit_discrepancy(
         problem,
-        v_gn,
-        cols,
+        target,
+        v_base,
+        "",
         w,
-        max_iter=opt.max_iter,
-        ridge_idx=SPLINE_IDX,
-        prior=opt.spline_prior_lbf_ft,
-        name="discrepancy",
-        say=lm_say,
+        lnN,
+        opt,
+        lm_say,
+        chi2_0,
+        baseline.rms,
+        start=ev_s,
+        ev_ref=baseline.ev,
     )
-    if rd.cost > 0.5 * chi2_0:  # the GN start was worse than the baseline: restart there
-        rd = lm(
-            problem,
-            v_base,
-            cols,
-            w,
-            max_iter=opt.max_iter,
-            ridge_idx=SPLINE_IDX,
-            prior=opt.spline_prior_lbf_ft,
-            name="discrepancy",
-            say=lm_say,
-            start=ev_s,
-        )
-    ev_d = rd.ev if rd.ev.jac.shape[1] == len(cols) else evaluate_ext(problem, rd.v, cols)
-    Jw = w[:, None] * ev_d.jac
-    A = Jw.T @ Jw
-    Rr = np.zeros_like(A)
-    for j in range(N_BASE, len(cols)):
-        Rr[j, j] = (_SCALE[SPLINE_IDX[0] - N_BASE] / opt.spline_prior_lbf_ft) ** 2
-    edf = float(np.trace(np.linalg.solve(A + Rr, A)))
-    chi2_d = _chi2(ev_d, w)
-    shape = spline_shape(rd.v)
-    shape["effective_dof"] = edf
-    shape["prior_sd_lbf_ft"] = opt.spline_prior_lbf_ft
-    rms_d = rms(target, ev_d)
-    gain = {c: baseline.rms[c] - rms_d[c] for c in rms_d}
-    rel = {c: gain[c] / baseline.rms[c] for c in gain if baseline.rms[c] > 0}
-    shape["fixes_channel"] = max(rel, key=rel.get) if rel else None
-    disc = Fitted(
-        "moment_spline",
-        rd.v,
-        ev_d,
-        chi2_d,
-        edf,
-        chi2_d + edf * lnN,
-        rms_d,
-        {
-            "moment_spline_lbf_ft": shape["weights_lbf_ft"],
-            "peak_time_s": shape["peak_time_s"],
-            "peak_lbf_ft": shape["peak_lbf_ft"],
-            "effective_dof": edf,
-        },
-        _base_values(target, rd.v),
-        rd.message,
-    )
-    say(
-        f"  discrepancy chi2 {chi2_d:.1f} (edf {edf:.2f}), peak {shape['peak_lbf_ft']:.0f} lbf ft"
-        f" at t {shape['peak_time_s']:+.2f} s; rms " + _fmt_rms(rms_d)
-    )
+    say(f"  discrepancy chi2 {disc.chi2:.1f} (edf {disc.k:.2f}), " + _fmt_shape(shape))
+    say("  rms " + _fmt_rms(disc.rms))
 
     # 4. candidates
     say(f"stage 4/5: nonlinear refits of the top {opt.n_candidates} candidates")
@@ -909,13 +1027,40 @@ def close_loop(
         )
 
     # 5. selection
-    say("stage 5/5: model selection (BIC)")
+    say("stage 5/5: model selection (BIC), adequacy of the best library effect")
     best = min(cands, key=lambda c: c.bic) if cands else None
-    d_disc = chi2_0 - chi2_d
+    d_disc = chi2_0 - disc.chi2
     disc_ok = baseline.bic - disc.bic > opt.bic_margin
     lib_ok = best is not None and baseline.bic - best.bic > opt.bic_margin
     frac = (chi2_0 - best.chi2) / d_disc if (best is not None and d_disc > 0) else 0.0
-    if lib_ok and (not disc_ok or frac >= opt.attribution_fraction or best.bic <= disc.bic):
+    nested, nested_shape = None, None
+    if lib_ok:
+        # the nested fit gets max_iter more iterations: give the library fit the same, so that a
+        # library fit stopped short of its minimum does not count as structure left behind
+        best = _continue_fit(problem, target, best, w, lnN, opt.max_iter, lm_say)
+        cands = [best if c.name == best.name else c for c in cands]
+        frac = (chi2_0 - best.chi2) / d_disc if d_disc > 0 else 0.0
+        # nested test: does the discrepancy still find supported structure once the best library
+        # effect is in? (a library effect that mimics an outside one leaves its time signature)
+        nested, nested_shape = _fit_discrepancy(
+            problem,
+            target,
+            best.v,
+            best.name,
+            w,
+            lnN,
+            opt,
+            lm_say,
+            best.chi2,
+            best.rms,
+            ev_ref=best.ev,
+        )
+        say(
+            f"  {nested.name}: chi2 {nested.chi2:.1f} (edf {nested.k:.2f}), BIC {nested.bic:.1f} "
+            f"vs {best.name} {best.bic:.1f}; " + _fmt_shape(nested_shape)
+        )
+    adequate = nested is not None and best.bic - nested.bic <= opt.bic_margin
+    if lib_ok and adequate:
         ident = {
             "name": best.name,
             "parameters": best.parameters,
@@ -923,21 +1068,32 @@ def close_loop(
             "category": CATEGORY[best.name],
             "delta_bic": baseline.bic - best.bic,
             "fraction_of_discrepancy": frac,
+            "nested_discrepancy_delta_bic": best.bic - nested.bic,
         }
         aug = best
-    elif disc_ok:
+    elif disc_ok or lib_ok:
+        aug = min([m for m in (disc, nested) if m is not None], key=lambda m: m.bic)
+        sh = shape if aug is disc else nested_shape
         ident = {
             "name": "unattributed",
-            "parameters": disc.parameters,
-            "description": "no library effect explains the residual; generic spline pitch "
-            f"moment peaking at {shape['peak_lbf_ft']:.0f} lbf ft at t-RC "
-            f"{shape['peak_time_s']:+.2f} s",
-            "category": CATEGORY["moment_spline"],
-            "delta_bic": baseline.bic - disc.bic,
+            "parameters": aug.parameters,
+            "description": "no library effect explains the residual"
+            + (
+                f" ({best.name} takes {frac:.0%} of the discrepancy's chi2 reduction but leaves "
+                f"structure the spline still fits: BIC -{best.bic - nested.bic:.0f})"
+                if lib_ok
+                else ""
+            )
+            + "; generic spline "
+            + _fmt_shape(sh),
+            "category": CATEGORY["spline_discrepancy"],
+            "delta_bic": baseline.bic - aug.bic,
             "fraction_of_discrepancy": frac,
             "best_library": best.name if best else None,
+            "augmented_model": aug.name,
         }
-        aug = disc
+        if nested is not None:
+            ident["nested_discrepancy_delta_bic"] = best.bic - nested.bic
     else:
         ident = {
             "name": "none",
@@ -955,6 +1111,8 @@ def close_loop(
         baseline=baseline,
         candidates=cands,
         discrepancy=disc,
+        nested=nested,
+        nested_shape=nested_shape,
         identified_effect=_jsonable(ident),
         augmented=aug,
         projection=proj,
@@ -1154,12 +1312,7 @@ def fit_with_effect(
     )
     n_eval += n_fit + 2
     names, sig, corr = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
-    evs = np.asarray(fitted.ev.events, dtype=float)
-    ev_err = {
-        k_: float(evs[j] - target.event_obs_s[j])
-        for j, k_ in enumerate(fit.EVENTS)
-        if target.event_present[j] and np.isfinite(evs[j])
-    }
+    ev_err = fit.event_time_errors(target, fitted.ev)
     converged = fitted.message.startswith("converged") and int(fitted.ev.status) == 0
     opt.say(
         f"  {effect}: {', '.join(f'{a}={b}' for a, b in fitted.parameters.items())}; "

@@ -150,15 +150,25 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
     np.atleast_1d(axs)[-1].set_xlabel("t - ramp clear, s")
     save(fig, "residuals.png", "residual (sim - data) vs time, baseline and augmented")
 
-    sh = result.discrepancy_shape
-    fig, ax = plt.subplots(figsize=(8, 3))
-    ax.plot(sh["t_s"], np.asarray(sh["moment_lbf_ft"]) / 1e3, "C2")
-    ax.plot(sh["knot_centers_s"], np.asarray(sh["weights_lbf_ft"]) / 1e3, "C2o", ms=3)
-    ax.axhline(0, color="k", lw=0.5)
-    ax.set_xlabel("t - ramp clear, s")
-    ax.set_ylabel("pitch moment, 1000 lbf ft")
-    marks(ax)
-    save(fig, "discrepancy_moment.png", "fitted discrepancy pitch moment (spline)")
+    shapes = [("spline discrepancy", result.discrepancy_shape, "C2")]
+    if result.nested is not None:
+        shapes.append((result.nested.name, result.nested_shape, "C4"))
+    fig, axs = plt.subplots(2, 1, figsize=(8, 4.6), sharex=True)
+    for label, sh, col in shapes:
+        for ax, key, wkey, scale in (
+            (axs[0], "moment_lbf_ft", "weights_lbf_ft", 1e3),
+            (axs[1], "force_lbf", "force_weights_lbf", 1.0),
+        ):
+            ax.plot(sh["t_s"], np.asarray(sh[key]) / scale, col, label=label)
+            ax.plot(sh["knot_centers_s"], np.asarray(sh[wkey]) / scale, col + "o", ms=3)
+    for ax in axs:
+        ax.axhline(0, color="k", lw=0.5)
+        marks(ax)
+    axs[0].set_ylabel("pitch moment, 1000 lbf ft", fontsize=8)
+    axs[1].set_ylabel("normal force (body z), lbf", fontsize=8)
+    axs[1].set_xlabel("t - ramp clear, s")
+    axs[0].legend(fontsize=7)
+    save(fig, "discrepancy.png", "fitted discrepancy: spline pitch moment and normal force")
     return files
 
 
@@ -167,6 +177,8 @@ def _f(v, d=4):
 
 
 def report_markdown(result, files, *, line: str) -> str:
+    from .close_loop import BIC_MARGIN, _fmt_shape
+
     b, a = result.baseline, result.augmented
     ie = result.identified_effect
     L = [
@@ -180,7 +192,7 @@ def report_markdown(result, files, *, line: str) -> str:
         L += [
             f"- {k}: {v if not isinstance(v, float) else _f(v)}"
             for k, v in ie["parameters"].items()
-            if k != "moment_spline_lbf_ft"
+            if k not in ("moment_spline_lbf_ft", "force_spline_lbf")
         ]
         L.append("")
     L += [
@@ -235,11 +247,23 @@ def report_markdown(result, files, *, line: str) -> str:
         f"Dominant frequency of the pitch-rate residual after ramp clear: "
         f"{_f(sp['dominant_hz'], 3)} Hz (amplitude ~{_f(sp['amplitude_dps'], 2)} deg/s).",
         "",
-        f"Discrepancy moment (ridge prior sd {sh['prior_sd_lbf_ft']:.0f} lbf ft per weight, "
-        f"effective dof {sh['effective_dof']:.2f}): peak {sh['peak_lbf_ft']:.0f} lbf ft at "
-        f"t-RC {sh['peak_time_s']:+.2f} s; it mostly fixes {sh['fixes_channel']}.",
+        f"Discrepancy (ridge prior sd {sh['prior_sd_lbf_ft']:.0f} lbf ft / "
+        f"{sh['force_prior_sd_lbf']:.0f} lbf per weight, effective dof "
+        f"{sh['effective_dof']:.2f}): {_fmt_shape(sh)}.",
         "",
     ]
+    if result.nested is not None:
+        n = result.nested
+        best = n.name.split("+")[0]
+        bic_best = next(c.bic for c in result.candidates if c.name == best)
+        ok = bic_best - n.bic <= BIC_MARGIN
+        verdict = "adequate" if ok else "not adequate: structure remains"
+        L += [
+            f"Adequacy of {best}: the discrepancy fitted on top of it gives BIC {n.bic:.1f} "
+            f"against {bic_best:.1f} ({verdict}, margin {BIC_MARGIN:g}); "
+            f"{_fmt_shape(result.nested_shape)}.",
+            "",
+        ]
     for name, title in files:
         L += [f"### {title}", "", f"![{title}]({name})", ""]
     return "\n".join(L)

@@ -1044,7 +1044,8 @@ def _rms(target: Target, ev: Evaluation) -> dict[str, float]:
     return out
 
 
-def _event_errors(target: Target, ev: Evaluation) -> dict[str, float]:
+def event_time_errors(target: Target, ev: Evaluation) -> dict[str, float]:
+    """Simulated - observed time (s) of every observed event (NaN where the simulation has none)."""
     return {
         k: float(ev.events[j] - target.event_obs_s[j])
         for j, k in enumerate(EVENTS)
@@ -1157,7 +1158,7 @@ def fit(
         correlation=np.asarray(cov["corr"]),
         undetermined=cov["flags"],
         rms=_rms(target, cur),
-        event_time_errors_s=_event_errors(target, cur),
+        event_time_errors_s=event_time_errors(target, cur),
         converged=converged,
         message=message,
         status=int(cur.status),

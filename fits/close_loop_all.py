@@ -1,10 +1,15 @@
 """Close the loop on the shipped flights: residual -> missing effect -> add it (issue 5).
 
 Usage: python fits/close_loop_all.py [--flights CDT39,CDT311,...] [--stride K] [--max-iter N]
+       [--line auto|massless|lumped] [--start fits|nominal] [--tables-only]
 
-Writes fits/results/close_loop.md and .csv (rewritten after every flight, atomically): per flight
+Writes fits/results/close_loop.md and .csv (rebuilt after every flight, atomically, from every
+flight's report.json present, so runs over different --flights in parallel combine): per flight
 the pitch and pitch-rate RMS before and after, the effect found and its fitted size, plus each
-flight's report.json under fits/results/close_loop/<flight>/. Massless line throughout.
+flight's report.json and report.md (with plots) under fits/results/close_loop/<flight>/.
+``--line auto`` (default): the fit's default line model per configuration (massless on standard
+flights, lumped on backstop-reposition ones); ``--start fits`` (default): the baseline starts at the
+declared-model reconstruction in fits/results/<flight>.json (nominal where there is none).
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import json
 import time
 from pathlib import Path
 
@@ -19,6 +25,7 @@ import cpasjax as cj
 from cpasjax import close_loop as cl
 from cpasjax import close_loop_cli, fit
 from cpasjax.atomic import atomic_write_text
+from cpasjax.fit_cli import read_start_params
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHTS = ("CDT39", "CDT311", "CDT33", "CDT35", "CDT37", "CDT310", "CDT315")
@@ -33,42 +40,64 @@ COLS = [
     "size",
     "delta_bic",
     "best_library",
+    "nested_dbic",
+    "line",
     "top_projection",
     "wall_s",
 ]
 
 
-def _size(res: cl.CloseLoopResult) -> str:
-    ie = res.identified_effect
+def _size(d: dict) -> str:
+    ie = d["identified_effect"]
     if ie["name"] == "none":
         return ""
     if ie["name"] == "unattributed":
-        sh = res.discrepancy_shape
-        return f"peak {sh['peak_lbf_ft']:.0f} lbf ft at t-RC {sh['peak_time_s']:+.2f} s"
+        p = ie["parameters"]
+        return (
+            f"moment {p['peak_lbf_ft']:.0f} lbf ft at t-RC {p['peak_time_s']:+.2f} s, normal force "
+            f"{p['force_peak_lbf']:.0f} lbf at {p['force_peak_time_s']:+.2f} s; chi2 gain peaks at "
+            f"{p['gain_peak_time_s']:+.2f} s"
+        )
     return "; ".join(
         f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={[round(x, 3) for x in v]}"
         for k, v in ie["parameters"].items()
     )
 
 
-def row(res: cl.CloseLoopResult) -> dict:
-    b, a = res.baseline.rms, res.augmented.rms
-    lib = {k: v for k, v in res.projection.items() if k in cl.LIBRARY}
+def row(d: dict) -> dict:
+    """One table row from a report.json document."""
+    b, a = d["baseline"]["rms"], d["augmented"]["rms"]
+    ie = d["identified_effect"]
+    lib = {k: v for k, v in d["projection"].items() if k in cl.LIBRARY}
     top = max(lib, key=lambda k: lib[k]["predicted_chi2_reduction"])
-    best = min(res.candidates, key=lambda c: c.bic).name if res.candidates else ""
+    cands = [c for c in d["candidates"] if c["name"] in cl.LIBRARY]
+    best = min(cands, key=lambda c: c["bic"])["name"] if cands else ""
+    nd = ie.get("nested_discrepancy_delta_bic")
     return {
-        "flight": res.test_id,
+        "flight": d["flight"],
         "pitch_rms_before_deg": f"{b['pitch_deg']:.4f}",
         "pitch_rms_after_deg": f"{a['pitch_deg']:.4f}",
         "q_rms_before_dps": f"{b['q_dps']:.4f}",
         "q_rms_after_dps": f"{a['q_dps']:.4f}",
-        "effect": res.identified_effect["name"],
-        "size": _size(res),
-        "delta_bic": f"{res.identified_effect.get('delta_bic', 0.0):.1f}",
+        "effect": ie["name"],
+        "size": _size(d),
+        "delta_bic": f"{ie.get('delta_bic', 0.0):.1f}",
         "best_library": best,
+        "nested_dbic": "" if nd is None else f"{nd:.1f}",
+        "line": d.get("line", ""),
         "top_projection": f"{top} ({lib[top]['fraction']:.1%})",
-        "wall_s": f"{res.wall_s:.0f}",
+        "wall_s": f"{d['wall_s']:.0f}",
     }
+
+
+def collect_rows() -> list[dict]:
+    """Rows of every flight with a report under fits/results/close_loop/, in FLIGHTS order."""
+    rows = []
+    for name in FLIGHTS:
+        f = OUT / "close_loop" / name / "report.json"
+        if f.exists():
+            rows.append(row(json.loads(f.read_text(encoding="utf-8"))))
+    return rows
 
 
 def write_tables(rows: list[dict], note: str) -> None:
@@ -94,30 +123,43 @@ def main(argv=None) -> int:
     ap.add_argument("--flights", default=",".join(FLIGHTS))
     ap.add_argument("--stride", type=int, default=2)
     ap.add_argument("--max-iter", type=int, default=10)
-    ap.add_argument("--candidates", type=int, default=2)
-    ap.add_argument("--keep", action="store_true", help="keep rows of other flights in the csv")
+    ap.add_argument("--candidates", type=int, default=3)
+    ap.add_argument("--line", choices=("auto", "massless", "lumped"), default="auto")
+    ap.add_argument("--start", choices=("fits", "nominal"), default="fits")
+    ap.add_argument("--tables-only", action="store_true", help="rebuild the tables only")
     a = ap.parse_args(argv)
-    opt = cl.CloseLoopOptions(max_iter=a.max_iter, n_candidates=a.candidates)
     note = (
-        f"Massless line, every {a.stride}. BET frame, LM max {a.max_iter} iterations per refit, "
-        f"top {a.candidates} projected candidates refitted; BIC margin {cl.BIC_MARGIN}. "
-        "RMS of sim - BET over the fit window; 'after' = the selected (augmented) model."
+        f"Line model {a.line} (auto: massless on standard flights, lumped on backstop-reposition "
+        f"ones), every {a.stride}. BET frame, baseline started at "
+        + ("fits/results/<flight>.json" if a.start == "fits" else "the nominal parameters")
+        + f", LM max {a.max_iter} iterations per refit, top {a.candidates} projected candidates "
+        f"refitted; BIC margin {cl.BIC_MARGIN}. RMS of sim - BET over the fit window; 'after' = "
+        "the selected (augmented) model; nested_dbic = BIC drop when the spline discrepancy is "
+        "fitted on top of the best library effect (> margin: the effect is not adequate)."
     )
-    rows: list[dict] = []
-    names = a.flights.split(",")
-    old = OUT / "close_loop.csv"
-    if a.keep and old.exists():  # rows of flights not rerun now
-        with open(old, encoding="utf-8") as fh:
-            rows = [r for r in csv.DictReader(fh) if r["flight"] not in names]
+    names = [] if a.tables_only else a.flights.split(",")
+    if a.tables_only:
+        write_tables(collect_rows(), note)
     for name in names:
         t0 = time.perf_counter()
-        target = fit.target_from_flight(cj.load_flight(ROOT / "flights" / name), stride=a.stride)
-        problem = cl.make_ext_problem(target)  # shared simulator: one compile per config
-        res = cl.close_loop(target, options=opt, problem=problem)
-        close_loop_cli.write_json(OUT / "close_loop" / name / "report.json", res.to_dict())
-        rows.append(row(res))
-        write_tables(rows, note)
-        print(f"== {name}: {rows[-1]} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        flight = cj.load_flight(ROOT / "flights" / name)
+        target = fit.target_from_flight(flight, stride=a.stride)
+        line = fit.default_line(flight.configuration) if a.line == "auto" else a.line
+        start = None
+        if a.start == "fits" and (OUT / f"{name}.json").exists():
+            start = read_start_params(str(OUT / f"{name}.json"), target.nominal)
+        opt = cl.CloseLoopOptions(line=line, max_iter=a.max_iter, n_candidates=a.candidates)
+        res = cl.close_loop(target, start=start, options=opt)
+        d = OUT / "close_loop" / name
+        d.mkdir(parents=True, exist_ok=True)
+        doc = res.to_dict() | {"line": line, "stride": a.stride, "max_iter": a.max_iter}
+        close_loop_cli.write_json(d / "report.json", doc)
+        files = close_loop_cli.make_plots(res, d)
+        close_loop_cli.write_text(
+            d / "report.md", close_loop_cli.report_markdown(res, files, line=line)
+        )
+        write_tables(collect_rows(), note)  # every flight's latest report (others' runs too)
+        print(f"== {name}: {row(doc)} ({time.perf_counter() - t0:.0f} s)", flush=True)
     return 0
 
 

@@ -11,9 +11,9 @@ present. One module-scoped problem: the whole file compiles ONE residual + Jacob
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import cpasjax as cj
@@ -105,19 +105,27 @@ def test_library_effect_identified(base, name):
     _check_reduced(res)
 
 
+#: Outside the library: a vertical gust pulse (t-RC +1.5 s, 0.4 s wide). 30 ft/s so that the
+#: declared model's best fit misses q by > 2x the 0.3 deg/s noise (at 25 ft/s it is 2.03x: no model
+#: can then meet the 50 % criterion, the noise floor alone is 49 %); 8 LM iterations per refit
+#: (the baseline's distortion by the gust is more nonlinear than the library cases').
+GUST = {"gust_vz_fps": 30.0}
+
+
 @pytest.mark.extended
-@pytest.mark.xfail(
-    reason="measured degeneracy: a vertical gust (25 ft/s, 0.4 s wide at t-RC +1.5 s; q RMS 0.61 "
-    "-> 0.32) is explained by cg_offset + the refitted aero parameters to 99 % of the spline "
-    "discrepancy's chi2 reduction, so BIC names cg_offset; a +15 % Iyy error does the same",
-    strict=False,
-)
 def test_outside_effect_unattributed(base):
-    res = _run(base, "gust", {"gust_vz_fps": 25.0}, seed=3)
+    target, problem, truth = base
+    syn = cl.synthetic_with_effect(target, problem, truth, GUST, seed=3)
+    opt = dataclasses.replace(OPT, max_iter=8)
+    res = cl.close_loop(syn, start=truth, options=opt, problem=problem)
     assert res.identified_effect["name"] == "unattributed", res.identified_effect
     _check_reduced(res)
-    sh = res.discrepancy_shape
-    assert sh["effective_dof"] > 1.0 and np.isfinite(sh["peak_lbf_ft"])
+    # the best library effect mimics the gust only in part: the nested spline's gain over it is
+    # where the gust acts (centre +1.5 s, 0.4 s wide, plus the vehicle's response)
+    assert res.nested is not None
+    gain = res.nested_shape["chi2_gain"]
+    assert 1.0 < gain["peak_time_s"] < 2.5, gain
+    assert gain["segment_share"]["free_mated"] > 0.5, gain
 
 
 def test_single_compiled_function(base):

@@ -263,6 +263,7 @@ def evaluate(
         aux["alpha_deg"] = jnp.stack(alphas)
     if effects is not None:
         m_body = m_body.at[0].add(effects.body_moment(t, spec.kind))
+        f_body = f_body.at[0].add(effects.body_normal_force(t, spec.kind) * ez[0])
 
     if spec.kind == "locked":
         a_body = jnp.zeros((nb, 2))

@@ -6,7 +6,8 @@ clear" = locked/deck phases, "after ramp clear" = free_mated/separated phases.
 
 Library (names used everywhere, CLI/JSON/API):
 - ``tipoff_moment``: pitch moment on the mated body during tip-off and just after ramp clear,
-  M(t) = M0 exp(-((t - tc)/w)^2 / 2) [lbf ft, nose-up +], deck and free mated phases.
+  M(t) = M0 exp(-((t - tc)/w)^2 / 2) [lbf ft, nose-up +], deck and free mated phases; M0, tc and
+  w are fitted (the duration is not known a priori).
 - ``chute_axial_force``: extra force along the chute's drag direction after ramp clear,
   F(t) = F0 exp(-((t - tc)/w)^2 / 2) [lbf] (paper Sec. VI.D, Fig. 24 "post ramp clear").
 - ``chute_downdraft``: vertical force on the chute Cp before ramp clear, +z (down) [lbf]
@@ -16,8 +17,9 @@ Library (names used everywhere, CLI/JSON/API):
 - ``cg_offset``: mated CG error (dx, dz) [in, body frame] applied as a CPSS CG shift.
 - ``rate_gyro_bias``: constant bias of the measured pitch rate [deg/s] (a sensor effect).
 Outside the library (synthetic tests only): ``gust_vz_fps`` (a vertical gust pulse).
-Generic discrepancy: ``moment_spline``: pitch moment on the body, sum_k w_k B_k(t) over cubic
-B-splines on uniform knots [lbf ft], regularised when fitted.
+Generic discrepancy (``discrepancy`` in close-loop): ``moment_spline``: pitch moment on the body,
+sum_k w_k B_k(t) over cubic B-splines on uniform knots [lbf ft]; ``force_spline``: normal force on
+the body at its CG, body z (+ down), same basis [lbf]; both regularised when fitted.
 """
 
 from __future__ import annotations
@@ -38,7 +40,9 @@ def _bump(t, center, width):
 
 
 def cubic_bspline_basis(t, t_lo, t_hi, n):
-    """n uniform cubic B-spline basis functions on [t_lo, t_hi] (zero outside), shape (n,)."""
+    """n uniform cubic B-splines with knot spacing h = (t_hi - t_lo)/(n - 3), centred at
+    t_lo + h (k - 1), shape (n,); their sum is 1 on [t_lo, t_hi] and falls to 0 at t_lo - 3h and
+    t_lo + h n (the edge functions reach past the span)."""
     h = (t_hi - t_lo) / (n - 3)
     centers = t_lo + h * (jnp.arange(n) - 1.0)
     u = jnp.abs((t - centers) / h)
@@ -64,6 +68,7 @@ class Effects(eqx.Module):
     cg_offset_in: Any = eqx.field(default_factory=lambda: jnp.zeros(2))
     rate_gyro_bias_dps: Any = 0.0
     moment_spline_lbf_ft: Any = eqx.field(default_factory=lambda: jnp.zeros(N_SPLINE))
+    force_spline_lbf: Any = eqx.field(default_factory=lambda: jnp.zeros(N_SPLINE))
     # Outside the library (never a close-the-loop candidate; used to make synthetic flights with
     # an effect the loop cannot name): a vertical gust w(t) = W0 exp(-((t - tc)/w)^2 / 2) [ft/s,
     # earth axes, + down] acting on the bodies and the chute.
@@ -81,6 +86,13 @@ class Effects(eqx.Module):
             b = cubic_bspline_basis(t, SPLINE_SPAN_S[0], SPLINE_SPAN_S[1], w.shape[0])
             m = m + jnp.dot(w, b)
         return m
+
+    def body_normal_force(self, t, kind):
+        """Extra normal force on body 0 at its CG, body z (+ down), lbf."""
+        if kind not in ("deck", "free_mated", "separated"):
+            return jnp.zeros(())
+        w = jnp.asarray(self.force_spline_lbf)
+        return jnp.dot(w, cubic_bspline_basis(t, SPLINE_SPAN_S[0], SPLINE_SPAN_S[1], w.shape[0]))
 
     def chute_force(self, t, kind, drag_dir):
         """Extra force on the chute node, lbf (earth axes)."""
@@ -109,9 +121,9 @@ class Effects(eqx.Module):
 EFFECT_PARAMS = {
     # name -> (fields fitted, units, bounds, description)
     "tipoff_moment": (
-        ("tipoff_moment_lbf_ft", "tipoff_center_s"),
-        ("lbf ft", "s (t-RC)"),
-        ((-4.0e5, 4.0e5), (-0.6, 0.6)),
+        ("tipoff_moment_lbf_ft", "tipoff_center_s", "tipoff_width_s"),
+        ("lbf ft", "s (t-RC)", "s"),
+        ((-4.0e5, 4.0e5), (-0.6, 0.6), (0.05, 0.6)),
         "pitch moment on the mated vehicle during tip-off and just after ramp clear",
     ),
     "chute_axial_force": (
@@ -146,6 +158,12 @@ EFFECT_PARAMS = {
     ),
 }
 LIBRARY = tuple(EFFECT_PARAMS)
+
+
+def spline_support_s(n=N_SPLINE):
+    """Interval (t-RC, s) where the spline terms can be non-zero."""
+    h = (SPLINE_SPAN_S[1] - SPLINE_SPAN_S[0]) / (n - 3)
+    return SPLINE_SPAN_S[0] - 3.0 * h, SPLINE_SPAN_S[0] + h * n
 
 
 def spline_centers_s(n=N_SPLINE):

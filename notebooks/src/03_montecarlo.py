@@ -4,7 +4,7 @@
 # Before a drop test the team disperses the aircraft deck angle and pitch-rate profile, the
 # inflation and aero parameters, mass and CG and the separation lag, and looks at how often the
 # mated vehicle enters the smart-separation window and how the PTV is handed over (paper Secs. II,
-# VI.A). Two studies of 1024 cases each (CDT39 conditions, the default dispersion file), massless
+# VI.A). Two studies of 512 cases each (CDT39 conditions, the default dispersion file), massless
 # lines to keep the notebook quick; `line="lumped"` gives the same study with line dynamics.
 
 # %%
@@ -19,7 +19,7 @@ import numpy as np
 from cpasjax import montecarlo as mc
 
 FLIGHT = "../flights/CDT39"
-N = 1024
+N = 512
 work = Path(tempfile.mkdtemp(prefix="cpasjax_mc_"))
 nominal = mc.run_montecarlo(FLIGHT, work / "nominal", n=N, seed=1, line="massless",
                             batch=512, plots=False)

@@ -3,8 +3,9 @@
 #
 # A best fit that leaves a structured residual is telling what the model lacks. This notebook fits
 # CDT39, looks at where the residual concentrates, projects it onto the sensitivities of the
-# candidate effects, fits a generic spline pitch moment as a discrepancy, and selects an effect by
-# BIC (reduced settings to keep it quick: every 2nd BET frame, massless lines).
+# candidate effects, fits a generic spline pitch moment + normal force as a discrepancy, selects an
+# effect by BIC and checks that it is adequate (the discrepancy fitted on top of it finds nothing
+# more). Reduced settings to keep it quick: every 2nd BET frame, massless lines.
 
 # %%
 import matplotlib.pyplot as plt
@@ -28,8 +29,10 @@ for name, d in sorted(res.projection.items(), key=lambda kv: -kv[1]["fraction"])
     print(f"{name:24s} predicted chi2 reduction {d['predicted_chi2_reduction']:9.1f} "
           f"({d['fraction']:6.1%})")
 shape = res.discrepancy_shape
-print("discrepancy (spline pitch moment): peak", round(shape["peak_lbf_ft"]), "lbf ft at t-RC",
-      round(shape["peak_time_s"], 3), "s; fixes most:", shape["fixes_channel"])
+print("discrepancy: moment peak", round(shape["peak_lbf_ft"]), "lbf ft at t-RC",
+      round(shape["peak_time_s"], 3), "s; normal force peak", round(shape["force_peak_lbf"]),
+      "lbf at t-RC", round(shape["force_peak_time_s"], 3), "s; fixes most:",
+      shape["fixes_channel"])
 
 # %% [markdown]
 # ## Where the residual concentrates (per segment between events, sigma units)
@@ -47,7 +50,23 @@ print("q residual spectrum after ramp clear:", res.analysis["q_spectrum"])
 # ## Candidates: BIC and RMS
 
 # %%
-print(f"{'model':24s} {'BIC':>12s} {'q RMS':>8s} {'pitch RMS':>10s}")
-for f in [res.baseline] + res.candidates + [res.discrepancy]:
-    print(f"{f.name:24s} {f.bic:12.1f} {f.rms['q_dps']:8.3f} {f.rms['pitch_deg']:10.3f}")
+print(f"{'model':38s} {'BIC':>12s} {'q RMS':>8s} {'pitch RMS':>10s}")
+nested = [res.nested] if res.nested is not None else []
+for f in [res.baseline] + res.candidates + [res.discrepancy] + nested:
+    print(f"{f.name:38s} {f.bic:12.1f} {f.rms['q_dps']:8.3f} {f.rms['pitch_deg']:10.3f}")
 assert res.augmented.rms["q_dps"] <= res.baseline.rms["q_dps"] + 1e-9
+
+# %% [markdown]
+# ## The fitted discrepancy: when, how large, which channel
+
+# %%
+fig, axs = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True)
+axs[0].plot(shape["t_s"], np.asarray(shape["moment_lbf_ft"]) / 1e3)
+axs[0].set_ylabel("pitch moment, 1000 lbf ft")
+axs[1].plot(shape["t_s"], shape["force_lbf"])
+axs[1].set_ylabel("normal force, lbf")
+axs[1].set_xlabel("t - ramp clear, s")
+for ax in axs:
+    ax.axhline(0, color="k", lw=0.5)
+    ax.axvline(0, color="0.5", ls=":")
+plt.tight_layout()
