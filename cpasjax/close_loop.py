@@ -111,9 +111,10 @@ FORCE_PRIOR_LBF = 3.0e3
 vehicle is 0.14 g, i.e. 7x the 0.02 g accelerometer sigma; at the ~5 ft lever of the line attach
 point relative to the CG it is the same order as the moment prior's 3e4 lbf ft / 10 ft."""
 #: The effect the shipped flights' evidence selects, by configuration (fits/results/close_loop.md:
-#: tipoff_moment is BIC-selected on CDT33, CDT35, CDT37 and CDT39; the backstop-reposition flights
-#: give no library effect a clear case). ``cpasjax fit --effect auto`` switches it on.
-EVIDENCE_EFFECT = {"standard": "tipoff_moment", "backstop_reposition": "none"}
+#: tipoff_moment is the best library effect by BIC on every flight run and adequate on CDT33,
+#: CDT35, CDT37, CDT39 and the backstop-reposition flight CDT310). ``cpasjax fit --effect auto``
+#: switches it on.
+EVIDENCE_EFFECT = {"standard": "tipoff_moment", "backstop_reposition": "tipoff_moment"}
 BIC_MARGIN = 10.0
 TIPOFF_HALF_WINDOW_S = (0.2, 0.3)
 """Tip-off window: ramp clear - 0.2 s to ramp clear + 0.3 s."""

@@ -70,8 +70,8 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help="a close-the-loop library effect to switch on and fit with the nine parameters: "
         "auto (default) = the effect the shipped flights' evidence selects for the flight's "
-        "configuration (close_loop.EVIDENCE_EFFECT: tipoff_moment on standard flights, none on "
-        "backstop_reposition ones; none when --free is given), none = the declared model, or "
+        "configuration (close_loop.EVIDENCE_EFFECT: tipoff_moment on both configurations; "
+        "none when --free is given), none = the declared model, or "
         "a library name",
     )
     parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")

@@ -33,6 +33,7 @@ TRUTH = {
     "kcm_ptv": 0.95,
 }
 OPT = cl.CloseLoopOptions(max_iter=4, baseline_stages=False, n_candidates=2, verbose=False)
+OPT_EXTENDED = dataclasses.replace(OPT, max_iter=8)
 #: Undeclared library effects of the synthetic flights (Effects field -> value).
 #: Sizes as found in the shipped flights (CDT39's tip-off moment ~3.4e4 lbf ft), large enough that
 #: the declared model's best fit misses the pitch rate by >= 2x the 0.3 deg/s noise.
@@ -70,6 +71,8 @@ def _run(base, case: str, effects=None, conditions=None, seed=0) -> cl.CloseLoop
 def _check_reduced(res: cl.CloseLoopResult) -> None:
     """The augmented pitch-rate RMS is <= 50 % of the baseline's (the issue's criterion)."""
     b, a = res.baseline.rms["q_dps"], res.augmented.rms["q_dps"]
+    ie = res.identified_effect
+    print(f"named {ie['name']}, q rms {b:.3f} -> {a:.3f} ({a / b:.0%}), {ie.get('parameters')}")
     assert a <= 0.5 * b, (res.baseline.rms, res.augmented.rms)
 
 
@@ -100,15 +103,18 @@ def test_tipoff_moment_identified(base):
 @pytest.mark.extended
 @pytest.mark.parametrize("name", ["chute_axial_force", "chute_downdraft", "line_of_action_offset"])
 def test_library_effect_identified(base, name):
-    res = _run(base, name, LIBRARY_CASES[name], seed=2)
+    # 8 LM iterations per refit (OPT's 4 leave the chute_axial_force fit, with its nonlinear
+    # centre time, short of its minimum: the nested discrepancy then takes the rest)
+    target, problem, truth = base
+    syn = cl.synthetic_with_effect(target, problem, truth, LIBRARY_CASES[name], seed=2)
+    res = cl.close_loop(syn, start=truth, options=OPT_EXTENDED, problem=problem)
     assert res.identified_effect["name"] == name, res.identified_effect
     _check_reduced(res)
 
 
 #: Outside the library: a vertical gust pulse (t-RC +1.5 s, 0.4 s wide). 30 ft/s so that the
 #: declared model's best fit misses q by > 2x the 0.3 deg/s noise (at 25 ft/s it is 2.03x: no model
-#: can then meet the 50 % criterion, the noise floor alone is 49 %); 8 LM iterations per refit
-#: (the baseline's distortion by the gust is more nonlinear than the library cases').
+#: can then meet the 50 % criterion, the noise floor alone is 49 %).
 GUST = {"gust_vz_fps": 30.0}
 
 
@@ -116,8 +122,7 @@ GUST = {"gust_vz_fps": 30.0}
 def test_outside_effect_unattributed(base):
     target, problem, truth = base
     syn = cl.synthetic_with_effect(target, problem, truth, GUST, seed=3)
-    opt = dataclasses.replace(OPT, max_iter=8)
-    res = cl.close_loop(syn, start=truth, options=opt, problem=problem)
+    res = cl.close_loop(syn, start=truth, options=OPT_EXTENDED, problem=problem)
     assert res.identified_effect["name"] == "unattributed", res.identified_effect
     _check_reduced(res)
     # the best library effect mimics the gust only in part: the nested spline's gain over it is
