@@ -111,8 +111,8 @@ FORCE_PRIOR_LBF = 3.0e3
 vehicle is 0.14 g, i.e. 7x the 0.02 g accelerometer sigma; at the ~5 ft lever of the line attach
 point relative to the CG it is the same order as the moment prior's 3e4 lbf ft / 10 ft."""
 #: The effect the shipped flights' evidence selects, by configuration (fits/results/close_loop.md:
-#: tipoff_moment is the best library effect by BIC on every flight run and adequate on CDT33,
-#: CDT35, CDT37, CDT39 and the backstop-reposition flight CDT310). ``cpasjax fit --effect auto``
+#: tipoff_moment is the best library effect by BIC on all seven flights and adequate on CDT33,
+#: CDT35, CDT37, CDT39 and both backstop-reposition flights). ``cpasjax fit --effect auto``
 #: switches it on.
 EVIDENCE_EFFECT = {"standard": "tipoff_moment", "backstop_reposition": "tipoff_moment"}
 BIC_MARGIN = 10.0
@@ -798,9 +798,14 @@ def _refit_with(problem, target, v_base, step, name, w, chi2_0, lnN, max_iter, l
     if _chi2(rc.ev, w) > chi2_0:  # the projected start was worse: restart at the baseline
         rc = lm(problem, v_base, cols, w, max_iter=max_iter, name=name, say=lm_say)
         n_eval += rc.evaluations
+    return _effect_fitted(name, rc, target, w, lnN), n_eval, cols
+
+
+def _effect_fitted(name: str, rc: LMResult, target, w, lnN) -> Fitted:
+    """Fitted of an LM run over the base + library effect ``name``'s coordinates."""
     chi2_c = _chi2(rc.ev, w)
     k = N_BASE + len(effect_indices(name))
-    fitted = Fitted(
+    return Fitted(
         name,
         rc.v,
         rc.ev,
@@ -812,7 +817,6 @@ def _refit_with(problem, target, v_base, step, name, w, chi2_0, lnN, max_iter, l
         _base_values(target, rc.v),
         rc.message,
     )
-    return fitted, n_eval, cols
 
 
 def _fmt_shape(sh: dict[str, Any]) -> str:
@@ -918,21 +922,7 @@ def _continue_fit(problem, target, f: Fitted, w, lnN, max_iter, lm_say) -> Fitte
     """LM continued from a library candidate's fit (same coordinates); the better of the two."""
     cols = list(range(N_BASE)) + effect_indices(f.name)
     rc = lm(problem, f.v, cols, w, max_iter=max_iter, name=f.name, say=lm_say)
-    chi2_c = _chi2(rc.ev, w)
-    if not chi2_c < f.chi2:
-        return f
-    return Fitted(
-        f.name,
-        rc.v,
-        rc.ev,
-        chi2_c,
-        f.k,
-        chi2_c + f.k * lnN,
-        rms(target, rc.ev),
-        values_dict(rc.v, f.name),
-        _base_values(target, rc.v),
-        rc.message,
-    )
+    return f if not _chi2(rc.ev, w) < f.chi2 else _effect_fitted(f.name, rc, target, w, lnN)
 
 
 def close_loop(
