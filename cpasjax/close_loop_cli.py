@@ -177,7 +177,7 @@ def _f(v, d=4):
 
 
 def report_markdown(result, files, *, line: str) -> str:
-    from .close_loop import BIC_MARGIN, _fmt_shape
+    from .close_loop import _fmt_shape
 
     b, a = result.baseline, result.augmented
     ie = result.identified_effect
@@ -256,11 +256,12 @@ def report_markdown(result, files, *, line: str) -> str:
         n = result.nested
         best = n.name.split("+")[0]
         bic_best = next(c.bic for c in result.candidates if c.name == best)
-        ok = bic_best - n.bic <= BIC_MARGIN
+        # the verdict close_loop took (with its options' margin), not a re-derivation here
+        ok = result.identified_effect["name"] == best
         verdict = "adequate" if ok else "not adequate: structure remains"
         L += [
             f"Adequacy of {best}: the discrepancy fitted on top of it gives BIC {n.bic:.1f} "
-            f"against {bic_best:.1f} ({verdict}, margin {BIC_MARGIN:g}); "
+            f"against {bic_best:.1f} ({verdict}); "
             f"{_fmt_shape(result.nested_shape)}.",
             "",
         ]
