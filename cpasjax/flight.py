@@ -14,9 +14,9 @@ Missing values (empty CSV fields) are carried as NaN in ``Channels.values`` toge
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
+import os
 import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from cpasjax.errors import DataError
+from cpasjax.inputs import loads_json, short
 from cpasjax.physics.atmosphere import MAX_ALTITUDE_FT, MIN_ALTITUDE_FT
 
 __all__ = [
@@ -98,12 +99,66 @@ REQUIRED_EVENTS = (
 OPTIONAL_EVENTS = ("cg_over_edge_s", "confluence_release_s", "programmer_line_stretch_s")
 _EVENT_ORDER_TEXT = " <= ".join(REQUIRED_EVENTS)
 
-# Physical ranges (Table 1 and plausibility of the BET).
+# Physical ranges (Table 1, events, sensors and plausibility of every CSV column); documented in
+# docs/flight_format.md. They are far outside anything a CPAS extraction test can produce (the
+# shipped flights' values in brackets) and exist to catch wrong units, typos and garbage.
 VELOCITY_MAX_FPS = 2000.0
 RAMP_ANGLE_RANGE_DEG = (-10.0, 20.0)
 PITCH_MAX_ABS_DEG = 360.0
 #: Upper bound of a plausible air density, slug/ft^3 (sea level is 0.00238; 1.2 means kg/m^3).
 DENSITY_MAX_SLUG_PER_FT3 = 0.004
+#: Every event time and every time stamp, s t-RC [shipped: -3.6 .. 3.7].
+EVENT_RANGE_S = (-60.0, 60.0)
+#: Mated mass, lbm (above the C-17's 170,900 lb payload limit) [31,339 .. 34,322].
+MATED_MASS_MAX_LBM = 200_000.0
+#: Mated pitch inertia, lbm in^2 [1.87e8 .. 2.03e8].
+MATED_IYY_MAX_LBM_IN2 = 1.0e11
+#: Radius of gyration sqrt(Iyy / mass) of the mated vehicle, in [76 .. 78].
+GYRATION_RADIUS_RANGE_IN = (10.0, 600.0)
+#: Aircraft pitch rate, deg/s [-0.41 .. 2.46].
+AIRCRAFT_RATE_MAX_DPS = 30.0
+#: Most entries of a meta.json list (density profile, aircraft pitch rate) [10, 61 .. 74].
+LIST_MAX_ENTRIES = 10_000
+#: Sensor 1-sigma noise, per BET column, column unit: (low, high], low exclusive (a zero sigma
+#: would give the channel infinite weight, or drop it) [0.1, 0.3, 0.01, 0.5, 2].
+SIGMA_RANGES = {
+    "pitch_deg": (0.0, 10.0),
+    "q_dps": (0.0, 30.0),
+    "ax_g": (0.0, 1.0),
+    "az_g": (0.0, 1.0),
+    "vx_fps": (0.0, 50.0),
+    "vz_fps": (0.0, 50.0),
+    "x_ft": (0.0, 500.0),
+    "alt_ft": (0.0, 500.0),
+}
+#: Noise as a fraction of reading (line load, loads.csv): (0, 0.5] [0.01].
+SIGMA_FRACTION_MAX = 0.5
+#: Plausible range of each CSV column (lo, hi, unit) [shipped min .. max in the comments].
+COLUMN_RANGES = {
+    "pitch_deg": (-PITCH_MAX_ABS_DEG, PITCH_MAX_ABS_DEG, "deg"),  # [-44 .. 85]
+    "q_dps": (-720.0, 720.0, "deg/s"),  # [-77 .. 89]
+    "ax_g": (-50.0, 50.0, "g"),  # [-4.6 .. 0.16]
+    "az_g": (-50.0, 50.0, "g"),  # [-1.5 .. 0.79]
+    "vx_fps": (-VELOCITY_MAX_FPS, VELOCITY_MAX_FPS, "ft/s"),  # [221 .. 557]
+    "vz_fps": (-VELOCITY_MAX_FPS, VELOCITY_MAX_FPS, "ft/s"),  # [-1.6 .. 113]
+    "x_ft": (-120_000.0, 120_000.0, "ft"),  # [-1637 .. 1267]; 2000 ft/s x 60 s
+    "alt_ft": (MIN_ALTITUDE_FT, MAX_ALTITUDE_FT, "ft"),  # [24,756 .. 35,280]
+    "line_load_lbf": (-10_000.0, 2_000_000.0, "lbf"),  # [0 .. 58,909]
+    "extraction_line_lbf": (-10_000.0, 2_000_000.0, "lbf"),  # [0 .. 59,094]
+    "reposition_line_lbf": (-10_000.0, 2_000_000.0, "lbf"),  # [0 .. 505,654]
+    "sling_port_lbf": (-10_000.0, 2_000_000.0, "lbf"),  # [0 .. 81,797]
+    "sling_stbd_lbf": (-10_000.0, 2_000_000.0, "lbf"),  # [0 .. 80,723]
+}
+#: Reading limits of a CSV: bytes per line (the shipped lines have 72), characters per number
+#: cell, blank lines at the end, rows looked ahead to measure a burst of non-finite values.
+MAX_LINE_BYTES = 4096
+MAX_CELL_CHARS = 64
+MAX_BLANK_LINES = 1000
+MAX_BURST_ROWS = 10_000
+#: Largest meta.json, bytes (the shipped ones have 3-4 kB).
+META_MAX_BYTES = 4 * 1024 * 1024
+#: Longest test_id / flight_id, characters.
+ID_MAX_CHARS = 64
 
 _UNIT_WORDS = {
     "s": "seconds",
@@ -130,7 +185,7 @@ _QUANTITY_WORDS = {
     "sling_port": "port sling load",
     "sling_stbd": "starboard sling load",
 }
-_NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+_NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
 _NONFINITE_TEXT = frozenset(
     sign + word for sign in ("", "+", "-") for word in ("nan", "inf", "infinity")
 )
@@ -273,22 +328,39 @@ def load_flight(path: str | Path) -> Flight:
     :class:`DataError` for the first problem found in its files.
     """
     folder = Path(path)
-    if not folder.exists():
+    try:
+        exists, is_dir = folder.exists(), folder.is_dir()
+        if is_dir:
+            with os.scandir(folder) as it:  # a folder that cannot be listed
+                next(it, None)
+    except (OSError, ValueError) as e:
+        why = e.strerror if isinstance(e, OSError) and e.strerror else type(e).__name__
+        raise DataError(
+            short(str(folder), 200).strip("'"),
+            None,
+            f"cannot access the flight folder ({why})",
+            "a readable folder holding meta.json and bet.csv",
+        ) from None
+    if not exists:
         raise FileNotFoundError(2, "flight folder not found", str(folder))
-    if not folder.is_dir():
+    if not is_dir:
         raise NotADirectoryError(20, "flight path is not a folder", str(folder))
 
     meta_file = folder / META_FILE
     meta = _parse_meta(meta_file)
 
     bet_file = folder / BET_FILE
-    bet, bet_lines = _read_csv(bet_file, BET_COLUMNS, BET_RATE_HZ)
+    bet, bet_lines = _read_csv(
+        bet_file, BET_COLUMNS, BET_RATE_HZ, _bet_span(bet_file, meta["events"])
+    )
     _check_bet(bet_file, bet, bet_lines, meta)
 
     loads = None
     if meta["loads_file"] is not None:
         loads_file = folder / meta["loads_file"]
-        loads, loads_lines = _read_csv(loads_file, LOADS_COLUMNS, LOADS_RATE_HZ)
+        loads, loads_lines = _read_csv(
+            loads_file, LOADS_COLUMNS, LOADS_RATE_HZ, _loads_span(loads_file)
+        )
         _check_loads(loads_file, loads, loads_lines)
 
     return Flight(
@@ -320,11 +392,18 @@ def _read_text(file: Path) -> str:
     if not file.is_file():
         raise DataError(file, None, "is not a regular file", f"a {file.name} file")
     try:
-        text = file.read_bytes().decode("utf-8-sig")
+        with file.open("rb") as fh:  # no more than the limit is ever read
+            data = fh.read(min(os.fstat(fh.fileno()).st_size, META_MAX_BYTES) + 1)
     except OSError as e:
         raise DataError(file, None, f"cannot read file ({e.strerror})", "a readable file") from e
+    if len(data) > META_MAX_BYTES:
+        raise DataError(
+            file, None, f"file is larger than {META_MAX_BYTES} bytes", f"a {file.name} file"
+        )
+    try:
+        text = data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
-        line = file.read_bytes()[: e.start].count(b"\n") + 1
+        line = data[: e.start].count(b"\n") + 1
         raise DataError(
             file, None, f"not UTF-8 text (byte {e.start})", "UTF-8 encoded text", row=line
         ) from e
@@ -350,16 +429,7 @@ def _no_duplicate_keys(file: Path):
 def _parse_meta(file: Path) -> dict[str, Any]:
     """Parse and validate meta.json into the values of the Flight fields."""
     text = _read_text(file)
-    try:
-        raw = json.loads(text, object_pairs_hook=_no_duplicate_keys(file))
-    except json.JSONDecodeError as e:
-        raise DataError(
-            file,
-            None,
-            f"invalid JSON: {e.msg} at line {e.lineno}, column {e.colno}",
-            "a valid JSON object",
-            row=e.lineno,
-        ) from e
+    raw = loads_json(text, str(file), "a valid JSON object", _no_duplicate_keys(file))
     meta = _Obj(file, raw, "")
 
     version = meta.get("format_version")
@@ -453,6 +523,13 @@ class _Obj:
             )
         if nonempty and not value.strip():
             raise DataError(self.file, self.key(name), "is an empty string", "a non-empty string")
+        if nonempty and (len(value) > ID_MAX_CHARS or not value.isprintable()):
+            raise DataError(
+                self.file,
+                self.key(name),
+                f"is {short(value)}",
+                f"a name of at most {ID_MAX_CHARS} printable characters",
+            )
         return value
 
     def boolean(self, name: str) -> bool:
@@ -482,6 +559,13 @@ class _Obj:
         if len(value) < min_len:
             raise DataError(
                 self.file, key, f"has {len(value)} entries", f"at least {min_len} numbers ({unit})"
+            )
+        if len(value) > LIST_MAX_ENTRIES:
+            raise DataError(
+                self.file,
+                key,
+                f"has {len(value)} entries",
+                f"at most {LIST_MAX_ENTRIES} numbers ({unit})",
             )
         return np.array(
             [_number(self.file, f"{key}[{i}]", v, unit) for i, v in enumerate(value)],
@@ -557,8 +641,22 @@ def _parse_table1(t: _Obj) -> Table1:
     _in_range(f, t.key("ramp_angle_deg"), ramp, *RAMP_ANGLE_RANGE_DEG, "deg")
     mass = t.number("mated_mass_lbm", "lbm")
     _positive(f, t.key("mated_mass_lbm"), mass, "lbm")
+    _in_range(f, t.key("mated_mass_lbm"), mass, 0.0, MATED_MASS_MAX_LBM, "lbm", lo_open=True)
     iyy = t.number("mated_iyy_lbm_in2", "lbm in^2")
     _positive(f, t.key("mated_iyy_lbm_in2"), iyy, "lbm in^2")
+    _in_range(
+        f, t.key("mated_iyy_lbm_in2"), iyy, 0.0, MATED_IYY_MAX_LBM_IN2, "lbm in^2", lo_open=True
+    )
+    k = math.sqrt(iyy / mass)
+    lo, hi = GYRATION_RADIUS_RANGE_IN
+    if not lo <= k <= hi:
+        raise DataError(
+            f,
+            t.key("mated_iyy_lbm_in2"),
+            f"{iyy:g} lbm in^2 with mated_mass_lbm {mass:g} lbm gives a radius of gyration of "
+            f"{k:.4g} in",
+            f"{lo:g} <= sqrt(mated_iyy_lbm_in2 / mated_mass_lbm) <= {hi:g} in",
+        )
     return Table1(
         altitude_ft=alt,
         velocity_fps=vel,
@@ -579,6 +677,8 @@ def _parse_events(ev: _Obj) -> dict[str, float]:
     for name in OPTIONAL_EVENTS:
         if name in ev.raw and ev.raw[name] is not None:
             events[name] = ev.number(name, "s")
+    for name, t in events.items():
+        _in_range(f, ev.key(name), t, *EVENT_RANGE_S, "s")
 
     rc = events["ramp_clear_s"]
     if abs(rc) > 1e-9:
@@ -656,6 +756,16 @@ def _parse_pitch_rate(p: _Obj) -> AircraftPitchRate:
             f"has {q.size} entries but t_rc_s has {t.size}",
             "one pitch rate per time (lists of equal length)",
         )
+    for i in range(t.size):
+        _in_range(f, p.key(f"t_rc_s[{i}]"), float(t[i]), *EVENT_RANGE_S, "s")
+        _in_range(
+            f,
+            p.key(f"q_dps[{i}]"),
+            float(q[i]),
+            -AIRCRAFT_RATE_MAX_DPS,
+            AIRCRAFT_RATE_MAX_DPS,
+            "deg/s",
+        )
     for i in range(1, t.size):
         if t[i] <= t[i - 1]:
             raise DataError(
@@ -680,19 +790,14 @@ def _parse_sensors(s: _Obj, line_load: bool, has_loads: bool) -> dict[str, float
         )
     out: dict[str, float] = {}
     for col in BET_COLUMNS[1:-1]:
-        sigma = s.obj(col).number("sigma", _unit_of(col))
-        if sigma < 0.0:
-            raise DataError(f, s.key(f"{col}.sigma"), f"is negative ({sigma:g})", "sigma >= 0")
+        unit = _unit_of(col)
+        sigma = s.obj(col).number("sigma", unit)
+        _in_range(f, s.key(f"{col}.sigma"), sigma, *SIGMA_RANGES[col], unit, lo_open=True)
         out[col] = sigma
     if line_load or "line_load_lbf" in s.raw:
+        key = s.key("line_load_lbf.sigma_fraction_of_reading")
         frac = s.obj("line_load_lbf").number("sigma_fraction_of_reading", "fraction of reading")
-        if frac < 0.0:
-            raise DataError(
-                f,
-                s.key("line_load_lbf.sigma_fraction_of_reading"),
-                f"is negative ({frac:g})",
-                "a fraction >= 0",
-            )
+        _in_range(f, key, frac, 0.0, SIGMA_FRACTION_MAX, "(fraction)", lo_open=True)
         out["line_load_lbf_sigma_fraction"] = frac
     loads_csv = s.get("loads_csv") if has_loads else s.raw.get("loads_csv")
     if has_loads:
@@ -706,10 +811,8 @@ def _parse_sensors(s: _Obj, line_load: bool, has_loads: bool) -> dict[str, float
                 f"{LOADS_RATE_HZ:g} (loads.csv rate)",
             )
         frac = lc.number("sigma_fraction_of_reading", "fraction of reading")
-        if frac < 0.0:
-            raise DataError(
-                f, lc.key("sigma_fraction_of_reading"), f"is negative ({frac:g})", "a fraction >= 0"
-            )
+        key = lc.key("sigma_fraction_of_reading")
+        _in_range(f, key, frac, 0.0, SIGMA_FRACTION_MAX, "(fraction)", lo_open=True)
         out["loads_sigma_fraction"] = frac
     elif loads_csv is not None:
         raise DataError(
@@ -790,123 +893,289 @@ def _check_header(file: Path, header: list[str], columns: tuple[str, ...]) -> No
         )
 
 
-def _read_csv(file: Path, columns: tuple[str, ...], rate_hz: float) -> tuple[Channels, np.ndarray]:
-    """Parse a CSV with a time_s column on the k / rate_hz grid.
+class _Span:
+    """Where a CSV's frames must lie: the first frame (``first``), the last (``last``) and the
+    latest time a frame may have (``t_max``); each check raises the DataError of its file."""
 
-    Returns the channels and the 1-based file line number of each frame.
-    """
-    text = _read_text(file)
-    reader = csv.reader(io.StringIO(text, newline=""))
-    rows: list[list[str]] = []
-    lines: list[int] = []
-    start = 1
+    def __init__(self, first, last, t_max: float, late):
+        self.first = first
+        """``first(t, line)``: checks the first frame's time."""
+        self.last = last
+        """``last(t, line)``: checks the last frame's time."""
+        self.t_max = t_max
+        self.late = late
+        """``late(t, line)``: the DataError of a frame after ``t_max``."""
+
+
+def _lines(file: Path, max_bytes: int) -> Iterator[str]:
+    """Decoded lines of ``file`` read one at a time (binary, then UTF-8 per line): DataError on
+    a line longer than ``max_bytes`` or a line that is not UTF-8, naming its line number."""
     try:
-        for row in reader:
-            if reader.line_num != start:
+        fh = file.open("rb")
+    except OSError as e:
+        raise DataError(file, None, f"cannot read file ({e.strerror})", "a readable file") from e
+    with fh:
+        n = 0
+        while True:
+            try:
+                raw = fh.readline(max_bytes + 1)
+            except OSError as e:
+                raise DataError(
+                    file, None, f"cannot read file ({e.strerror})", "a readable file", row=n + 1
+                ) from e
+            if not raw:
+                return
+            n += 1
+            if len(raw) > max_bytes:
                 raise DataError(
                     file,
                     None,
-                    f"quoted field runs from line {start} to line {reader.line_num} "
-                    "(unbalanced quote)",
-                    "one record per line, no quotes",
-                    row=start,
+                    f"line longer than {max_bytes} bytes",
+                    f"one frame per line of at most {max_bytes} bytes (the shipped lines have 72)",
+                    row=n,
                 )
-            rows.append([cell.strip() for cell in row])
-            lines.append(start)
-            start = reader.line_num + 1
-    except csv.Error as e:
-        raise DataError(
-            file, None, f"malformed CSV ({e})", "comma-separated values", row=start
-        ) from e
+            try:
+                text = raw.decode("utf-8-sig" if n == 1 else "utf-8")
+            except UnicodeDecodeError as e:
+                raise DataError(
+                    file,
+                    None,
+                    f"not UTF-8 text (byte {e.start} of the line)",
+                    "UTF-8 encoded text",
+                    row=n,
+                ) from e
+            yield text
 
-    header = rows[0]
-    if not any(header):
-        raise DataError(file, None, "header row is missing", f"header {','.join(columns)}", row=1)
-    if all(_cell_value(cell) is not None for cell in header if cell):
-        raise DataError(
-            file,
-            None,
-            "header row is missing (line 1 holds numbers)",
-            f"header {','.join(columns)}",
-            row=1,
-        )
-    _check_header(file, header, columns)
 
-    # Trailing blank lines are tolerated; blank lines between frames are not.
-    while rows and not any(rows[-1]):
-        rows.pop()
-        lines.pop()
-    body, body_lines = rows[1:], lines[1:]
-    if not body:
-        raise DataError(
-            file, None, "no data rows after the header", f"one row per frame at {rate_hz:g} Hz"
-        )
+def _read_csv(
+    file: Path, columns: tuple[str, ...], rate_hz: float, span: _Span
+) -> tuple[Channels, np.ndarray]:
+    """Parse a CSV with a time_s column on the k / rate_hz grid, streaming: the file is read one
+    line at a time and the first bad row stops the reading (a file of any size costs at most the
+    rows before it; every frame must lie within ``span``, so the rows kept are bounded by the
+    time span of meta.json, and a line by :data:`MAX_LINE_BYTES`).
+
+    Checks per row, in this order: line length and UTF-8, quotes, field count (blank lines
+    between frames), the time cell (empty, number, finite, grid, duplicate, backward, gap, first
+    frame, after the last frame), then every other cell (number, finite, :data:`COLUMN_RANGES`).
+
+    Returns the channels and the 1-based file line number of each frame.
+    """
+    if not file.exists():
+        raise DataError(file, None, "file is missing", f"{file.name} in the flight folder")
+    if not file.is_file():
+        raise DataError(file, None, "is not a regular file", f"a {file.name} file")
+    reader = csv.reader(_lines(file, MAX_LINE_BYTES))
     ncol = len(columns)
-    for row, line in zip(body, body_lines, strict=True):
-        if len(row) != ncol:
-            problem = (
-                "blank line"
-                if not any(row)
-                else f"row has {len(row)} field{'' if len(row) == 1 else 's'}"
-            )
+    header_text = ",".join(columns)
+    dt = 1.0 / rate_hz
+    ranges = [COLUMN_RANGES.get(c) for c in columns]
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    start = 1
+    blank_from = None  # first line of a run of blank lines not yet followed by a frame
+    n_blank = 0
+    header: list[str] | None = None
+    k_prev = None
+    gap = None  # (DataError of a gap, k before it): reported unless the next row steps back
+    rows_iter = iter(reader)
+
+    def next_row():
+        nonlocal start
+        try:
+            row = next(rows_iter)
+        except StopIteration:
+            return None
+        except csv.Error as e:
+            raise DataError(
+                file, None, f"malformed CSV ({e})", "comma-separated values", row=start
+            ) from e
+        if reader.line_num != start:
             raise DataError(
                 file,
                 None,
-                problem,
-                f"{ncol} comma-separated fields ({','.join(columns)})",
+                f"quoted field runs from line {start} to line {reader.line_num} (unbalanced quote)",
+                "one record per line, no quotes",
+                row=start,
+            )
+        line = start
+        start = reader.line_num + 1
+        return line, [cell.strip() for cell in row]
+
+    while True:
+        got = next_row()
+        if got is None:
+            break
+        line, row = got
+        if not any(row):
+            if blank_from is None:
+                blank_from = line
+            n_blank += 1
+            if n_blank > MAX_BLANK_LINES:
+                raise DataError(
+                    file,
+                    None,
+                    f"more than {MAX_BLANK_LINES} blank lines from line {blank_from}",
+                    "one row per frame (a few blank lines at the end are tolerated)",
+                    row=blank_from,
+                )
+            continue
+        if header is None:
+            if blank_from is not None or not any(row):
+                raise DataError(file, None, "header row is missing", f"header {header_text}", row=1)
+            if all(_cell_value(cell) is not None for cell in row if cell):
+                raise DataError(
+                    file,
+                    None,
+                    "header row is missing (line 1 holds numbers)",
+                    f"header {header_text}",
+                    row=1,
+                )
+            _check_header(file, row, columns)
+            header = row
+            continue
+        if blank_from is not None:
+            raise DataError(
+                file,
+                None,
+                "blank line",
+                f"{ncol} comma-separated fields ({header_text})",
+                row=blank_from,
+            )
+        if len(row) != ncol:
+            raise DataError(
+                file,
+                None,
+                f"row has {len(row)} field{'' if len(row) == 1 else 's'}",
+                f"{ncol} comma-separated fields ({header_text})",
                 row=line,
             )
-
-    data = np.full((len(body), ncol), np.nan, dtype=np.float64)
-    for i, row in enumerate(body):
-        for j, cell in enumerate(row):
+        values = [math.nan] * ncol
+        # time cell
+        cell = row[0]
+        t = _cell_value(cell) if cell else None
+        if t is None or not math.isfinite(t):
+            _raise_gap(gap)
             if cell == "":
-                if j == 0:
-                    raise DataError(
-                        file,
-                        columns[0],
-                        "time is empty",
-                        "a time in every row (time_s is never missing)",
-                        row=body_lines[i],
-                    )
+                raise DataError(
+                    file,
+                    columns[0],
+                    "time is empty",
+                    "a time in every row (time_s is never missing)",
+                    row=line,
+                )
+            if t is None:
+                raise DataError(file, columns[0], _bad_cell(cell), "a number of seconds", row=line)
+            raise DataError(
+                file, columns[0], f"non-finite value {short(cell)}", "a finite time", row=line
+            )
+        if t > span.t_max:
+            _raise_gap(gap)
+            raise span.late(t, line)
+        if k_prev is None:
+            span.first(t, line)
+        elif t < rows[-1][0] - TIME_GRID_TOL_S:  # also a swap of two rows: a gap, a step back
+            raise DataError(
+                file,
+                columns[0],
+                f"non-monotonic time: {t:g} s comes after {rows[-1][0]:g} s (row {lines[-1]})",
+                "strictly increasing times",
+                row=line,
+            )
+        _raise_gap(gap)
+        k = round(t * rate_hz)  # |t| is bounded here: by the first frame and t_max
+        if abs(t - k * dt) > TIME_GRID_TOL_S:
+            raise DataError(
+                file,
+                columns[0],
+                f"time {t:.6f} s is off the {rate_hz:g} Hz grid",
+                f"time_s = k x {dt:g} s (within {TIME_GRID_TOL_S:g} s)",
+                row=line,
+            )
+        if k_prev is not None:
+            step = k - k_prev
+            t_prev = rows[-1][0]
+            if step <= 0:
+                raise DataError(
+                    file,
+                    columns[0],
+                    f"duplicated time {t:g} s (rows {lines[-1]} and {line})",
+                    "strictly increasing times, one row per frame",
+                    row=line,
+                )
+            if step > 1:
+                gap = DataError(
+                    file,
+                    columns[0],
+                    f"time jumps from {t_prev:g} s to {t:g} s: {_frames(step - 1)} missing",
+                    f"one row every {dt:g} s (missing values are empty fields, not missing rows)",
+                    row=line,
+                )
+        values[0] = t
+        # data cells
+        for j in range(1, ncol):
+            cell = row[j]
+            if cell == "":
                 continue
             x = _cell_value(cell)
             if x is None:
+                _raise_gap(gap)
+                unit = _unit_of(columns[j])
                 raise DataError(
                     file,
                     columns[j],
-                    f"non-numeric value {cell!r}",
-                    f"a number in {_UNIT_WORDS.get(_unit_of(columns[j]), _unit_of(columns[j]))}"
-                    " or an empty field for a missing value"
-                    if j
-                    else "a number of seconds",
-                    row=body_lines[i],
+                    _bad_cell(cell),
+                    f"a number in {_UNIT_WORDS.get(unit, unit)} or an empty field for a missing "
+                    "value",
+                    row=line,
                 )
             if not math.isfinite(x):
-                count = 1
-                while i + count < len(body):
-                    nxt = _cell_value(body[i + count][j]) if body[i + count][j] else 0.0
-                    if nxt is None or math.isfinite(nxt):
+                _raise_gap(gap)
+                count, last = 1, line
+                while count < MAX_BURST_ROWS:  # how long the burst is (bounded look-ahead)
+                    try:
+                        nxt = next_row()
+                    except DataError:
                         break
-                    count += 1
-                burst = (
-                    f" in {count} consecutive rows {body_lines[i]}-{body_lines[i + count - 1]}"
-                    if count > 1
-                    else ""
-                )
+                    if nxt is None or len(nxt[1]) != ncol:
+                        break
+                    v = _cell_value(nxt[1][j]) if nxt[1][j] else 0.0
+                    if v is None or math.isfinite(v):
+                        break
+                    count, last = count + 1, nxt[0]
+                burst = f" in {count} consecutive rows {line}-{last}" if count > 1 else ""
                 raise DataError(
                     file,
                     columns[j],
-                    f"non-finite value {cell!r}{burst}",
-                    "a finite number, or an empty field for a missing value"
-                    if j
-                    else "a finite time",
-                    row=body_lines[i],
+                    f"non-finite value {short(cell)}{burst}",
+                    "a finite number, or an empty field for a missing value",
+                    row=line,
                 )
-            data[i, j] = x
+            rng = ranges[j]
+            if rng is not None and not rng[0] <= x <= rng[1]:
+                _raise_gap(gap)
+                raise DataError(
+                    file,
+                    columns[j],
+                    f"{x:g} {rng[2]} is outside the physical range",
+                    f"{rng[0]:g} <= {columns[j]} <= {rng[1]:g} {rng[2]}",
+                    row=line,
+                )
+            values[j] = x
+        rows.append(values)
+        lines.append(line)
+        k_prev = k
 
-    line_arr = np.asarray(body_lines, dtype=np.int64)
-    _check_time(file, data[:, 0], line_arr, rate_hz, columns[0])
+    _raise_gap(gap)
+    if header is None:
+        raise DataError(file, None, "file is empty", f"the {file.name} content of BET_FORMAT.md")
+    if not rows:
+        raise DataError(
+            file, None, "no data rows after the header", f"one row per frame at {rate_hz:g} Hz"
+        )
+    span.last(rows[-1][0], lines[-1])
+    data = np.asarray(rows, dtype=np.float64).reshape(len(rows), ncol)
+    line_arr = np.asarray(lines, dtype=np.int64)
     values = {c: _ro(data[:, j].copy()) for j, c in enumerate(columns) if j}
     mask = {c: _ro(np.isfinite(v)) for c, v in values.items()}
     return Channels(
@@ -914,57 +1183,27 @@ def _read_csv(file: Path, columns: tuple[str, ...], rate_hz: float) -> tuple[Cha
     ), line_arr
 
 
+def _bad_cell(cell: str) -> str:
+    """Problem text of a cell that is not a number (long cells echoed truncated)."""
+    if len(cell) > MAX_CELL_CHARS:
+        return f"cell of {len(cell)} characters ({short(cell, 24)}), too long for a number"
+    return f"non-numeric value {short(cell)}"
+
+
+def _raise_gap(gap: DataError | None) -> None:
+    """Report a pending time gap (held back one row: a swap of two rows reads as non-monotonic)."""
+    if gap is not None:
+        raise gap
+
+
 def _cell_value(cell: str) -> float | None:
-    """Float of a numeric cell, NaN/inf for non-finite text, None when not a number."""
-    if _NUMBER_RE.fullmatch(cell):
+    """Float of a numeric cell (ASCII digits only), NaN/inf for non-finite text, None when not
+    a number. Python's float() alone would also take '1_000', ' 1' or Arabic-Indic digits."""
+    if len(cell) <= MAX_CELL_CHARS and _NUMBER_RE.fullmatch(cell):
         return float(cell)
     if cell.lower() in _NONFINITE_TEXT:
         return float(cell.lower().replace("infinity", "inf"))
     return None
-
-
-def _check_time(file: Path, t: np.ndarray, lines: np.ndarray, rate_hz: float, column: str) -> None:
-    """Time stamps on the k / rate grid, strictly increasing, no duplicates, no missing frames."""
-    dt = 1.0 / rate_hz
-    k = np.rint(t * rate_hz)
-    i = _first_true(np.abs(t - k * dt) > TIME_GRID_TOL_S)
-    if i is not None:
-        raise DataError(
-            file,
-            column,
-            f"time {t[i]:.6f} s is off the {rate_hz:g} Hz grid",
-            f"time_s = k x {dt:g} s (within {TIME_GRID_TOL_S:g} s)",
-            row=int(lines[i]),
-        )
-    # Duplicates, then backward steps, then missing frames (a swap reads as non-monotonic).
-    step = np.diff(k)
-    i = _first_true(step == 0)
-    if i is not None:
-        raise DataError(
-            file,
-            column,
-            f"duplicated time {t[i + 1]:g} s (rows {lines[i]} and {lines[i + 1]})",
-            "strictly increasing times, one row per frame",
-            row=int(lines[i + 1]),
-        )
-    i = _first_true(step < 0)
-    if i is not None:
-        raise DataError(
-            file,
-            column,
-            f"non-monotonic time: {t[i + 1]:g} s comes after {t[i]:g} s (row {lines[i]})",
-            "strictly increasing times",
-            row=int(lines[i + 1]),
-        )
-    i = _first_true(step > 1)
-    if i is not None:
-        raise DataError(
-            file,
-            column,
-            f"time jumps from {t[i]:g} s to {t[i + 1]:g} s: {_frames(int(step[i]) - 1)} missing",
-            f"one row every {dt:g} s (missing values are empty fields, not missing rows)",
-            row=int(lines[i + 1]),
-        )
 
 
 def _frames(n: int) -> str:
@@ -978,30 +1217,81 @@ def _first_true(a: np.ndarray) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
-def _check_bet(file: Path, bet: Channels, lines: np.ndarray, meta: dict[str, Any]) -> None:
-    """Consistency of bet.csv with meta.json and physical plausibility."""
-    events = meta["events"]
-    t0, t1 = float(bet.time_s[0]), float(bet.time_s[-1])
-    green = events["green_light_s"]
-    if t0 < green - TIME_GRID_TOL_S or t0 >= green + GREEN_LIGHT_TOL_S - TIME_GRID_TOL_S:
-        raise DataError(
+def _bet_span(file: Path, events: Mapping[str, float]) -> _Span:
+    """bet.csv: the first frame at or after green light, the last at end_of_data_s."""
+    green, end = events["green_light_s"], events["end_of_data_s"]
+
+    def first(t0: float, line: int) -> None:
+        if t0 < green - TIME_GRID_TOL_S or t0 >= green + GREEN_LIGHT_TOL_S - TIME_GRID_TOL_S:
+            raise DataError(
+                file,
+                "time_s",
+                f"first frame {t0:g} s is not the first frame at or after green light "
+                f"(green_light_s = {green:g} s)",
+                f"a first frame in [{green:g}, {green + GREEN_LIGHT_TOL_S:g}) s",
+                row=line,
+            )
+
+    def last(t1: float, line: int) -> None:
+        if abs(t1 - end) > END_OF_DATA_TOL_S:
+            raise DataError(
+                file,
+                "time_s",
+                f"last frame {t1:g} s does not match end_of_data_s = {end:g} s",
+                f"a last frame within {END_OF_DATA_TOL_S:g} s of end_of_data_s",
+                row=line,
+            )
+
+    def late(t: float, line: int) -> DataError:
+        return DataError(
             file,
             "time_s",
-            f"first frame {t0:g} s is not the first frame at or after green light "
-            f"(green_light_s = {green:g} s)",
-            f"a first frame in [{green:g}, {green + GREEN_LIGHT_TOL_S:g}) s",
-            row=int(lines[0]),
-        )
-    end = events["end_of_data_s"]
-    if abs(t1 - end) > END_OF_DATA_TOL_S:
-        raise DataError(
-            file,
-            "time_s",
-            f"last frame {t1:g} s does not match end_of_data_s = {end:g} s",
+            f"frame at {t:g} s is after end_of_data_s = {end:g} s",
             f"a last frame within {END_OF_DATA_TOL_S:g} s of end_of_data_s",
-            row=int(lines[-1]),
+            row=line,
         )
 
+    return _Span(first, last, end + END_OF_DATA_TOL_S, late)
+
+
+def _loads_span(file: Path) -> _Span:
+    """loads.csv: -0.5 .. 2.0 s t-RC."""
+
+    def first(t0: float, line: int) -> None:
+        if abs(t0 - LOADS_START_S) > TIME_GRID_TOL_S:
+            raise DataError(
+                file,
+                "time_s",
+                f"first frame is {t0:g} s",
+                f"a first frame at {LOADS_START_S:g} s t-RC",
+                row=line,
+            )
+
+    def last(t1: float, line: int) -> None:
+        if abs(t1 - LOADS_END_S) > TIME_GRID_TOL_S:
+            raise DataError(
+                file,
+                "time_s",
+                f"last frame is {t1:g} s",
+                f"a last frame at {LOADS_END_S:g} s t-RC",
+                row=line,
+            )
+
+    def late(t: float, line: int) -> DataError:
+        return DataError(
+            file,
+            "time_s",
+            f"frame at {t:g} s is after the last frame",
+            f"a last frame at {LOADS_END_S:g} s t-RC",
+            row=line,
+        )
+
+    return _Span(first, last, LOADS_END_S + TIME_GRID_TOL_S, late)
+
+
+def _check_bet(file: Path, bet: Channels, lines: np.ndarray, meta: dict[str, Any]) -> None:
+    """Consistency of bet.csv channels with meta.json (times and ranges are checked while
+    reading)."""
     for col in BET_COLUMNS[1:]:
         n = int(bet.mask[col].sum())
         if col == "line_load_lbf" and not meta["line_load_instrumented"]:
@@ -1024,44 +1314,9 @@ def _check_bet(file: Path, bet: Channels, lines: np.ndarray, meta: dict[str, Any
                 "values for an instrumented channel",
             )
 
-    checks = (
-        ("alt_ft", MIN_ALTITUDE_FT, MAX_ALTITUDE_FT, "ft"),
-        ("pitch_deg", -PITCH_MAX_ABS_DEG, PITCH_MAX_ABS_DEG, "deg"),
-    )
-    for col, lo, hi, unit in checks:
-        v = bet.values[col]
-        with np.errstate(invalid="ignore"):
-            bad = bet.mask[col] & ((v < lo) | (v > hi))
-        i = _first_true(bad)
-        if i is not None:
-            raise DataError(
-                file,
-                col,
-                f"{v[i]:g} {unit} is outside the physical range",
-                f"{lo:g} <= {col} <= {hi:g} {unit}",
-                row=int(lines[i]),
-            )
-
 
 def _check_loads(file: Path, loads: Channels, lines: np.ndarray) -> None:
-    """loads.csv spans -0.5 .. 2.0 s t-RC and every channel has values."""
-    t0, t1 = float(loads.time_s[0]), float(loads.time_s[-1])
-    if abs(t0 - LOADS_START_S) > TIME_GRID_TOL_S:
-        raise DataError(
-            file,
-            "time_s",
-            f"first frame is {t0:g} s",
-            f"a first frame at {LOADS_START_S:g} s t-RC",
-            row=int(lines[0]),
-        )
-    if abs(t1 - LOADS_END_S) > TIME_GRID_TOL_S:
-        raise DataError(
-            file,
-            "time_s",
-            f"last frame is {t1:g} s",
-            f"a last frame at {LOADS_END_S:g} s t-RC",
-            row=int(lines[-1]),
-        )
+    """Every loads.csv channel has values (the span is checked while reading)."""
     for col in LOADS_COLUMNS[1:]:
         if not loads.mask[col].any():
             raise DataError(

@@ -65,8 +65,9 @@ def test_simulate_writes_trajectory_events_plots(tmp_path, capsys):
     "content, expected",
     [
         ('{"cds": 400}', "p.json: cds: unknown parameter name; expected one of cds_ft2"),
-        ('{"cds_ft2": "big"}', "p.json: cds_ft2: value 'big' is not a finite number"),
-        ("{not json", "p.json: invalid JSON"),
+        ('{"cds_ft2": "big"}', "p.json: cds_ft2: is str ('big'); expected a number in ft^2"),
+        ('{"cds_ft2": -1}', "p.json: cds_ft2: -1 ft^2 is outside the physical bounds"),
+        ("{not json", "p.json row 1: invalid JSON"),
     ],
 )
 def test_simulate_bad_params_file(tmp_path, capsys, content, expected):
