@@ -4,7 +4,10 @@ Subcommands are registered in :data:`SUBCOMMANDS`. To add one, write ``_add_<nam
 its arguments to a new subparser) and ``_cmd_<name>(args) -> int`` (runs it, returns the exit
 status), and append a :class:`Subcommand` to the tuple.
 
-Exit status: 0 success, 2 bad input (data error, missing folder, usage error).
+Exit status (:data:`cpasjax.inputs.EXIT_TEXT`, in every ``--help``): 0 success; 1 the
+subcommand's own "did not finish" (fit not converged, Monte Carlo chunks failed, simulation
+failed); 2 bad input or unusable path (one line naming the file, field/column, row and what was
+expected); 3 internal error (one line; the traceback too with ``--debug``); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -19,9 +22,18 @@ import numpy as np
 from cpasjax import __version__
 from cpasjax.errors import DataError
 from cpasjax.flight import BET_FILE, LOADS_FILE, Channels, Flight, load_flight
+from cpasjax.inputs import (
+    EXIT_BAD_INPUT,
+    EXIT_INTERNAL,
+    EXIT_OK,
+    EXIT_TEXT,
+    check_flight_model,
+    os_error_text,
+    print_error,
+    run_guarded,
+)
 
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
+__all__ = ["EXIT_BAD_INPUT", "EXIT_INTERNAL", "EXIT_OK", "SUBCOMMANDS", "build_parser", "main"]
 
 #: Human-readable unit of each column suffix.
 _UNITS = {
@@ -45,6 +57,8 @@ class Subcommand:
     """Adds the subcommand's arguments to its (already created) parser."""
     run: Callable[[argparse.Namespace], int]
     """Runs the subcommand; returns the exit status."""
+    exit_one: str = "not used"
+    """What exit status 1 means for this subcommand (the ``--help`` epilog)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -68,11 +82,12 @@ def _cmd_check(args: argparse.Namespace) -> int:
     for i, folder in enumerate(args.flight_dirs):
         try:
             flight = load_flight(folder)
+            check_flight_model(flight)
         except DataError as e:
             _print_error(str(e))
             status = EXIT_BAD_INPUT
             continue
-        except (FileNotFoundError, NotADirectoryError) as e:
+        except OSError as e:
             _print_error(_os_error_text(e))
             status = EXIT_BAD_INPUT
             continue
@@ -185,30 +200,35 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         help="simulate a flight with given parameters and write trajectory, events and plots",
         add_parser=lambda p: _lazy("sim_cli", "add_simulate_parser")(p),
         run=lambda a: _lazy("sim_cli", "cmd_simulate")(a),
+        exit_one="the simulation did not complete (solver status)",
     ),
     Subcommand(
         name="fit",
         help="reconstruct a flight: staged gradient fit of the nine parameters with sigmas",
         add_parser=lambda p: _lazy("fit_cli", "add_fit_arguments")(p),
         run=lambda a: _lazy("fit_cli", "cmd_fit")(a),
+        exit_one="the fit finished without converging (outputs written)",
     ),
     Subcommand(
         name="close-loop",
         help="residual analysis of a best fit, candidate effects, model selection, refit",
         add_parser=lambda p: _lazy("close_loop_cli", "add_close_loop_parser")(p),
         run=lambda a: _lazy("close_loop_cli", "cmd_close_loop")(a),
+        exit_one="not used",
     ),
     Subcommand(
         name="montecarlo",
         help="vectorised Monte Carlo dispersions of a flight's conditions",
         add_parser=lambda p: _lazy("mc_cli", "add_montecarlo_parser")(p),
         run=lambda a: _lazy("mc_cli", "cmd_montecarlo")(a),
+        exit_one="some chunks failed (completed chunks kept: rerun to resume)",
     ),
     Subcommand(
         name="window-tune",
         help="tune the logic window for heat-shield-forward hand-overs under dispersions",
         add_parser=lambda p: _lazy("mc_cli", "add_window_tune_parser")(p),
         run=lambda a: _lazy("mc_cli", "cmd_window_tune")(a),
+        exit_one="not used",
     ),
 )
 
@@ -222,14 +242,12 @@ def _lazy(module: str, name: str):
 
 def _print_error(message: str) -> None:
     """``error: <message>`` on stderr."""
-    print(f"error: {message}", file=sys.stderr)
+    print_error(message)
 
 
 def _os_error_text(e: OSError) -> str:
     """``<what>: <path>`` from an OSError with a file name."""
-    if e.filename is not None:
-        return f"{e.strerror}: {e.filename}"
-    return str(e)
+    return os_error_text(e)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -240,9 +258,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"cpasjax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    parser.add_argument(
+        "--debug", action="store_true", help="print the traceback of an internal error (exit 3)"
+    )
     for cmd in SUBCOMMANDS:
-        p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
+        p = sub.add_parser(
+            cmd.name,
+            help=cmd.help,
+            description=cmd.help,
+            epilog=EXIT_TEXT.format(one=cmd.exit_one),
+        )
         cmd.add_parser(p)
+        p.add_argument(
+            "--debug",
+            action="store_true",
+            default=argparse.SUPPRESS,
+            help="print the traceback of an internal error (exit 3)",
+        )
         p.set_defaults(run=cmd.run)
     return parser
 
@@ -254,14 +286,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help, --version, usage errors
         return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
-    try:
-        return args.run(args)
-    except DataError as e:
-        _print_error(str(e))
-        return EXIT_BAD_INPUT
-    except (FileNotFoundError, NotADirectoryError) as e:
-        _print_error(_os_error_text(e))
-        return EXIT_BAD_INPUT
+    return run_guarded(lambda: args.run(args), debug=bool(getattr(args, "debug", False)))
 
 
 if __name__ == "__main__":

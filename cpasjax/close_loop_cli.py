@@ -11,7 +11,8 @@ Registration (cli.py ``Subcommand`` pattern)::
     Subcommand(name="close-loop", help=CLOSE_LOOP_HELP, add_parser=add_close_loop_parser,
                run=cmd_close_loop)
 
-Exit status: 0 done, 2 bad input (data error, missing folder, bad --params).
+Exit status: 0 done, 2 bad input (data error, missing folder, bad --params, --out not writable),
+3 internal error (:data:`cpasjax.inputs.EXIT_TEXT`, from ``cli.main``).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 
 from .atomic import atomic_write, atomic_write_text
 from .fit_cli import _LABELS
+from .inputs import ascii_int, check_flight_model, check_out_dir, os_error_text
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -55,17 +57,25 @@ def add_close_loop_parser(parser: argparse.ArgumentParser) -> None:
         help="baseline start parameters ({name: value} or a fit.json)",
     )
     parser.add_argument(
-        "--max-iter", type=int, default=15, metavar="N", help="LM iterations per refit (15)"
+        "--max-iter",
+        type=ascii_int(0, 10_000),
+        default=15,
+        metavar="N",
+        help="LM iterations per refit (15)",
     )
     parser.add_argument(
         "--candidates",
-        type=int,
+        type=ascii_int(1, 16),
         default=3,
         metavar="N",
-        help="top-ranked library candidates refitted (3)",
+        help="top-ranked library candidates refitted (3; 1-16)",
     )
     parser.add_argument(
-        "--stride", type=int, default=1, metavar="K", help="fit every K-th BET frame (1)"
+        "--stride",
+        type=ascii_int(1, 100),
+        default=1,
+        metavar="K",
+        help="fit every K-th BET frame (1; 1-100)",
     )
     parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")
 
@@ -279,15 +289,20 @@ def run_close_loop(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     try:
+        check_out_dir(out)
         flight = cj.load_flight(args.flight_dir)
+        check_flight_model(flight)
         target = fit.target_from_flight(flight, stride=max(int(args.stride), 1))
         start = None
         if getattr(args, "params", None):
             from .fit_cli import read_start_params
 
-            start = read_start_params(args.params, target.nominal)
-    except (DataError, OSError, ValueError) as e:
+            start = read_start_params(args.params, target.nominal, flight.events["bag_strip_s"])
+    except DataError as e:
         _error(str(e))
+        return EXIT_BAD_INPUT
+    except OSError as e:
+        _error(os_error_text(e))
         return EXIT_BAD_INPUT
     opt = cl.CloseLoopOptions(
         line=args.line, max_iter=args.max_iter, n_candidates=args.candidates, verbose=not args.quiet

@@ -13,7 +13,8 @@ Registration (cli.py ``Subcommand`` pattern)::
 ``add_fit_parser(subparsers)`` does the same on an ``argparse`` sub-parsers object.
 
 Exit status: 0 converged, 1 fit finished without converging (outputs still written, the reason in
-fit.json ``message``), 2 bad input (data error, missing folder, bad --params / --free).
+fit.json ``message``), 2 bad input (data error, missing folder, bad --params / --free / --effect,
+--out not writable), 3 internal error (:data:`cpasjax.inputs.EXIT_TEXT`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_savefig, atomic_write_text
+from .inputs import EXIT_TEXT, ascii_int, run_guarded, short
 
 EXIT_OK = 0
 EXIT_NOT_CONVERGED = 1
@@ -59,7 +61,7 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--max-iter",
-        type=int,
+        type=ascii_int(0, 10_000),
         default=25,
         metavar="N",
         help="LM iterations per stage (25; the joint stage gets 2N)",
@@ -126,27 +128,14 @@ def write_json_atomic(path: Path, obj) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
-def read_start_params(path: str, base):
-    """Start parameters from ``{"name": value}`` or a fit.json (``parameters.name.value``)."""
-    from cpasjax.config import Params
-    from cpasjax.errors import DataError
+def read_start_params(path: str, base, bag_strip_s: float | None = None):
+    """Start parameters from ``{"name": value}`` or a fit.json (``parameters.name.value``), each
+    checked against its bounds (t_inflation_s around ``bag_strip_s``, default
+    ``base.t_inflation_s``: the observed bag strip for nominal parameters)."""
+    from cpasjax.inputs import read_params_file
 
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise DataError(str(p), None, f"cannot read file ({e.strerror})", "a JSON file") from None
-    try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise DataError(str(p), None, f"invalid JSON ({e.msg}, line {e.lineno})", "JSON") from None
-    if not isinstance(raw, dict):
-        raise DataError(str(p), None, "is not a JSON object", '{"name": value, ...}')
-    if "parameters" in raw and isinstance(raw["parameters"], dict):
-        raw = {
-            k: (v.get("value") if isinstance(v, dict) else v) for k, v in raw["parameters"].items()
-        }
-    return Params.from_dict(raw, base, source=str(p))
+    strip = float(base.t_inflation_s) if bag_strip_s is None else bag_strip_s
+    return read_params_file(path, base, strip, with_effect=False)[0]
 
 
 def parse_free(text: str | None):
@@ -458,11 +447,17 @@ def run_fit(args: argparse.Namespace) -> int:
     """The work of ``cpasjax fit`` (errors propagate)."""
     import cpasjax as cj
     from cpasjax import fit as F
+    from cpasjax.inputs import check_flight_model, check_out_dir
+    from cpasjax.model.effects import EFFECT_PARAMS
 
+    check_out_dir(args.out)
     flight = cj.load_flight(args.flight_dir)
+    check_flight_model(flight)
     start = None
     if args.params:
-        start = read_start_params(args.params, cj.nominal_params_for(flight))
+        start = read_start_params(
+            args.params, cj.nominal_params_for(flight), flight.events["bag_strip_s"]
+        )
     free = parse_free(args.free)
     if args.max_iter < 0:
         raise cj.DataError("--max-iter", None, f"is {args.max_iter}", "an integer >= 0")
@@ -472,6 +467,13 @@ def run_fit(args: argparse.Namespace) -> int:
         from cpasjax.close_loop import EVIDENCE_EFFECT
 
         effect = "none" if free is not None else EVIDENCE_EFFECT.get(flight.configuration, "none")
+    if effect != "none" and effect not in EFFECT_PARAMS:
+        raise cj.DataError(
+            "--effect",
+            None,
+            f"{short(effect)} is not a library effect",
+            "auto, none or one of " + ", ".join(EFFECT_PARAMS),
+        )
     if effect != "none":
         args.effect = effect
         if free is not None:
@@ -601,23 +603,20 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    """``cpasjax fit``: returns the exit status; data errors -> message on stderr, 2."""
-    from cpasjax.errors import DataError
-
-    try:
-        return run_fit(args)
-    except DataError as e:
-        _error(str(e))
-        return EXIT_BAD_INPUT
-    except (FileNotFoundError, NotADirectoryError) as e:
-        _error(f"{e.strerror}: {e.filename}" if e.filename is not None else str(e))
-        return EXIT_BAD_INPUT
+    """``cpasjax fit``: returns the exit status (:data:`cpasjax.inputs.EXIT_TEXT`): data errors
+    and unusable paths -> one line on stderr, 2; an internal error -> one line, 3."""
+    return run_guarded(lambda: run_fit(args), debug=bool(getattr(args, "debug", False)))
 
 
 def main(argv=None) -> int:
     """Stand-alone entry (``python -m cpasjax.fit_cli ...``) until cli.py registers ``fit``."""
-    parser = argparse.ArgumentParser(prog="cpasjax fit", description=FIT_HELP)
+    parser = argparse.ArgumentParser(
+        prog="cpasjax fit",
+        description=FIT_HELP,
+        epilog=EXIT_TEXT.format(one="the fit finished without converging (outputs written)"),
+    )
     add_fit_arguments(parser)
+    parser.add_argument("--debug", action="store_true", help="traceback of an internal error")
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:

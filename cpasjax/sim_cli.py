@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -22,64 +21,40 @@ def add_simulate_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--line", choices=("lumped", "massless"), default="lumped")
 
 
-def read_params_json(path, base):
-    from .config import Params
+def read_params_json(path, base, bag_strip_s: float | None = None):
+    """Parameters of ``--params`` (``{"name": value}`` or a fit.json) over ``base``, each checked
+    against its bounds (t_inflation_s around ``bag_strip_s``, default ``base.t_inflation_s``,
+    which is the observed bag strip for nominal parameters)."""
+    from .inputs import read_params_file
 
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataError(str(path), None, "file not found", "a JSON file of parameters") from None
-    except json.JSONDecodeError as e:
-        raise DataError(
-            str(path),
-            None,
-            f"invalid JSON ({e.msg}, line {e.lineno})",
-            "a JSON object name -> number",
-        ) from None
-    if isinstance(doc, dict) and "parameters" in doc and isinstance(doc["parameters"], dict):
-        doc = {k: (v["value"] if isinstance(v, dict) else v) for k, v in doc["parameters"].items()}
-    if not isinstance(doc, dict):
-        raise DataError(str(path), None, "not a JSON object", "an object name -> number")
-    return Params.from_dict(doc, base, source=str(path))
+    strip = float(base.t_inflation_s) if bag_strip_s is None else bag_strip_s
+    return read_params_file(path, base, strip, with_effect=False)[0]
 
 
 def read_effects_json(path):
     """The ``effect`` of a fit.json written by ``cpasjax fit --effect`` as an Effects (None when
-    the file has none)."""
-    from .model.effects import EFFECT_PARAMS, Effects
+    the file has none); every field checked against its bounds."""
+    from .inputs import _effect_of, read_json_file
 
-    doc = json.loads(Path(path).read_text())
-    eff = doc.get("effect") if isinstance(doc, dict) else None
-    if not eff:
-        return None
-    name = eff.get("name")
-    if name not in EFFECT_PARAMS:
-        raise DataError(str(path), "effect.name", f"{name!r}", "a library effect name")
-    kw = {}
-    for f, d in (eff.get("parameters") or {}).items():
-        if f not in EFFECT_PARAMS[name][0]:
-            raise DataError(
-                str(path),
-                f"effect.parameters.{f}",
-                "unknown field",
-                ", ".join(EFFECT_PARAMS[name][0]),
-            )
-        kw[f] = d["value"] if isinstance(d, dict) else d
-    return Effects(**kw)
+    doc = read_json_file(path, "a JSON object or a fit.json")
+    if not isinstance(doc, dict):
+        raise DataError(str(path), None, "is not a JSON object", 'an object {"name": value}')
+    return _effect_of(doc, str(path))
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from . import api
+    from .inputs import check_flight_model, check_out_dir, read_params_file
     from .model.simulate import STATUS
     from .outputs import write_simulation
 
+    check_out_dir(args.out)
     fl = api.as_flight(args.flight_dir)
+    check_flight_model(fl)
     params = api.nominal_params_for(fl)
     effects = None
     if args.params:
-        params = read_params_json(args.params, params)
-        effects = read_effects_json(args.params)
+        params, effects = read_params_file(args.params, params, fl.events["bag_strip_s"])
     extra = "" if effects is None else " + the fit's effect"
     print(f"[simulate] {fl.test_id}: {args.line} lines{extra}, compiling + solving ...", flush=True)
     t0 = time.perf_counter()
