@@ -10,7 +10,8 @@ Registered in :mod:`cpasjax.cli` as::
                run=lambda a: _lazy("mc_cli", "cmd_window_tune")(a)),
 
 Exit status: 0 success, 1 some chunks failed to run (completed chunks are kept: rerun the same
-command), 2 bad input (DataError, raised to ``cli.main``).
+command), 2 bad input (DataError, raised to ``cli.main``), 3 internal error
+(:data:`cpasjax.inputs.EXIT_TEXT`).
 """
 
 from __future__ import annotations
@@ -19,18 +20,28 @@ import argparse
 import sys
 from pathlib import Path
 
+from .inputs import ascii_float, ascii_int
+
 MONTECARLO_HELP = "dispersed Monte Carlo of a flight: cases.csv, summary.json, plots (resumable)"
 WINDOW_TUNE_HELP = "tune the separation logic window for heat-shield-forward hand-overs"
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{v} is not a positive integer")
-    return v
+#: Limits of the integer options (ASCII digits only): cases, cases per chunk, vmap lanes,
+#: workers, solver steps; the seed is an int64 (``jax.random.PRNGKey``).
+MAX_CASES = 10_000_000
+MAX_BATCH = 1_000_000
+MAX_LANES = 4096
+MAX_WORKERS = 1024
+MAX_SOLVER_STEPS = 10_000_000
+SEED_RANGE = (-(2**63), 2**63 - 1)
+
+
+def _positive_int(text: str, hi: int = MAX_BATCH) -> int:
+    return ascii_int(1, hi, "a positive integer")(text)
+
+
+def _cap(hi: int):
+    return lambda text: _positive_int(text, hi)
 
 
 def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_default) -> None:
@@ -39,17 +50,17 @@ def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_defaul
     p.add_argument("flight_dir", metavar="FLIGHT_DIR", help="flight folder (meta.json, bet.csv)")
     p.add_argument(
         "--n",
-        type=_positive_int,
+        type=_cap(MAX_CASES),
         default=n_default,
         metavar="N",
         help=f"number of dispersed cases (default {n_default})",
     )
     p.add_argument(
         "--seed",
-        type=int,
+        type=ascii_int(*SEED_RANGE, "an integer seed"),
         default=0,
         metavar="S",
-        help="random seed; case i draws from fold_in(PRNGKey(S), i) (default 0)",
+        help="random seed, -2^63 <= S < 2^63; case i draws from fold_in(PRNGKey(S), i) (default 0)",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument(
@@ -65,7 +76,7 @@ def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_defaul
     )
     p.add_argument(
         "--batch",
-        type=_positive_int,
+        type=_cap(MAX_BATCH),
         default=DEFAULT_BATCH,
         metavar="B",
         help=f"cases per chunk: one task, one resumable chunk file (default "
@@ -73,7 +84,7 @@ def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_defaul
     )
     p.add_argument(
         "--lanes",
-        type=_positive_int,
+        type=_cap(MAX_LANES),
         default=lanes_default,
         metavar="L",
         help=f"compiled vmap width (default {lanes_default}); part of the run "
@@ -82,7 +93,7 @@ def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_defaul
     )
     p.add_argument(
         "--workers",
-        type=_positive_int,
+        type=_cap(MAX_WORKERS),
         default=1,
         metavar="W",
         help="worker processes (default 1: in process; > 1: local Ray, or a spawn "
@@ -108,7 +119,7 @@ def add_montecarlo_parser(p: argparse.ArgumentParser) -> None:
     _common(p, n_default=100, line_default="lumped", lanes_default=DEFAULT_LANES)
     p.add_argument(
         "--max-steps",
-        type=_positive_int,
+        type=_cap(MAX_SOLVER_STEPS),
         default=None,
         metavar="K",
         help="solver max_steps per phase (default 65536 lumped, 16384 massless)",
@@ -138,15 +149,19 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
             options=opts,
             plots=not args.no_plots,
         )
-    except RuntimeError as e:
+    except mc.ChunksFailed as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     c = summary["counts"]
     out = Path(args.out)
-    print(f"[montecarlo] {summary['flight']}: {c['successful']}/{c['cases']} successful")
+    print(
+        f"[montecarlo] {summary['flight']}: {c['successful']}/{c['cases']} successful, "
+        f"{c['window_not_entered']} window never entered (an outcome: command at window "
+        f"close), {c['failed']} failed"
+    )
     for reason, k in summary["failures_by_reason"].items():
         if k:
-            print(f"  {k:6d} {reason}")
+            print(f"  {k:6d} failed: {reason}")
     we = summary["window_entry_fraction"]["of_all_cases"]
     hs = summary["handover_class_fractions"]["heat_shield_forward"]
     print(f"  window entered {_pct(we)} of cases; heat-shield-forward {_pct(hs)} of successful")
@@ -172,28 +187,28 @@ def add_window_tune_parser(p: argparse.ArgumentParser) -> None:
     _common(p, n_default=24, line_default="massless", lanes_default=8)
     p.add_argument(
         "--rounds",
-        type=int,
+        type=ascii_int(1, 20),
         default=1,
         metavar="R",
         help="coordinate-search rounds (steps halve each round; default 1)",
     )
     p.add_argument(
         "--pitch-step",
-        type=float,
+        type=ascii_float(0.01, 90.0),
         default=3.0,
         metavar="DEG",
         help="pitch-box shift step, deg (default 3)",
     )
     p.add_argument(
         "--rate-step",
-        type=float,
+        type=ascii_float(0.01, 360.0),
         default=10.0,
         metavar="DPS",
         help="rate-box shift step, deg/s (default 10)",
     )
     p.add_argument(
         "--open-step",
-        type=float,
+        type=ascii_float(0.001, 10.0),
         default=0.25,
         metavar="S",
         help="window-open time step, s (default 0.25)",

@@ -40,7 +40,8 @@ from typing import Any
 import numpy as np
 
 from .atomic import atomic_savefig, atomic_write, atomic_write_text
-from .errors import DataError
+from .errors import CpasError, DataError
+from .inputs import check_out_dir, loads_json, param_bounds, read_json_file, short
 
 FORMAT = "cpasjax-dispersions/1"
 RUN_FORMAT = "cpasjax-montecarlo/1"
@@ -103,7 +104,25 @@ OUTPUT_NAMES = (
 HANDOVER_CLASSES = ("apex_forward", "heat_shield_forward", "over_rotating")
 OK = "ok"
 WINDOW_NOT_ENTERED = "window never entered (command at window close)"
+"""An outcome, not a failure: the solver completed, the separation command came at window close
+(counted in summary ``counts.window_not_entered`` and ``outcomes``, not in ``failed``)."""
 NON_FINITE_OUTPUT = "non-finite output"
+#: Bounds of the dispersed values that are not one of the nine parameters (whose bounds are
+#: cpasjax.fit.BOUNDS): (lo, hi, unit). mated_mass_lbm's lower bound is the PTV mass (reference).
+OTHER_BOUNDS = {
+    "ramp_angle_deg": (-10.0, 20.0, "deg"),
+    "velocity_fps": (1.0, 2000.0, "ft/s"),
+    "mated_mass_lbm": (None, 200_000.0, "lbm"),
+    "mated_iyy_lbm_in2": (1.0, 1.0e11, "lbm in^2"),
+    "separation_lag_s": (0.0, 1.0, "s"),
+    "ac_rate_factor": (0.0, 5.0, "nd"),
+    "cpss_cg_dx_in": (-50.0, 50.0, "in"),
+    "cpss_cg_dz_in": (-50.0, 50.0, "in"),
+}
+
+
+class ChunksFailed(CpasError, RuntimeError):
+    """Some chunks of a run raised (the completed ones are kept; rerunning resumes): exit 1."""
 
 
 def log(msg: str) -> None:
@@ -150,21 +169,15 @@ def default_dispersions_text() -> str:
 
 
 def load_dispersions(path: str | Path | None, altitude_ft: float) -> Dispersions:
-    """Read and validate a dispersion file (default: the package's), ranges for ``altitude_ft``."""
+    """Read and validate a dispersion file (default: the package's), ranges for ``altitude_ft``
+    (the values' bounds are checked by :func:`check_dispersion_bounds` once the nominals are
+    known)."""
     if path is None:
-        text, name = default_dispersions_text(), "cpasjax/" + DEFAULT_DISPERSIONS
+        name = "cpasjax/" + DEFAULT_DISPERSIONS
+        doc = loads_json(default_dispersions_text(), name, "a dispersion JSON file")
     else:
         name = str(path)
-        try:
-            text = Path(path).read_text()
-        except FileNotFoundError:
-            raise DataError(name, None, "file not found", "a dispersion JSON file") from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise DataError(
-            name, None, f"invalid JSON ({e.msg}, line {e.lineno})", "a dispersion JSON file"
-        ) from None
+        doc = read_json_file(path, "a dispersion JSON file")
     return parse_dispersions(doc, altitude_ft, name)
 
 
@@ -207,11 +220,30 @@ def _range_for_altitude(spec, altitude_ft, name, where):
     if "by_altitude" in spec:
         bands = spec["by_altitude"]
         if not isinstance(bands, list) or not bands:
-            raise DataError(name, where + ".by_altitude", "not a list of bands", "bands")
+            raise DataError(
+                name,
+                where + ".by_altitude",
+                f"is {short(bands)}",
+                'a list of bands {"up_to_altitude_ft": ft, "range": [low, high]}',
+            )
         for i, band in enumerate(bands):
-            top = band.get("up_to_altitude_ft") if isinstance(band, dict) else None
+            key = f"{where}.by_altitude[{i}]"
+            if not isinstance(band, dict):
+                raise DataError(
+                    name, key, f"is {short(band)}", '{"up_to_altitude_ft": ft, "range": [lo, hi]}'
+                )
+            top = band.get("up_to_altitude_ft")
+            if top is not None and (
+                isinstance(top, bool) or not isinstance(top, (int, float)) or not math.isfinite(top)
+            ):
+                raise DataError(
+                    name,
+                    key + ".up_to_altitude_ft",
+                    f"is {short(top)}",
+                    "a finite altitude in ft, or no key (the last band)",
+                )
             if top is None or altitude_ft <= float(top):
-                return _check_range(band.get("range"), name, f"{where}.by_altitude[{i}].range")
+                return _check_range(band.get("range"), name, f"{key}.range")
         raise DataError(
             name,
             where + ".by_altitude",
@@ -230,8 +262,38 @@ def _check_range(r, name, where):
         and r[0] <= r[1]
     )
     if not ok:
-        raise DataError(name, where, f"{r!r}", "[low, high] with low <= high (finite numbers)")
+        raise DataError(name, where, short(r), "[low, high] with low <= high (finite numbers)")
     return float(r[0]), float(r[1])
+
+
+def check_dispersion_bounds(disp: Dispersions, nominal: dict, bag_strip_s: float, ref: dict):
+    """Every dispersed variable's extreme values (``range`` through its ``mode`` and the
+    nominal) within its bounds: :data:`cpasjax.fit.BOUNDS` for the nine parameters
+    (t_inflation_s around the observed bag strip), :data:`OTHER_BOUNDS` for the others. DataError
+    naming the variable otherwise (before anything is compiled)."""
+    from .config import PARAM_UNITS
+
+    pb = param_bounds(bag_strip_s)
+    for v in disp.variables:
+        if v.name in pb:
+            (lo, hi), unit = pb[v.name], PARAM_UNITS[v.name]
+            lo_open = False
+        else:
+            lo, hi, unit = OTHER_BOUNDS[v.name]
+            lo_open = lo is None
+            if lo is None:  # above the PTV mass: the CPSS gets the rest
+                lo = float(ref["mass_properties"]["ptv_mass_lbm"])
+        a, b = (float(x) for x in v.value(np.array([0.0, 1.0]), nominal[v.name]))
+        a, b = min(a, b), max(a, b)
+        bad = (a <= lo if lo_open else a < lo) or b > hi or not (math.isfinite(a + b))
+        if bad:
+            rel = "<" if lo_open else "<="
+            raise DataError(
+                disp.source,
+                f"variables.{v.name}",
+                f"{v.mode} range {[v.low, v.high]} gives {v.name} {a:.6g} .. {b:.6g} {unit}",
+                f"{lo:g} {rel} {v.name} <= {hi:g} {unit}",
+            )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -665,8 +727,13 @@ def setup(
     )
     if lanes < 1:
         raise DataError("--lanes", None, f"{lanes}", "a positive integer")
+    from .inputs import check_flight_model
+
+    check_flight_model(fl)
     p0 = api.nominal_params_for(fl)
     c0 = api.conditions_from_flight(fl)
+    nominal = nominal_values(p0, c0)
+    check_dispersion_bounds(disp, nominal, fl.events["bag_strip_s"], ref)
     t0 = float(p0.t_inflation_s)
     g = make_grid(t0, rate_hz)
     grid_spec = (float(g[0]), float(g[-1]), float(rate_hz))
@@ -676,7 +743,7 @@ def setup(
         disp=disp,
         base_params=p0,
         base_cond=c0,
-        nominal=nominal_values(p0, c0),
+        nominal=nominal,
         configuration=fl.configuration,
         options=options or mc_options(line),
         grid_spec=grid_spec,
@@ -716,6 +783,36 @@ def run_arguments(s: Setup, batch: int) -> dict:
             "diffrax": diffrax.__version__,
         },
     }
+
+
+def read_run_manifest(path: Path) -> dict:
+    """run.json of a previous run in ``--out``: a JSON object of format :data:`RUN_FORMAT`
+    (DataError naming the file otherwise: a damaged or foreign file is never overwritten)."""
+    doc = read_json_file(path, "a Monte Carlo run manifest (run.json)")
+    if not isinstance(doc, dict):
+        raise DataError(
+            str(path),
+            None,
+            f"is not a JSON object ({short(doc)})",
+            f'a run manifest {{"format": "{RUN_FORMAT}", ...}}, or a new --out',
+        )
+    if doc.get("format") != RUN_FORMAT:
+        raise DataError(
+            str(path), "format", f"is {short(doc.get('format'))}", f'"{RUN_FORMAT}", or a new --out'
+        )
+    if not isinstance(doc.get("arguments", {}), dict):
+        raise DataError(str(path), "arguments", "is not a JSON object", "the run's arguments")
+    a = doc.get("anchor_first_motion_s", 0.0)
+    if isinstance(a, bool) or not isinstance(a, (int, float)) or not math.isfinite(a):
+        raise DataError(
+            str(path),
+            "anchor_first_motion_s",
+            f"is {short(a)}",
+            "a finite time in s, or a new --out",
+        )
+    if not isinstance(doc.get("nominal_case", {}), dict):
+        raise DataError(str(path), "nominal_case", "is not a JSON object", "the nominal case")
+    return doc
 
 
 def fingerprint_of(args: dict) -> str:
@@ -904,18 +1001,23 @@ def percentiles(x) -> dict | None:
 
 
 def summarize(res: dict) -> dict:
-    """Statistics over the successful cases (solver ok, window entered, finite outputs); every
-    other case is counted by reason, never averaged in."""
+    """Statistics over the successful cases (solver ok, window entered, finite outputs). A case
+    whose window was never entered is an outcome (the solver completed; the command came at
+    window close): counted in ``counts.window_not_entered`` and ``outcomes``, not a failure.
+    Failures (solver status, non-finite output) are counted by reason; neither is averaged in."""
     from .model.simulate import STATUS
 
     n = len(res["case_index"])
     oc = outcomes(res)
     ok = oc == OK
+    not_entered = oc == WINDOW_NOT_ENTERED
     completed = (res["status"] == 0) & (oc != NON_FINITE_OUTPUT)
-    reasons = {WINDOW_NOT_ENTERED: 0, NON_FINITE_OUTPUT: 0}
+    reasons = {NON_FINITE_OUTPUT: 0}
     reasons.update({t: 0 for c, t in STATUS.items() if c != 0})
-    for r in oc[~ok]:
+    for r in oc[~ok & ~not_entered]:
         reasons[r] = reasons.get(r, 0) + 1
+    outcome_counts = {OK: int(np.sum(ok)), WINDOW_NOT_ENTERED: int(np.sum(not_entered))}
+    outcome_counts.update({k: v for k, v in reasons.items() if v})
     cls = handover_classes(res["out_handover_alpha_deg"])
     rc = res["ev_ramp_clear_s"]
 
@@ -928,14 +1030,17 @@ def summarize(res: dict) -> dict:
 
     return {
         "statistics_over": "successful cases: solver status ok, window entered, finite outputs "
-        "(failed cases are counted in failures_by_reason and not averaged in); event times in s "
-        "from each case's simulated ramp clear",
+        "(cases whose window was never entered are an outcome counted in "
+        "counts.window_not_entered; failed cases are counted in failures_by_reason; neither is "
+        "averaged in); event times in s from each case's simulated ramp clear",
         "counts": {
             "cases": n,
             "successful": int(np.sum(ok)),
+            "window_not_entered": int(np.sum(not_entered)),
             "completed": int(np.sum(completed)),
-            "failed": int(n - np.sum(ok)),
+            "failed": int(n - np.sum(ok) - np.sum(not_entered)),
         },
+        "outcomes": outcome_counts,
         "failures_by_reason": reasons,
         "window_entry_fraction": {
             "of_completed_cases": frac(res["window_entered"].astype(bool), completed),
@@ -1013,6 +1118,7 @@ def run_montecarlo(
         raise DataError("--n", None, f"{n}", "a positive number of cases")
     if batch < 1:
         raise DataError("--batch", None, f"{batch}", "a positive number of cases per chunk")
+    check_out_dir(out_dir)
     # The executor first: Ray starts its daemons with fork+exec, before JAX starts its threads.
     executor = make_executor(workers, address, backend)
     try:
@@ -1061,10 +1167,7 @@ def _montecarlo(
     manifest_path = out / "run.json"
     manifest = None
     if manifest_path.exists():
-        try:
-            manifest = json.loads(manifest_path.read_text())
-        except json.JSONDecodeError:
-            raise DataError(str(manifest_path), None, "invalid JSON", "a run manifest") from None
+        manifest = read_run_manifest(manifest_path)
         if manifest.get("fingerprint") != fp:
             diff = _diff_keys(manifest.get("arguments", {}), args)
             raise DataError(
@@ -1075,12 +1178,25 @@ def _montecarlo(
                 + ")",
                 "the same arguments to resume it, or a new --out",
             )
+    recorded = manifest.get("n_cases") if manifest else None
+    if isinstance(recorded, int) and not isinstance(recorded, bool) and n < recorded:
+        raise DataError(
+            "--n",
+            None,
+            f"{n} is fewer than the {recorded} cases of the run in {out} (its last chunk would be "
+            "recomputed with fewer cases)",
+            f"--n {recorded} (or more) to resume or extend that run, or a new --out",
+        )
     if lanes > batch:
         progress(
             f"[montecarlo] note: --lanes {lanes} > --batch {batch}: every chunk is padded "
             f"to {lanes} lanes"
         )
     t_start = time.perf_counter()
+    # Temporary chunk files left by a run that was killed mid-write (an exception removes its own;
+    # SIGKILL cannot): never read, removed here so a resumed folder holds only complete files.
+    for stale in (out / "chunks").glob(".chunk_*.npz.*.tmp"):
+        stale.unlink(missing_ok=True)
     chunks: dict[int, dict] = {}
     todo: dict[int, np.ndarray] = {}
     for k in range(-(-n // batch)):
@@ -1103,6 +1219,7 @@ def _montecarlo(
         "arguments": args,
         "anchor_first_motion_s": anchor,
         "nominal_case": nominal_case,
+        "n_cases": n,
     }
     atomic_write_text(manifest_path, _json_text(_clean(manifest)))
     tasks = {k: s.case_task(idx, anchor) for k, idx in todo.items()}
@@ -1135,7 +1252,7 @@ def _montecarlo(
             f"{int(res['pid'])})"
         )
     if failed_chunks:
-        raise RuntimeError(
+        raise ChunksFailed(
             f"{len(failed_chunks)} chunk(s) failed ({', '.join(map(str, sorted(failed_chunks)))}):"
             f" {next(iter(failed_chunks.values()))!r}; completed chunks are kept, rerun the same "
             "command to retry the missing ones"
@@ -1367,6 +1484,7 @@ def tune_window(
     if n < 1:
         raise DataError("--n", None, f"{n}", "a positive number of cases")
     out = Path(out_dir)
+    check_out_dir(out)
     t_start = time.perf_counter()
     executor = make_executor(workers, address, backend)  # before JAX starts (see run_montecarlo)
     cache: dict[Window, dict] = {}

@@ -185,13 +185,13 @@ def test_summary_schema_and_cases_table(base_run):
     ):
         assert key in s, key
     c = s["counts"]
-    assert c["cases"] == 8 and c["successful"] + c["failed"] == 8
+    assert c["cases"] == 8 and c["successful"] + c["window_not_entered"] + c["failed"] == 8
     assert sum(s["failures_by_reason"].values()) == c["failed"]
-    assert set(s["failures_by_reason"]) >= {
-        mc.WINDOW_NOT_ENTERED,
-        "max_steps reached",
-        "non-finite state (NaN/inf)",
-    }
+    assert set(s["failures_by_reason"]) >= {"max_steps reached", "non-finite state (NaN/inf)"}
+    # a window never entered is an outcome, counted apart from the failures
+    assert mc.WINDOW_NOT_ENTERED not in s["failures_by_reason"]
+    assert s["outcomes"][mc.WINDOW_NOT_ENTERED] == c["window_not_entered"]
+    assert sum(s["outcomes"].values()) == 8
     fr = s["handover_class_fractions"]
     assert set(fr) == set(mc.HANDOVER_CLASSES) and abs(sum(fr.values()) - 1.0) < 1e-12
     for k in ("p1", "p5", "p50", "p95", "p99", "min", "max", "mean", "n"):
