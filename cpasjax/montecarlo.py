@@ -641,7 +641,7 @@ def write_npz_atomic(path: Path, arrays: dict) -> None:
 def read_chunk(path: Path, fingerprint: str, case_index: np.ndarray) -> dict | None:
     """A complete chunk of this run, or None (missing, unreadable or other cases)."""
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # closed on failure
             d = {k: z[k] for k in z.files}
     except FileNotFoundError:
         return None
