@@ -1,8 +1,15 @@
 """cpasjax: differentiable simulator of the CPAS PTV/CPSS extraction-separation phase."""
 
-import jax
+from . import cache as _cache
 
+_cache.set_equinox_error_default()  # before equinox is imported (see cpasjax.cache)
+
+import jax  # noqa: E402
+
+# float64 throughout: the state equations and their forward sensitivities need it (diffrax FAQ);
+# this switches x64 on for the whole process.
 jax.config.update("jax_enable_x64", True)
+_cache.enable_compilation_cache()
 
 from .api import (  # noqa: E402
     as_flight,
@@ -16,6 +23,7 @@ from .api import (  # noqa: E402
     simulate,
     system,
 )
+from .cache import disable_compilation_cache, enable_compilation_cache  # noqa: E402
 from .config import (  # noqa: E402
     PARAM_NAMES,
     PARAM_UNITS,
@@ -57,6 +65,8 @@ __all__ = [
     "conditions_from_flight",
     "conditions_from_table1",
     "default_grid",
+    "disable_compilation_cache",
+    "enable_compilation_cache",
     "handover_class",
     "load_flight",
     "load_reference",

@@ -250,6 +250,12 @@ def _os_error_text(e: OSError) -> str:
     return os_error_text(e)
 
 
+_NO_CACHE_HELP = (
+    "do not use the persistent compilation cache (default: on, in ~/.cache/cpasjax/xla or "
+    "$CPASJAX_CACHE_DIR; CPASJAX_NO_CACHE=1 turns it off everywhere)"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every registered subcommand."""
     parser = argparse.ArgumentParser(
@@ -261,6 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--debug", action="store_true", help="print the traceback of an internal error (exit 3)"
     )
+    parser.add_argument("--no-cache", action="store_true", help=_NO_CACHE_HELP)
     for cmd in SUBCOMMANDS:
         p = sub.add_parser(
             cmd.name,
@@ -275,6 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
             default=argparse.SUPPRESS,
             help="print the traceback of an internal error (exit 3)",
         )
+        p.add_argument(
+            "--no-cache", action="store_true", default=argparse.SUPPRESS, help=_NO_CACHE_HELP
+        )
         p.set_defaults(run=cmd.run)
     return parser
 
@@ -286,6 +296,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help, --version, usage errors
         return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
+    if getattr(args, "no_cache", False):
+        from cpasjax.cache import disable_compilation_cache
+
+        disable_compilation_cache()
     return run_guarded(lambda: args.run(args), debug=bool(getattr(args, "debug", False)))
 
 
