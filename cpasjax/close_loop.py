@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import fit
+from . import fit, uncertainty
 from .config import PARAM_NAMES, Params
 from .errors import DataError
 from .model.effects import (
@@ -1209,11 +1209,10 @@ def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say):
 
 
 def effect_covariance(ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bounds):
-    """Gauss-Newton covariance (s^2 (J^T J)^+) of the fitted coordinates ``cols`` of v in
-    physical units; returns (names, sigma, correlation)."""
-    used = w > 0
+    """Covariance of the fitted coordinates ``cols`` of v in physical units, corrected for
+    coloured residuals (:func:`cpasjax.uncertainty.output_error_covariance`, as the
+    reconstruction fit); returns (names, sigma, correlation)."""
     p = len(cols)
-    s2 = float(np.sum(ev.e[used] ** 2) / max(int(used.sum()) - p, 1))
     dx = np.ones(p)
     names = []
     Db = fit.dphysical_du(v[:N_BASE], bounds)
@@ -1226,12 +1225,7 @@ def effect_covariance(ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bo
             dx[j] = s
             names.append(f if c is None else f"{f}[{c}]")
     Jx = (w[:, None] * ev.jac) / dx[None, :]
-    scale = np.linalg.norm(Jx, axis=0)
-    scale = np.where(scale > 0, scale, 1.0)
-    U, S, Vt = np.linalg.svd(Jx / scale, full_matrices=False)
-    keep = S > fit.SV_RTOL * float(S.max())
-    Sinv2 = np.where(keep, 1.0 / np.where(keep, S, 1.0) ** 2, 0.0)
-    cov = s2 * ((Vt.T * Sinv2) @ Vt) / np.outer(scale, scale)
+    cov = uncertainty.output_error_covariance(Jx, w, ev.e, fit.residual_blocks(ev.e.size), p)["cov"]
     sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.where(np.outer(sig, sig) > 0, cov / np.outer(sig, sig), 0.0)

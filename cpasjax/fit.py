@@ -67,7 +67,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import api
+from . import api, uncertainty
 from .config import PARAM_NAMES, PARAM_UNITS, Conditions, Params
 from .errors import DataError
 from .flight import Flight
@@ -780,10 +780,14 @@ CORR_MAX = 0.95
 def covariance(
     ev: Evaluation, w: np.ndarray, u: np.ndarray, free: np.ndarray, bounds: Bounds
 ) -> dict[str, Any]:
-    """Gauss-Newton covariance of the free parameters at ``u``, in physical units.
+    """Covariance of the free parameters at ``u``, in physical units.
 
-    cov_u = s^2 A^+ B A^+, A = J^T J, B = J^T W^2 J with J = W de/du (= s^2 A^-1 for 0/1
-    weights); s^2 = sum over weighted entries of e^2 / (n - p). cov_x = D cov_u D, D = dx/du.
+    ``cov`` / ``sigma``: the output-error covariance corrected for coloured residuals
+    (:func:`cpasjax.uncertainty.output_error_covariance`, per-channel residual autocorrelation);
+    ``cov_white`` / ``sigma_white``: the plain s^2 (J^T J)^-1 bound, s^2 = sum of the weighted
+    squared residuals / (n - p), which assumes independent residuals and is too small when they
+    are coloured. Also ``identifiability`` (singular directions), ``lags`` (autocorrelation
+    truncation per channel, frames), flags of poorly determined parameters.
     """
     idx = np.flatnonzero(free)
     p = idx.size
@@ -794,29 +798,27 @@ def covariance(
     if p == 0:
         out.update(
             cov=np.zeros((0, 0)),
+            cov_white=np.zeros((0, 0)),
             sigma={},
+            sigma_white={},
+            method=uncertainty.METHOD,
+            lags={},
+            identifiability=None,
             corr=np.zeros((0, 0)),
             s2=float("nan"),
             singular_values=[],
         )
         return out
-    used = w > 0
-    n = int(used.sum())
-    s2 = float(np.sum(ev.e[used] ** 2) / max(n - p, 1))
     D = dphysical_du(u, bounds)[idx]
     Jx = (w[:, None] * ev.jac[:, idx]) / D[None, :]  # d(w e)/dx
+    oe = uncertainty.output_error_covariance(Jx, w, ev.e, residual_blocks(ev.e.size), p)
+    s2, cov, cov_white = oe["s2"], oe["cov"], oe["cov_white"]
     scale = np.linalg.norm(Jx, axis=0)
     scale = np.where(scale > 0, scale, 1.0)
-    Js = Jx / scale
-    U, S, Vt = np.linalg.svd(Js, full_matrices=False)
+    _, S, Vt = np.linalg.svd(Jx / scale, full_matrices=False)
     smax = float(S.max()) if S.size else 0.0
-    keep = S > SV_RTOL * smax
-    Sinv = np.where(keep, 1.0 / np.where(keep, S, 1.0), 0.0)
-    Ainv_s = (Vt.T * Sinv**2) @ Vt
-    Bs = (Js * (w**2)[:, None]).T @ Js
-    cov_s = s2 * Ainv_s @ Bs @ Ainv_s
-    cov = cov_s / np.outer(scale, scale)
     sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    sig_white = np.sqrt(np.maximum(np.diag(cov_white), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sig, sig)
     corr = np.where(np.isfinite(corr), corr, 0.0)
@@ -843,12 +845,25 @@ def covariance(
     out.update(
         cov=cov,
         sigma={k: float(sig[j]) for j, k in enumerate(names)},
+        sigma_white={k: float(sig_white[j]) for j, k in enumerate(names)},
+        cov_white=cov_white,
+        method=oe["method"],
+        lags=oe["lags"],
         corr=corr,
         s2=s2,
         singular_values=[float(s / smax) for s in S],
+        identifiability=uncertainty.identifiability(Jx, names),
         flags={k: v for k, v in flags.items() if v},
     )
     return out
+
+
+def residual_blocks(n_rows: int) -> list[tuple[int, int, str]]:
+    """Row blocks of a residual vector: each channel's frames (time order), then the events."""
+    n_ev = len(EVENTS)
+    n_t = (n_rows - n_ev) // len(CHANNELS)
+    blocks = [(i * n_t, (i + 1) * n_t, c) for i, c in enumerate(CHANNELS)]
+    return blocks + [(n_rows - n_ev, n_rows, "events")]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -918,10 +933,21 @@ def target_from_evaluation(
     return add_noise(clean, seed) if noise else clean
 
 
-def add_noise(target: Target, seed: int) -> Target:
-    """White Gaussian noise at the target's own sigmas on every present value and event."""
+def add_noise(target: Target, seed: int, correlation_s: float = 0.0) -> Target:
+    """Gaussian noise at the target's own sigmas on every present value and event.
+
+    ``correlation_s`` > 0: coloured frame noise, a first-order Gauss-Markov process per channel
+    (autocorrelation exp(-|dt| / correlation_s), same marginal sigma), the kind of residual that
+    model error leaves; 0: white.
+    """
     rng = np.random.default_rng(seed)
-    vals = target.values + rng.standard_normal(target.values.shape) * target.sigma
+    z = rng.standard_normal(target.values.shape)
+    if correlation_s > 0.0:
+        dt = np.diff(target.t_s, prepend=target.t_s[0])
+        phi = np.exp(-np.abs(dt) / correlation_s)
+        for k in range(1, z.shape[1]):
+            z[:, k] = phi[k] * z[:, k - 1] + np.sqrt(1.0 - phi[k] ** 2) * z[:, k]
+    vals = target.values + z * target.sigma
     ev = target.event_obs_s + rng.standard_normal(target.event_obs_s.shape) * target.event_sigma_s
     return dataclasses.replace(
         target,
@@ -975,7 +1001,8 @@ class FitResult:
     params: Params
     values: dict[str, float]
     sigmas: dict[str, float | None]
-    """1-sigma of the free parameters; None for fixed ones."""
+    """1-sigma of the free parameters (output-error, corrected for coloured residuals: see
+    :mod:`cpasjax.uncertainty`); None for fixed ones."""
     free: tuple[str, ...]
     correlation_names: list[str]
     correlation: np.ndarray
@@ -995,6 +1022,10 @@ class FitResult:
     target: Target = field(repr=False)
     start_eval: Evaluation | None = field(default=None, repr=False)
     final_eval: Evaluation | None = field(default=None, repr=False)
+    sigmas_white: dict[str, float | None] = field(default_factory=dict)
+    """The plain s^2 (J^T J)^-1 bound (independent residuals assumed): a lower bound."""
+    uncertainty: dict = field(default_factory=dict)
+    """Method, residual-autocorrelation lags per channel, identifiability."""
 
     def to_dict(self) -> dict:
         """The fit.json content."""
@@ -1004,6 +1035,7 @@ class FitResult:
                 k: {
                     "value": self.values[k],
                     "sigma": self.sigmas[k],
+                    "sigma_white": self.sigmas_white.get(k),
                     "unit": PARAM_UNITS[k],
                     "free": k in self.free,
                 }
@@ -1030,6 +1062,12 @@ class FitResult:
             "stages": [s.to_dict() for s in self.stages],
             "start": self.start.to_dict(),
             "bounds": self.target.bounds.as_dict(),
+            "uncertainty": {
+                "sigma": self.uncertainty.get("method"),
+                "sigma_white": "s^2 (J^T W J)^-1, residuals assumed independent (a lower bound)",
+                "residual_correlation_lag_frames": self.uncertainty.get("lags", {}),
+            },
+            "identifiability": self.uncertainty.get("identifiability"),
         }
 
 
@@ -1146,6 +1184,7 @@ def fit(
     x = np.asarray(to_physical(jnp.asarray(u), target.bounds))
     values = {k: float(x[i]) for i, k in enumerate(PARAM_NAMES)}
     sigmas = {k: cov["sigma"].get(k) for k in PARAM_NAMES}
+    sigmas_white = {k: cov["sigma_white"].get(k) for k in PARAM_NAMES}
     if converged and cov["flags"]:
         message += "; undetermined: " + ", ".join(cov["flags"])
     res = FitResult(
@@ -1172,6 +1211,12 @@ def fit(
         target=target,
         start_eval=start_eval,
         final_eval=cur,
+        sigmas_white=sigmas_white,
+        uncertainty={
+            "method": cov["method"],
+            "lags": cov["lags"],
+            "identifiability": cov["identifiability"],
+        },
     )
     opt.say(
         f"fit {target.test_id}: {message}; {res.iterations} iterations, {n_eval} evaluations, "

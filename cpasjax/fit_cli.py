@@ -348,16 +348,31 @@ def report_markdown(result, files, *, line: str, command: str = "") -> str:
         "",
         "## Parameters",
         "",
-        "| parameter | paper name | unit | start | fit | 1-sigma | bounds | Table 2 |",
-        "|---|---|---|---|---|---|---|---|",
+        "| parameter | paper name | unit | start | fit | 1-sigma | 1-sigma (white) | bounds "
+        "| Table 2 |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for k in PARAM_NAMES:
         s = result.sigmas[k]
+        sw = result.sigmas_white.get(k)
         out.append(
             f"| {k} | {F.PAPER_NAMES[k]} | {PARAM_UNITS[k]} | {_fmt(start[k])} | "
             f"{_fmt(result.values[k], 5)} | {_fmt(s, 2) if s is not None else 'fixed'} | "
+            f"{_fmt(sw, 2) if sw is not None else ''} | "
             f"{_fmt(b[k][0])} .. {_fmt(b[k][1])} | {_fmt(t2.get(k))} |"
         )
+    out += [
+        "",
+        "1-sigma: the output-error bound corrected for coloured residuals (residual "
+        "autocorrelation per channel, Morelli & Klein); 1-sigma (white): s^2 (J^T J)^-1, which "
+        "assumes independent residuals and is too small when they are coloured.",
+    ]
+    ident = result.uncertainty.get("identifiability")
+    if ident and ident.get("worst_directions"):
+        out += ["", "Worst-determined parameter combinations (scaled units):", ""]
+        for wd in ident["worst_directions"]:
+            comb = ", ".join(f"{v:+.2f} {k}" for k, v in wd["combination"].items())
+            out.append(f"- relative singular value {wd['relative_singular_value']:.2e}: {comb}")
     if result.undetermined:
         out += ["", "Not determined by the data:", ""]
         for k, v in result.undetermined.items():
@@ -410,7 +425,7 @@ def table2_text(result, line: str) -> str:
     t2 = table2_reference(tg.test_id)
     head = (
         f"{'parameter':18s} {'paper name':16s} {'unit':8s} {'fit':>11s} {'1-sigma':>9s} "
-        f"{'Table 2':>8s}"
+        f"{'(white)':>9s} {'Table 2':>8s}"
     )
     rows = [
         f"{tg.test_id} reconstruction ({tg.configuration}, {line} line), paper Table 2 form:",
@@ -419,11 +434,25 @@ def table2_text(result, line: str) -> str:
     ]
     for k in PARAM_NAMES:
         s = result.sigmas[k]
+        sw = result.sigmas_white.get(k)
         ref_v = t2.get(k)
         rows.append(
             f"{k:18s} {F.PAPER_NAMES[k]:16s} {PARAM_UNITS[k]:8s} {result.values[k]:11.5g} "
             f"{('fixed' if s is None else format(s, '.2g')):>9s} "
+            f"{('' if sw is None else format(sw, '.2g')):>9s} "
             f"{('' if ref_v is None else format(ref_v, 'g')):>8s}"
+        )
+    rows.append(
+        "1-sigma: output-error bound corrected for coloured residuals (Morelli & Klein); "
+        "(white): s^2 (J^T J)^-1, residuals assumed independent"
+    )
+    worst = (result.uncertainty.get("identifiability") or {}).get("worst_directions") or []
+    if worst:
+        w0 = worst[0]
+        comb = " ".join(f"{v:+.2f} {k}" for k, v in w0["combination"].items())
+        rows.append(
+            f"worst-determined direction (relative singular value "
+            f"{w0['relative_singular_value']:.1e}): {comb}"
         )
     rms = ", ".join(f"{k} {v:.3g}" for k, v in result.rms.items())
     rows.append(f"RMS fit - BET: {rms}")

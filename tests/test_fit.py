@@ -314,10 +314,14 @@ def test_cli_writes_fit_json_and_report(tmp_path: Path, capsys) -> None:
     assert doc["flight"] == "CDT39"
     assert set(doc["parameters"]) == set(cj.PARAM_NAMES)
     for k, p in doc["parameters"].items():
-        assert {"value", "sigma", "unit"} <= set(p)
+        assert {"value", "sigma", "sigma_white", "unit"} <= set(p)
         assert p["unit"] == cj.PARAM_UNITS[k]
         assert isinstance(p["value"], float)
         assert (p["sigma"] is None) == (k not in ("cmq_wake", "kcm_ptv"))
+    assert "Morelli" in doc["uncertainty"]["sigma"]
+    ident = doc["identifiability"]
+    assert ident["names"] == ["cmq_wake", "kcm_ptv"] and len(ident["worst_directions"]) == 2
+    assert 0.0 < ident["worst_directions"][0]["relative_singular_value"] <= 1.0
     assert doc["correlation"]["names"] == ["cmq_wake", "kcm_ptv"]
     m = np.asarray(doc["correlation"]["matrix"])
     assert m.shape == (2, 2) and np.allclose(np.diag(m), 1.0) and np.allclose(m, m.T)
@@ -395,3 +399,39 @@ def test_read_start_params_accepts_fit_json(tmp_path: Path) -> None:
     assert float(fit_cli.read_start_params(str(p), base).cmq) == 0.25
     p.write_text(json.dumps({"cds_ft2": 500.0}))
     assert float(fit_cli.read_start_params(str(p), base).cds_ft2) == 500.0
+
+
+@pytest.mark.slow
+def test_output_error_sigma_covers_coloured_residuals(truth, clean_synthetic) -> None:
+    """Coloured residuals (first-order Gauss-Markov noise, 0.1 s correlation time, as model error
+    leaves them): the plain s^2 (J^T J)^-1 sigma is too small, the output-error sigma (residual
+    autocorrelation folded in) matches the spread of (fit - truth) over 20 realisations within
+    1.5x. Same cheap scheme as the white-noise test above (one Gauss-Newton step from the
+    truth per realisation)."""
+    free = ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv")
+    mask = np.array([k in free for k in cj.PARAM_NAMES])
+    opt = fit.FitOptions(line="massless", verbose=False, max_iter=1, lambda0=1e-9)
+    w = fit.stage_weights(clean_synthetic, "joint")
+    u_truth = fit.to_unconstrained(fit.params_to_vector(truth), clean_synthetic.bounds)
+    at_truth = fit.evaluate(fit.make_problem(clean_synthetic, opt), u_truth)
+    errs, sigs, sigs_white, lags = [], [], [], []
+    for seed in range(200, 220):
+        synth = fit.add_noise(clean_synthetic, seed=seed, correlation_s=0.1)
+        problem = fit.make_problem(synth, opt)
+        start = fit.restandardize(at_truth, clean_synthetic, synth)
+        u, ev, _ = fit.levenberg_marquardt(
+            lambda x, p=problem: fit.evaluate(p, x), u_truth, mask, w, opt, start=start
+        )
+        cov = fit.covariance(ev, w, u, mask, synth.bounds)
+        x = np.asarray(fit.to_physical(u, synth.bounds))
+        errs.append([x[cj.PARAM_NAMES.index(k)] - TRUTH[k] for k in free])
+        sigs.append([cov["sigma"][k] for k in free])
+        sigs_white.append([cov["sigma_white"][k] for k in free])
+        lags.append(cov["lags"]["pitch_deg"])
+    spread = np.sqrt(np.mean(np.square(errs), axis=0))
+    ratio = spread / np.mean(sigs, axis=0)
+    ratio_white = spread / np.mean(sigs_white, axis=0)
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(free, ratio, strict=True))
+    assert np.all(ratio_white > 2.0), dict(zip(free, ratio_white, strict=True))
+    # 0.1 s correlation at 100 Hz: the autocorrelation falls below 0.05 after ~30 frames
+    assert 20 <= np.median(lags) <= 120, lags
