@@ -629,9 +629,33 @@ class StageResult:
     converged: bool
     message: str
     wall_s: float
+    gn_step_sigma: float | None = None
+    """Size of the remaining Gauss-Newton step at the end point, max over the free parameters of
+    |step| / sigma_white (u-space): how far from the least-squares optimum the stage stopped, in
+    units of the parameters' own (white, i.e. smallest) uncertainty. None if not computable."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self) | {"free": list(self.free)}
+
+
+GN_STEP_SIGMA_TOL = 0.1  # a stop further than this from the optimum is said in the message
+
+
+def gn_step_sigma(ev: Evaluation, w: np.ndarray, idx: np.ndarray) -> float | None:
+    """max_i |delta_i| / sigma_i of the undamped Gauss-Newton step delta = -(J^T J)^+ J^T r at
+    ``ev`` (J = w de/du over the columns ``idx``, r = w e), sigma_i^2 = s^2 (J^T J)^+_ii."""
+    if idx.size == 0 or not ev.finite():
+        return None
+    used = w > 0
+    J = (w[:, None] * ev.jac[:, idx])[used]
+    r = (w * ev.e)[used]
+    A = J.T @ J
+    d = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    Ainv = np.linalg.pinv(A / np.outer(d, d), rcond=1e-12) / np.outer(d, d)
+    delta = -Ainv @ (J.T @ r)
+    s2 = float(r @ r) / max(r.size - idx.size, 1)
+    sig = np.sqrt(np.maximum(s2 * np.diag(Ainv), 1e-300))
+    return float(np.max(np.abs(delta) / sig))
 
 
 def _cost(e, w):
@@ -696,6 +720,7 @@ def levenberg_marquardt(
             conv,
             msg,
             time.perf_counter() - t_start,
+            gn_step_sigma(cur, w, idx),
         )
 
     why = bad(cur)
@@ -1180,6 +1205,12 @@ def fit(
             message += " (earlier: " + "; ".join(notes) + ")"
     elif len(notes) > 1:
         message = "; ".join(notes)
+    gn = stages[-1].gn_step_sigma if stages else None
+    if gn is not None and gn > GN_STEP_SIGMA_TOL:
+        message += (
+            f"; the remaining Gauss-Newton step is {gn:.2f} sigma (> {GN_STEP_SIGMA_TOL}): "
+            "the optimum is not reached to a tenth of a sigma"
+        )
     cov = covariance(cur, w, u, last_free, target.bounds)
     x = np.asarray(to_physical(jnp.asarray(u), target.bounds))
     values = {k: float(x[i]) for i, k in enumerate(PARAM_NAMES)}
