@@ -267,9 +267,13 @@ def test_resume_recomputes_only_missing_chunk(base_run, tmp_path, capsys):
     assert "seed 3 (on disk) vs 4 (now)" in str(e.value)
 
 
-def test_failed_cases_counted_with_reason(tmp_path):
+def test_failed_cases_counted_with_reason(tmp_path, monkeypatch):
     doc = json.loads(mc.default_dispersions_text())
-    # CdS down to 1 % of nominal: the line tension never reaches half the weight on those cases
+    # CdS down to 1 % of nominal: the line tension never reaches half the weight on those cases.
+    # Such a CdS is outside the dispersion bounds (rejected before compiling, tests/test_hostile);
+    # the bound is widened here because this test is about how failed cases are counted.
+    bounds = mc.param_bounds
+    monkeypatch.setattr(mc, "param_bounds", lambda bag: {**bounds(bag), "cds_ft2": (1.0, 1000.0)})
     doc["variables"]["cds_ft2"] = {"mode": "scale", "range": [0.01, 1.0]}
     f = tmp_path / "absurd.json"
     f.write_text(json.dumps(doc))
