@@ -1254,3 +1254,107 @@ def fit(
         f"{res.wall_s:.1f} s"
     )
     return res
+
+
+# ---------------------------------------------------------------------------------------------
+# Multi-start check
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class MultiStart:
+    """Outcome of :func:`multistart`: does the optimum depend on where the fit starts?"""
+
+    results: list[FitResult]
+    best: int
+    """Index of the lowest-cost result."""
+    same_cost: list[bool]
+    """Cost within ``cost_rtol`` (relative) of the best."""
+    same_params: list[bool]
+    """Every free parameter within ``sigma_frac`` of its (best fit's) sigma from the best."""
+    cost_rtol: float
+    sigma_frac: float
+
+    @property
+    def fraction(self) -> float:
+        """Fraction of starts that reach the best optimum (cost and parameters)."""
+        ok = [a and b for a, b in zip(self.same_cost, self.same_params, strict=True)]
+        return sum(ok) / len(ok)
+
+    def to_dict(self) -> dict:
+        best = self.results[self.best]
+        return {
+            "starts": len(self.results),
+            "fraction_reaching_best": self.fraction,
+            "criterion": (
+                f"cost within {self.cost_rtol:g} (relative) of the best and every free parameter "
+                f"within {self.sigma_frac:g} sigma of the best fit"
+            ),
+            "best_cost": best.cost,
+            "runs": [
+                {
+                    "start": r.start.to_dict(),
+                    "cost": r.cost,
+                    "converged": r.converged,
+                    "same_cost": c,
+                    "same_params": p,
+                    "values": r.values,
+                }
+                for r, c, p in zip(self.results, self.same_cost, self.same_params, strict=True)
+            ],
+        }
+
+
+def random_starts(target: Target, n: int, seed: int, margin: float = 0.1) -> list[Params]:
+    """``n`` start points drawn uniformly inside the bounds (``margin`` of each range kept off
+    either bound), the first one the target's nominal."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(target.bounds.lo), np.asarray(target.bounds.hi)
+    span = hi - lo
+    starts = [target.nominal]
+    for _ in range(n - 1):
+        x = lo + span * (margin + (1.0 - 2.0 * margin) * rng.random(lo.size))
+        starts.append(params_from_vector(jnp.asarray(x)))
+    return starts[:n]
+
+
+def multistart(
+    flight_or_target: Flight | Target | str,
+    n: int,
+    *,
+    seed: int = 0,
+    free: Sequence[str] | None = None,
+    options: FitOptions | None = None,
+    problem: Problem | None = None,
+    cost_rtol: float = 1e-3,
+    sigma_frac: float = 0.5,
+) -> MultiStart:
+    """The staged fit from ``n`` starts (:func:`random_starts`; one compiled function for all):
+    which fraction reaches the best cost (within ``cost_rtol``) with parameters within
+    ``sigma_frac`` of the best fit's sigma."""
+    if n < 1:
+        raise DataError("--starts", None, f"is {n}", "an integer >= 1")
+    opt = options or FitOptions()
+    target = (
+        flight_or_target
+        if isinstance(flight_or_target, Target)
+        else target_from_flight(flight_or_target)
+    )
+    problem = problem or make_problem(target, opt)
+    results = []
+    for i, st in enumerate(random_starts(target, n, seed)):
+        opt.say(f"start {i + 1}/{n}")
+        results.append(fit(target, start=st, free=free, options=opt, problem=problem))
+    costs = np.array([r.cost if np.isfinite(r.cost) else np.inf for r in results])
+    best = int(np.argmin(costs))
+    b = results[best]
+    same_cost = [bool(c <= costs[best] * (1.0 + cost_rtol)) for c in costs]
+    same_params = []
+    for r in results:
+        ok = True
+        for k in b.free:
+            s = b.sigmas.get(k)
+            if s is None or not np.isfinite(s) or abs(r.values[k] - b.values[k]) > sigma_frac * s:
+                ok = False
+        same_params.append(ok)
+    return MultiStart(results, best, same_cost, same_params, cost_rtol, sigma_frac)

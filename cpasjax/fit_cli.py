@@ -67,6 +67,23 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         help="LM iterations per stage (25; the joint stage gets 2N)",
     )
     parser.add_argument(
+        "--starts",
+        type=ascii_int(1, 1000),
+        default=1,
+        metavar="N",
+        help="multi-start check (with --effect none): the staged fit from N starts (the nominal "
+        "and N-1 drawn uniformly inside the bounds, --seed), the best one reported, and the "
+        "fraction of starts reaching its cost (1e-3 relative) with every parameter within 0.5 "
+        "sigma of it (fit.json 'multistart')",
+    )
+    parser.add_argument(
+        "--seed",
+        type=ascii_int(0, 2**63 - 1),
+        default=0,
+        metavar="S",
+        help="seed of the --starts draws (0)",
+    )
+    parser.add_argument(
         "--effect",
         default="auto",
         metavar="NAME",
@@ -503,16 +520,28 @@ def run_fit(args: argparse.Namespace) -> int:
             f"{short(effect)} is not a library effect",
             "auto, none or one of " + ", ".join(EFFECT_PARAMS),
         )
+    starts = getattr(args, "starts", 1)
+    if effect != "none" and starts > 1:
+        raise cj.DataError(
+            "--starts", None, "works on the declared model only", "--effect none with --starts"
+        )
     if effect != "none":
         args.effect = effect
         if free is not None:
             raise cj.DataError("--free", None, "cannot be combined with --effect", "one of them")
         return run_effect_fit(args, flight, start, line)
     opt = F.FitOptions(line=line, max_iter=args.max_iter, verbose=not args.quiet)
-    result = F.fit(flight, start=start, free=free, options=opt)
+    multi = None
+    if starts > 1:
+        multi = F.multistart(flight, starts, seed=getattr(args, "seed", 0), free=free, options=opt)
+        result = multi.results[multi.best]
+    else:
+        result = F.fit(flight, start=start, free=free, options=opt)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     doc = result.to_dict() | {"line": line}
+    if multi is not None:
+        doc["multistart"] = multi.to_dict()
     write_json_atomic(out / "fit.json", doc)
     files = make_plots(result, out)
     cmd = "cpasjax fit " + " ".join(
@@ -526,6 +555,12 @@ def run_fit(args: argparse.Namespace) -> int:
     )
     write_text_atomic(out / "report.md", report_markdown(result, files, line=line, command=cmd))
     print(table2_text(result, line))
+    if multi is not None:
+        print(
+            f"multi-start: {round(multi.fraction * starts)} of {starts} starts reach the best "
+            f"optimum ({multi.fraction:.0%}; cost within 1e-3, "
+            "parameters within 0.5 sigma)"
+        )
     state = "" if result.converged else "NOT CONVERGED: "
     print(
         f"{result.test_id}: {state}{result.message}; wrote {out / 'fit.json'}, {out / 'report.md'}"

@@ -435,3 +435,24 @@ def test_output_error_sigma_covers_coloured_residuals(truth, clean_synthetic) ->
     assert np.all(ratio_white > 2.0), dict(zip(free, ratio_white, strict=True))
     # 0.1 s correlation at 100 Hz: the autocorrelation falls below 0.05 after ~30 frames
     assert 20 <= np.median(lags) <= 120, lags
+
+
+@pytest.mark.slow
+def test_multistart_two_parameters_reach_one_optimum(clean_synthetic) -> None:
+    """Two well-determined parameters (Mated_cmq_wake, KCm_ptv) on a noisy synthetic flight:
+    the nominal start and a start drawn inside the bounds reach the same cost and the same
+    values within 0.5 sigma; the summary is JSON and the problem is compiled once."""
+    synth = fit.add_noise(clean_synthetic, seed=11)
+    problem = fit.make_problem(synth, OPT)
+    traces = fit.trace_count()
+    ms = fit.multistart(
+        synth, 2, seed=3, free=("cmq_wake", "kcm_ptv"), options=OPT, problem=problem
+    )
+    assert fit.trace_count() == traces
+    starts = [r.start.to_dict() for r in ms.results]
+    assert starts[0] == synth.nominal.to_dict() and starts[1] != starts[0]
+    assert all(r.converged for r in ms.results), [r.message for r in ms.results]
+    assert ms.fraction == 1.0, ms.to_dict()
+    for k in ("cmq_wake", "kcm_ptv"):
+        assert abs(ms.results[ms.best].values[k] - TRUTH[k]) <= 3.0 * ms.results[ms.best].sigmas[k]
+    json.dumps(fit_cli._clean(ms.to_dict()), allow_nan=False)
