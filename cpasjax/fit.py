@@ -1305,16 +1305,26 @@ class MultiStart:
         }
 
 
-def random_starts(target: Target, n: int, seed: int, margin: float = 0.1) -> list[Params]:
-    """``n`` start points drawn uniformly inside the bounds (``margin`` of each range kept off
-    either bound), the first one the target's nominal."""
+def random_starts(
+    target: Target,
+    n: int,
+    seed: int,
+    free: Sequence[str] | None = None,
+    base: Params | None = None,
+    margin: float = 0.1,
+) -> list[Params]:
+    """``n`` start points: ``base`` (default the target's nominal), then n - 1 with the ``free``
+    parameters (default all nine) drawn uniformly inside their bounds (``margin`` of each range
+    kept off either bound) and the others kept at ``base``."""
     rng = np.random.default_rng(seed)
+    base = target.nominal if base is None else base
     lo, hi = np.asarray(target.bounds.lo), np.asarray(target.bounds.hi)
-    span = hi - lo
-    starts = [target.nominal]
+    mask = _free_mask(PARAM_NAMES if free is None else tuple(free))
+    x0 = np.asarray(params_to_vector(base))
+    starts = [base]
     for _ in range(n - 1):
-        x = lo + span * (margin + (1.0 - 2.0 * margin) * rng.random(lo.size))
-        starts.append(params_from_vector(jnp.asarray(x)))
+        x = lo + (hi - lo) * (margin + (1.0 - 2.0 * margin) * rng.random(lo.size))
+        starts.append(params_from_vector(jnp.asarray(np.where(mask, x, x0))))
     return starts[:n]
 
 
@@ -1323,13 +1333,15 @@ def multistart(
     n: int,
     *,
     seed: int = 0,
+    start: Params | None = None,
     free: Sequence[str] | None = None,
     options: FitOptions | None = None,
     problem: Problem | None = None,
     cost_rtol: float = 1e-3,
     sigma_frac: float = 0.5,
 ) -> MultiStart:
-    """The staged fit from ``n`` starts (:func:`random_starts`; one compiled function for all):
+    """The staged fit from ``n`` starts (:func:`random_starts` around ``start``; one compiled
+    function for all):
     which fraction reaches the best cost (within ``cost_rtol``) with parameters within
     ``sigma_frac`` of the best fit's sigma."""
     if n < 1:
@@ -1342,7 +1354,7 @@ def multistart(
     )
     problem = problem or make_problem(target, opt)
     results = []
-    for i, st in enumerate(random_starts(target, n, seed)):
+    for i, st in enumerate(random_starts(target, n, seed, free=free, base=start)):
         opt.say(f"start {i + 1}/{n}")
         results.append(fit(target, start=st, free=free, options=opt, problem=problem))
     costs = np.array([r.cost if np.isfinite(r.cost) else np.inf for r in results])

@@ -533,7 +533,9 @@ def run_fit(args: argparse.Namespace) -> int:
     opt = F.FitOptions(line=line, max_iter=args.max_iter, verbose=not args.quiet)
     multi = None
     if starts > 1:
-        multi = F.multistart(flight, starts, seed=getattr(args, "seed", 0), free=free, options=opt)
+        multi = F.multistart(
+            flight, starts, seed=getattr(args, "seed", 0), start=start, free=free, options=opt
+        )
         result = multi.results[multi.best]
     else:
         result = F.fit(flight, start=start, free=free, options=opt)
