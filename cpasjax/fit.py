@@ -1125,6 +1125,15 @@ def _free_mask(names: Sequence[str]) -> np.ndarray:
     return np.array([k in names for k in PARAM_NAMES])
 
 
+def _target_and_problem(flight_or_target, opt: FitOptions, problem: Problem | None):
+    target = (
+        flight_or_target
+        if isinstance(flight_or_target, Target)
+        else target_from_flight(flight_or_target)
+    )
+    return target, problem or make_problem(target, opt)
+
+
 def fit(
     flight_or_target: Flight | Target | str,
     *,
@@ -1142,12 +1151,7 @@ def fit(
     """
     t0 = time.perf_counter()
     opt = options or FitOptions()
-    target = (
-        flight_or_target
-        if isinstance(flight_or_target, Target)
-        else target_from_flight(flight_or_target)
-    )
-    problem = problem or make_problem(target, opt)
+    target, problem = _target_and_problem(flight_or_target, opt, problem)
     start = target.nominal if start is None else start
     free_all = _free_mask(PARAM_NAMES if free is None else tuple(free))
     n_eval = 0
@@ -1347,12 +1351,7 @@ def multistart(
     if n < 1:
         raise DataError("--starts", None, f"is {n}", "an integer >= 1")
     opt = options or FitOptions()
-    target = (
-        flight_or_target
-        if isinstance(flight_or_target, Target)
-        else target_from_flight(flight_or_target)
-    )
-    problem = problem or make_problem(target, opt)
+    target, problem = _target_and_problem(flight_or_target, opt, problem)
     results = []
     for i, st in enumerate(random_starts(target, n, seed, free=free, base=start)):
         opt.say(f"start {i + 1}/{n}")

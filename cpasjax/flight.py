@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from cpasjax.errors import DataError
+from cpasjax.inputs import json_type as _json_type
 from cpasjax.inputs import loads_json, short
 from cpasjax.physics.atmosphere import MAX_ALTITUDE_FT, MIN_ALTITUDE_FT
 
@@ -571,21 +572,6 @@ class _Obj:
             [_number(self.file, f"{key}[{i}]", v, unit) for i, v in enumerate(value)],
             dtype=np.float64,
         )
-
-
-def _json_type(value: Any) -> str:
-    """JSON type name of a parsed value."""
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "boolean"
-    if isinstance(value, (int, float)):
-        return "number"
-    if isinstance(value, str):
-        return "string"
-    if isinstance(value, list):
-        return "list"
-    return "object"
 
 
 def _show(value: Any) -> str:

@@ -337,14 +337,14 @@ def read_params_file(path: str | Path, base, bag_strip_s: float, with_effect: bo
     src = str(path)
     doc = read_json_file(path, 'a JSON object {"name": value} or a fit.json')
     if not isinstance(doc, dict):
-        raise DataError(src, None, f"is a JSON {_json_type(doc)}", 'an object {"name": value}')
+        raise DataError(src, None, f"is a JSON {json_type(doc)}", 'an object {"name": value}')
     prefix = ""
     raw = doc
     if "parameters" in doc:
         raw, prefix = doc["parameters"], "parameters."
         if not isinstance(raw, dict):
             raise DataError(
-                src, "parameters", f"is a JSON {_json_type(raw)}", "an object name -> {value}"
+                src, "parameters", f"is a JSON {json_type(raw)}", "an object name -> {value}"
             )
     values = {}
     for k, v in raw.items():
@@ -369,7 +369,7 @@ def _effect_of(doc: dict, src: str):
 
     if not isinstance(eff, dict):
         raise DataError(
-            src, "effect", f"is a JSON {_json_type(eff)} ({short(eff)})", '{"name", "parameters"}'
+            src, "effect", f"is a JSON {json_type(eff)} ({short(eff)})", '{"name", "parameters"}'
         )
     name = eff.get("name")
     if not isinstance(name, str) or name not in EFFECT_PARAMS:
@@ -380,7 +380,7 @@ def _effect_of(doc: dict, src: str):
     default = Effects()
     params = eff.get("parameters") or {}
     if not isinstance(params, dict):
-        raise DataError(src, "effect.parameters", f"is a JSON {_json_type(params)}", "an object")
+        raise DataError(src, "effect.parameters", f"is a JSON {json_type(params)}", "an object")
     kw = {}
     for f, d in params.items():
         key = f"effect.parameters.{f}"
@@ -403,7 +403,8 @@ def _effect_of(doc: dict, src: str):
     return Effects(**kw)
 
 
-def _json_type(value: Any) -> str:
+def json_type(value: Any) -> str:
+    """JSON type name of a parsed value (for messages)."""
     if value is None:
         return "null"
     if isinstance(value, bool):
