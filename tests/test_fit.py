@@ -206,6 +206,32 @@ def test_parameter_recovery_from_perturbed_start(base, truth, clean_synthetic) -
     assert res.rms["pitch_deg"] < 0.15 and res.rms["q_dps"] < 0.45
 
 
+GN_FREE = ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv")
+
+
+def _gn_from_truth(truth, clean_synthetic, seeds, correlation_s=0.0):
+    """For each noise seed: one LM iteration from the truth over GN_FREE (lambda0 ~ 0, the truth
+    evaluation shared through fit.restandardize): (fit - truth of GN_FREE, covariance, stage,
+    evaluation)."""
+    mask = np.array([k in GN_FREE for k in cj.PARAM_NAMES])
+    opt = fit.FitOptions(line="massless", verbose=False, max_iter=1, lambda0=1e-9)
+    w = fit.stage_weights(clean_synthetic, "joint")
+    u_truth = fit.to_unconstrained(fit.params_to_vector(truth), clean_synthetic.bounds)
+    at_truth = fit.evaluate(fit.make_problem(clean_synthetic, opt), u_truth)
+    runs = []
+    for seed in seeds:
+        synth = fit.add_noise(clean_synthetic, seed=seed, correlation_s=correlation_s)
+        problem = fit.make_problem(synth, opt)
+        start = fit.restandardize(at_truth, clean_synthetic, synth)
+        u, ev, stage = fit.levenberg_marquardt(
+            lambda x, p=problem: fit.evaluate(p, x), u_truth, mask, w, opt, start=start
+        )
+        cov = fit.covariance(ev, w, u, mask, synth.bounds)
+        x = np.asarray(fit.to_physical(u, synth.bounds))
+        runs.append(([x[cj.PARAM_NAMES.index(k)] - TRUTH[k] for k in GN_FREE], cov, stage, ev))
+    return runs
+
+
 @pytest.mark.slow
 def test_covariance_sigma_matches_spread_over_noise(truth, clean_synthetic) -> None:
     """RMS of (fit - truth) over 20 noise realisations vs the covariance sigma, within 1.5x.
@@ -215,30 +241,17 @@ def test_covariance_sigma_matches_spread_over_noise(truth, clean_synthetic) -> N
     the truth evaluation shared (fit.restandardize): one simulation per realisation. 20
     realisations because the per-parameter RMS of n samples has a relative standard error of
     ~1/sqrt(2n) (16 % here): the factor-1.5 band is ~2.5 of them."""
-    free = ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv")
-    mask = np.array([k in free for k in cj.PARAM_NAMES])
-    opt = fit.FitOptions(line="massless", verbose=False, max_iter=1, lambda0=1e-9)
-    w = fit.stage_weights(clean_synthetic, "joint")
-    u_truth = fit.to_unconstrained(fit.params_to_vector(truth), clean_synthetic.bounds)
-    at_truth = fit.evaluate(fit.make_problem(clean_synthetic, opt), u_truth)
+    runs = _gn_from_truth(truth, clean_synthetic, range(100, 120))
     errs, sigs = [], []
-    for seed in range(100, 120):
-        synth = fit.add_noise(clean_synthetic, seed=seed)
-        problem = fit.make_problem(synth, opt)
-        start = fit.restandardize(at_truth, clean_synthetic, synth)
-        u, ev, stage = fit.levenberg_marquardt(
-            lambda x, p=problem: fit.evaluate(p, x), u_truth, mask, w, opt, start=start
-        )
+    for errors, cov, stage, ev in runs:
         assert stage.iterations == 1 and stage.evaluations == 1 and int(ev.status) == 0
-        cov = fit.covariance(ev, w, u, mask, synth.bounds)
         assert 0.8 < cov["s2"] < 1.25
-        x = np.asarray(fit.to_physical(u, synth.bounds))
-        errs.append([x[cj.PARAM_NAMES.index(k)] - TRUTH[k] for k in free])
-        sigs.append([cov["sigma"][k] for k in free])
+        errs.append(errors)
+        sigs.append([cov["sigma"][k] for k in GN_FREE])
     spread = np.sqrt(np.mean(np.square(errs), axis=0))
     sigma = np.mean(sigs, axis=0)
     ratio = spread / sigma
-    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(free, ratio, strict=True))
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(GN_FREE, ratio, strict=True))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -408,31 +421,16 @@ def test_output_error_sigma_covers_coloured_residuals(truth, clean_synthetic) ->
     autocorrelation folded in) matches the spread of (fit - truth) over 20 realisations within
     1.5x. Same cheap scheme as the white-noise test above (one Gauss-Newton step from the
     truth per realisation)."""
-    free = ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv")
-    mask = np.array([k in free for k in cj.PARAM_NAMES])
-    opt = fit.FitOptions(line="massless", verbose=False, max_iter=1, lambda0=1e-9)
-    w = fit.stage_weights(clean_synthetic, "joint")
-    u_truth = fit.to_unconstrained(fit.params_to_vector(truth), clean_synthetic.bounds)
-    at_truth = fit.evaluate(fit.make_problem(clean_synthetic, opt), u_truth)
-    errs, sigs, sigs_white, lags = [], [], [], []
-    for seed in range(200, 220):
-        synth = fit.add_noise(clean_synthetic, seed=seed, correlation_s=0.1)
-        problem = fit.make_problem(synth, opt)
-        start = fit.restandardize(at_truth, clean_synthetic, synth)
-        u, ev, _ = fit.levenberg_marquardt(
-            lambda x, p=problem: fit.evaluate(p, x), u_truth, mask, w, opt, start=start
-        )
-        cov = fit.covariance(ev, w, u, mask, synth.bounds)
-        x = np.asarray(fit.to_physical(u, synth.bounds))
-        errs.append([x[cj.PARAM_NAMES.index(k)] - TRUTH[k] for k in free])
-        sigs.append([cov["sigma"][k] for k in free])
-        sigs_white.append([cov["sigma_white"][k] for k in free])
-        lags.append(cov["lags"]["pitch_deg"])
+    runs = _gn_from_truth(truth, clean_synthetic, range(200, 220), correlation_s=0.1)
+    errs = [errors for errors, *_ in runs]
+    sigs = [[cov["sigma"][k] for k in GN_FREE] for _, cov, *_ in runs]
+    sigs_white = [[cov["sigma_white"][k] for k in GN_FREE] for _, cov, *_ in runs]
+    lags = [cov["lags"]["pitch_deg"] for _, cov, *_ in runs]
     spread = np.sqrt(np.mean(np.square(errs), axis=0))
     ratio = spread / np.mean(sigs, axis=0)
     ratio_white = spread / np.mean(sigs_white, axis=0)
-    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(free, ratio, strict=True))
-    assert np.all(ratio_white > 2.0), dict(zip(free, ratio_white, strict=True))
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(GN_FREE, ratio, strict=True))
+    assert np.all(ratio_white > 2.0), dict(zip(GN_FREE, ratio_white, strict=True))
     # 0.1 s correlation at 100 Hz: the autocorrelation falls below 0.05 after ~30 frames
     assert 20 <= np.median(lags) <= 120, lags
 
