@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import fit, uncertainty
+from . import fit, inference, uncertainty
 from .config import PARAM_NAMES, Params
 from .errors import DataError
 from .model.effects import (
@@ -67,6 +67,7 @@ __all__ = [
     "analyse",
     "bind_target",
     "close_loop",
+    "effect_cost_profile",
     "effects_from_values",
     "evaluate_ext",
     "fit_with_effect",
@@ -322,6 +323,10 @@ class LMResult:
     iterations: int
     evaluations: int
     message: str
+    converged: bool = False
+    criteria: dict = field(default_factory=dict)
+    """scaled_gradient and gn_step_sigma at the end point (:mod:`cpasjax.inference.lm`)."""
+    stopped_by: str = ""
 
 
 def disc_prior(moment_lbf_ft: float = SPLINE_PRIOR_LBF_FT, force_lbf: float = FORCE_PRIOR_LBF):
@@ -356,72 +361,54 @@ def lm(
     start: fit.Evaluation | None = None,
     name: str = "lm",
     say: Callable[[str], None] | None = None,
+    strict: bool = True,
 ) -> LMResult:
-    """Minimise 0.5 ||w e(v)||^2 (+ ridge rows) over the unit directions ``cols`` of v."""
+    """Minimise 0.5 ||w e(v)||^2 (+ ridge rows) over the unit directions ``cols`` of v with the
+    project's one Levenberg-Marquardt (:func:`cpasjax.inference.minimize`: converged only when
+    the scaled gradient and the remaining Gauss-Newton step are within tolerance)."""
     cols, ridge_idx = list(cols), list(ridge_idx)
-    v = np.asarray(v0, dtype=float).copy()
-    n_eval = 0
-    cur = start
-    if cur is None or cur.jac.shape[1] != len(cols):
-        cur = evaluate_ext(problem, v, cols)
-        n_eval += 1
+    v_full = np.asarray(v0, dtype=float).copy()
+    if start is not None and start.jac.shape[1] != len(cols):
+        start = None
 
-    def cost_of(ev, vv):
-        p, _ = _ridge(vv, cols, ridge_idx, prior)
-        r = w * np.nan_to_num(ev.e, nan=1e6)
-        return 0.5 * float(r @ r + p @ p)
+    def embed(z):
+        v = v_full.copy()
+        v[cols] = z
+        return v
 
-    def ok(ev):
-        return int(ev.status) == 0 and ev.finite()
+    def bad(ev):
+        if int(ev.status) != 0:
+            return f"simulator status {int(ev.status)}"
+        return None if ev.finite() else "non-finite residual or Jacobian"
 
-    cost = cost_of(cur, v)
-    if not ok(cur):
-        return LMResult(v, cur, cost, 0, n_eval, "simulation failed at the start point")
-    lam, nu = 1e-2, 2.0
-    it = 0
-    msg = f"max iterations ({max_iter}) reached"
-    for it in range(1, max_iter + 1):
-        p, Jp = _ridge(v, cols, ridge_idx, prior)
-        J = np.vstack([w[:, None] * cur.jac, Jp])
-        r = np.concatenate([w * cur.e, p])
-        A = J.T @ J
-        g = J.T @ r
-        d = np.diag(A).copy()
-        d = np.maximum(d, 1e-9 * max(float(d.max()), 1e-300))
-        accepted = False
-        while lam < 1e8:
-            delta = np.linalg.solve(A + lam * np.diag(d), -g)
-            base_cols = [j for j, i in enumerate(cols) if i < N_BASE]
-            if base_cols:
-                big = float(np.max(np.abs(delta[base_cols])))
-                if big > 2.0:
-                    delta = delta * (2.0 / big)
-            pred = -(g @ delta + 0.5 * delta @ A @ delta)
-            v_try = v.copy()
-            v_try[cols] += delta
-            v_try = _clip_effects(v_try)
-            trial = evaluate_ext(problem, v_try, cols)
-            n_eval += 1
-            c_try = cost_of(trial, v_try) if ok(trial) else math.inf
-            rho = (cost - c_try) / pred if pred > 0 else -math.inf
-            if say:
-                say(f"  [{name}] iter {it:2d} cost {min(c_try, 9.99e99):.5e} lambda {lam:.1e}")
-            if rho > 1e-4:
-                red = cost - c_try
-                v, cur, cost = v_try, trial, c_try
-                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-                nu = 2.0
-                accepted = True
-                break
-            lam *= nu
-            nu *= 2.0
-        if not accepted:
-            msg = "converged (no further decrease)"
-            break
-        if red <= ftol * cost:
-            msg = "converged (cost reduction < ftol)"
-            break
-    return LMResult(v, cur, cost, it, n_eval, msg)
+    cap = np.array([2.0 if i < N_BASE else np.inf for i in cols])
+    tol = fit.FitOptions(ftol=ftol).tolerances()
+    out = inference.minimize(
+        lambda z: evaluate_ext(problem, embed(z), cols),
+        v_full[cols],
+        w,
+        bad=bad,
+        prior=(lambda z: _ridge(embed(z), cols, ridge_idx, prior)) if ridge_idx else None,
+        project=lambda z: _clip_effects(embed(z))[cols],
+        step_cap=cap,
+        tol=tol,
+        max_iter=max_iter,
+        strict=strict,
+        start=start,
+        name=name,
+        say=say,
+    )
+    return LMResult(
+        embed(out.z),
+        out.ev,
+        out.cost,
+        out.iterations,
+        out.evaluations,
+        out.message,
+        out.converged,
+        out.criteria,
+        out.stopped_by,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -669,6 +656,9 @@ class Fitted:
     parameters: dict[str, Any]
     base_values: dict[str, float]
     message: str
+    criteria: dict = field(default_factory=dict)
+    """Convergence criteria at the end point (scaled_gradient, gn_step_sigma), when an LM run
+    made this fit."""
 
 
 @dataclass
@@ -816,6 +806,7 @@ def _effect_fitted(name: str, rc: LMResult, target, w, lnN) -> Fitted:
         values_dict(rc.v, name),
         _base_values(target, rc.v),
         rc.message,
+        rc.criteria,
     )
 
 
@@ -1141,6 +1132,11 @@ class EffectFit:
     evaluations: int
     wall_s: float
     target: fit.Target = field(repr=False)
+    sigmas_white: dict[str, float] = field(default_factory=dict)
+    """The plain s^2 (J^T W J)^-1 bound (independent residuals assumed): a lower bound."""
+    uncertainty: dict = field(default_factory=dict)
+    """Method, residual-autocorrelation lags per channel, identifiability."""
+    line: str = "massless"
 
     def to_dict(self) -> dict[str, Any]:
         """fit.json layout (+ "effect" and the declared-model baseline for comparison)."""
@@ -1150,6 +1146,7 @@ class EffectFit:
             k: {
                 "value": self.fitted.base_values[k],
                 "sigma": self.sigmas.get(k),
+                "sigma_white": self.sigmas_white.get(k),
                 "unit": PARAM_UNITS[k],
                 "free": True,
             }
@@ -1161,9 +1158,10 @@ class EffectFit:
             val = self.fitted.parameters[f]
             if isinstance(val, list):
                 sig = [self.sigmas.get(f"{f}[{i}]") for i in range(len(val))]
+                sw = [self.sigmas_white.get(f"{f}[{i}]") for i in range(len(val))]
             else:
-                sig = self.sigmas.get(f)
-            eff[f] = {"value": val, "sigma": sig, "unit": u}
+                sig, sw = self.sigmas.get(f), self.sigmas_white.get(f)
+            eff[f] = {"value": val, "sigma": sig, "sigma_white": sw, "unit": u}
         return {
             "flight": self.test_id,
             "parameters": params,
@@ -1185,6 +1183,25 @@ class EffectFit:
                 "parameters": self.baseline.base_values,
                 "bic": self.baseline.bic,
             },
+            "uncertainty": {
+                "sigma": self.uncertainty.get("method"),
+                "sigma_white": "s^2 (J^T W J)^-1, residuals assumed independent (a lower bound)",
+                "residual_correlation_lag_frames": self.uncertainty.get("lags", {}),
+            },
+            "identifiability": self.uncertainty.get("identifiability"),
+            "convergence": {
+                "stopped_by": "criteria" if self.converged else "see message",
+                "criteria": {
+                    "scaled_gradient": {
+                        "value": self.fitted.criteria.get("scaled_gradient"),
+                        "tol": fit.FitOptions().gradient_sigma,
+                    },
+                    "gn_step_sigma": {
+                        "value": self.fitted.criteria.get("gn_step_sigma"),
+                        "tol": fit.FitOptions().step_sigma,
+                    },
+                },
+            },
         }
 
 
@@ -1202,18 +1219,16 @@ def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say):
             name=f"baseline {st.name}",
             say=lm_say,
             ftol=st.ftol or 1e-4,
+            strict=st.strict,
         )
         v, cur = res.v, res.ev
         n_eval += res.evaluations
     return v, cur, res, n_eval
 
 
-def effect_covariance(ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bounds):
-    """Covariance of the fitted coordinates ``cols`` of v in physical units, corrected for
-    coloured residuals (:func:`cpasjax.uncertainty.output_error_covariance`, as the
-    reconstruction fit); returns (names, sigma, correlation)."""
-    p = len(cols)
-    dx = np.ones(p)
+def _coord_names_scales(v: np.ndarray, cols, bounds) -> tuple[list[str], np.ndarray]:
+    """Names of the coordinates ``cols`` of v and d(physical)/d(coordinate) for each."""
+    dx = np.ones(len(cols))
     names = []
     Db = fit.dphysical_du(v[:N_BASE], bounds)
     for j, i in enumerate(cols):
@@ -1224,13 +1239,82 @@ def effect_covariance(ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bo
             f, c, s = _COORDS[i - N_BASE]
             dx[j] = s
             names.append(f if c is None else f"{f}[{c}]")
+    return names, dx
+
+
+def effect_cost_profile(
+    res: EffectFit, problem: fit.Problem | None = None, *, direction: int = 0, points=None
+) -> dict:
+    """:func:`cpasjax.fit.profile_direction` of a :func:`fit_with_effect` result: the cost along
+    its worst-determined direction (base parameters and effect fields together)."""
+    target = res.target
+    problem = (
+        make_ext_problem(target, fit.FitOptions(line=res.line, verbose=False))
+        if problem is None
+        else bind_target(problem, target)
+    )
+    w = fit.stage_weights(target, "joint")
+    v0 = res.fitted.v
+    cols = list(range(N_BASE)) + effect_indices(res.effect)
+    names, dxs = _coord_names_scales(v0, cols, target.bounds)
+    Jx = (w[:, None] * res.fitted.ev.jac) / dxs[None, :]
+    cost0 = fit._cost(res.fitted.ev.e, w)
+    s2 = 2.0 * cost0 / max(int(np.sum(w > 0)) - len(names), 1)
+    x0 = np.asarray(fit.to_physical(jnp.asarray(v0[:N_BASE]), target.bounds))
+    lo, hi = np.asarray(target.bounds.lo), np.asarray(target.bounds.hi)
+
+    def cost_at(dx):
+        v = v0.copy()
+        x = x0.copy()
+        for j, (k, i) in enumerate(zip(names, cols, strict=True)):
+            if i < N_BASE:
+                x[i] += dx[k]
+            else:
+                v[i] += dx[k] / dxs[j]
+        x = np.clip(x, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))
+        v[:N_BASE] = fit.to_unconstrained(x, target.bounds)
+        ev = evaluate_ext(problem, _clip_effects(v), ())
+        return fit._cost(ev.e, w) if ev.finite() and int(ev.status) == 0 else None
+
+    kw = {} if points is None else {"points": points}
+    return fit.profile_direction(
+        res.uncertainty.get("identifiability") or {},
+        res.sigmas,
+        res.correlation_names,
+        res.correlation,
+        Jx,
+        s2,
+        cost0,
+        cost_at,
+        direction=direction,
+        **kw,
+    )
+
+
+def effect_covariance(ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bounds) -> dict:
+    """Covariance of the fitted coordinates ``cols`` of v in physical units, corrected for
+    coloured residuals (:func:`cpasjax.uncertainty.output_error_covariance`, as the
+    reconstruction fit). Returns names, sigma (honest), sigma_white, corr, method, lags and
+    identifiability (singular directions in these names)."""
+    p = len(cols)
+    names, dx = _coord_names_scales(v, cols, bounds)
     Jx = (w[:, None] * ev.jac) / dx[None, :]
-    cov = uncertainty.output_error_covariance(Jx, w, ev.e, fit.residual_blocks(ev.e.size), p)["cov"]
+    oe = uncertainty.output_error_covariance(Jx, w, ev.e, fit.residual_blocks(ev.e.size), p)
+    cov = oe["cov"]
     sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    sig_w = np.sqrt(np.maximum(np.diag(oe["cov_white"]), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.where(np.outer(sig, sig) > 0, cov / np.outer(sig, sig), 0.0)
     np.fill_diagonal(corr, 1.0)
-    return names, {k: float(s) for k, s in zip(names, sig, strict=True)}, corr
+    return {
+        "names": names,
+        "sigma": {k: float(x) for k, x in zip(names, sig, strict=True)},
+        "sigma_white": {k: float(x) for k, x in zip(names, sig_w, strict=True)},
+        "corr": corr,
+        "method": oe["method"],
+        "lags": oe["lags"],
+        "identifiability": uncertainty.identifiability(Jx, names),
+    }
 
 
 def fit_with_effect(
@@ -1296,7 +1380,8 @@ def fit_with_effect(
         lm_say,
     )
     n_eval += n_fit + 2
-    names, sig, corr = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
+    unc = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
+    names, sig, corr = unc["names"], unc["sigma"], unc["corr"]
     ev_err = fit.event_time_errors(target, fitted.ev)
     converged = fitted.message.startswith("converged") and int(fitted.ev.status) == 0
     opt.say(
@@ -1317,4 +1402,7 @@ def fit_with_effect(
         evaluations=n_eval,
         wall_s=time.perf_counter() - t0,
         target=target,
+        sigmas_white=unc["sigma_white"],
+        uncertainty={k: unc[k] for k in ("method", "lags", "identifiability")},
+        line=opt.line,
     )

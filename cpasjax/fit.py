@@ -67,7 +67,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import api, uncertainty
+from . import api, inference, uncertainty
 from .config import PARAM_NAMES, PARAM_UNITS, Conditions, Params
 from .errors import DataError
 from .flight import Flight
@@ -88,6 +88,8 @@ __all__ = [
     "Stage",
     "StageResult",
     "Target",
+    "cost_profile",
+    "profile_direction",
     "covariance",
     "default_bounds",
     "default_line",
@@ -213,10 +215,15 @@ class Bounds(eqx.Module):
 
 
 def default_line(configuration: str) -> str:
-    """Line model the fit uses by default: massless on standard flights; lumped on
-    backstop_reposition flights, whose massless-line forward sensitivities are unstable (they grow
-    like exp(16 t) after the confluence release on CDT310, at any tolerance)."""
-    return "lumped" if configuration == "backstop_reposition" else "massless"
+    """Line model the fit uses by default: the declared lumped-mass lines on every configuration.
+
+    The massless single-link line (``--line massless``, the paper's simple model) is 2-3x
+    cheaper to fit on standard flights but biased: on synthetic flights made with the declared
+    model it lands many of its own sigmas from the truth (measured by the issue that made this
+    the default: Mated_cmq -14 %, D +6 %, KCm_ptv -2 %; see README "Coverage"), and on
+    backstop_reposition flights its forward sensitivities are unstable (they grow like exp(16 t)
+    after the confluence release on CDT310, at any tolerance)."""
+    return "lumped"
 
 
 def default_bounds(bag_strip_s: float) -> Bounds:
@@ -497,13 +504,23 @@ class Stage:
     """Relative cost-reduction tolerance of this stage (None: FitOptions.ftol)."""
     iter_factor: float = 1.0
     """This stage may run iter_factor x FitOptions.max_iter iterations."""
+    strict: bool = True
+    """Must meet the convergence criteria (False: a preparatory stage that only makes a start)."""
 
 
 #: Paper II.C: ramp performance first, then the pitch motion, then everything together. The
-#: preparatory stages stop early (ftol 1e-3): stage 3 refines anyway.
+#: preparatory stages stop at the first small gain (ftol 1e-3): stage 3 must converge.
 DEFAULT_STAGES = (
-    Stage("1-inflation", ("cds_ft2", "n_fill", "expopen", "ck", "t_inflation_s"), "ramp", 1e-3),
-    Stage("2-aero", ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv"), "pitch", 1e-3),
+    Stage(
+        "1-inflation",
+        ("cds_ft2", "n_fill", "expopen", "ck", "t_inflation_s"),
+        "ramp",
+        1e-3,
+        strict=False,
+    ),
+    Stage(
+        "2-aero", ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv"), "pitch", 1e-3, strict=False
+    ),
     # large-residual problem: Gauss-Newton converges only linearly in curved valleys (CDT311)
     Stage("3-joint", PARAM_NAMES, "joint", None, 2.0),
 )
@@ -573,16 +590,18 @@ def t_len(target: Target) -> int:
 class FitOptions:
     """Options of :func:`fit` (plain data; the simulator options derive from them)."""
 
-    line: str = "massless"
+    line: str = "lumped"
     max_iter: int = 25
     """Maximum LM iterations per stage (times the stage's iter_factor: 2 for the joint stage)."""
     ftol: float = 1e-5
-    """Converged when an accepted step lowers the cost by less than ftol x cost (stages may
-    override it)."""
-    xtol: float = 1e-6
-    """Converged when the step in u is below xtol x (|u| + xtol)."""
-    gtol: float = 1e-8
-    """Converged when max |scaled gradient| is below gtol x cost."""
+    """A step that lowers the cost by less than ftol x cost is a stall (preparatory stages stop
+    at the first; the final stage after ``stall_iters`` in a row, not converged)."""
+    gradient_sigma: float = 0.1
+    """Converged needs max_i |g_i| / (sqrt(A_ii) s) <= this (:mod:`cpasjax.inference.lm`)."""
+    step_sigma: float = 0.25
+    """Converged needs the remaining Gauss-Newton step <= this many white sigmas (see
+    :class:`cpasjax.inference.Tolerances`)."""
+    stall_iters: int = 3
     lambda0: float = 0.1
     max_step_u: float = 2.0
     """Largest change of any unconstrained parameter in one step (the linear model of the
@@ -617,6 +636,16 @@ class FitOptions:
         if self.verbose:
             (self.log or print)(msg)
 
+    def tolerances(self, ftol: float | None = None) -> inference.Tolerances:
+        return inference.Tolerances(
+            gradient_sigma=self.gradient_sigma,
+            step_sigma=self.step_sigma,
+            ftol=self.ftol if ftol is None else ftol,
+            stall_iters=self.stall_iters,
+            lambda0=self.lambda0,
+            lambda_max=self.lambda_max,
+        )
+
 
 @dataclass
 class StageResult:
@@ -633,12 +662,17 @@ class StageResult:
     """Size of the remaining Gauss-Newton step at the end point, max over the free parameters of
     |step| / sigma_white (u-space): how far from the least-squares optimum the stage stopped, in
     units of the parameters' own (white, i.e. smallest) uncertainty. None if not computable."""
+    scaled_gradient: float | None = None
+    """max_i |g_i| / (sqrt(A_ii) s) at the end point (see :mod:`cpasjax.inference.lm`)."""
+    stopped_by: str = ""
+    """What ended the stage: criteria, stall, no decrease, max iterations, failure."""
+    strict: bool = True
+    """Whether the stage had to meet the convergence criteria (False: a preparatory stage)."""
+    tolerances: dict = field(default_factory=dict)
+    """gradient_sigma and step_sigma the criteria were held to."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self) | {"free": list(self.free)}
-
-
-GN_STEP_SIGMA_TOL = 0.1  # a stop further than this from the optimum is said in the message
 
 
 def gn_step_sigma(ev: Evaluation, w: np.ndarray, idx: np.ndarray) -> float | None:
@@ -646,16 +680,8 @@ def gn_step_sigma(ev: Evaluation, w: np.ndarray, idx: np.ndarray) -> float | Non
     ``ev`` (J = w de/du over the columns ``idx``, r = w e), sigma_i^2 = s^2 (J^T J)^+_ii."""
     if idx.size == 0 or not ev.finite():
         return None
-    used = w > 0
-    J = (w[:, None] * ev.jac[:, idx])[used]
-    r = (w * ev.e)[used]
-    A = J.T @ J
-    d = np.sqrt(np.maximum(np.diag(A), 1e-300))
-    Ainv = np.linalg.pinv(A / np.outer(d, d), rcond=1e-12) / np.outer(d, d)
-    delta = -Ainv @ (J.T @ r)
-    s2 = float(r @ r) / max(r.size - idx.size, 1)
-    sig = np.sqrt(np.maximum(s2 * np.diag(Ainv), 1e-300))
-    return float(np.max(np.abs(delta) / sig))
+    J = w[:, None] * ev.jac[:, idx]
+    return inference.criteria(J, w * ev.e, int(np.sum(w > 0)))["gn_step_sigma"]
 
 
 def _cost(e, w):
@@ -674,22 +700,24 @@ def levenberg_marquardt(
     start: Evaluation | None = None,
     ftol: float | None = None,
     max_iter: int | None = None,
+    strict: bool = True,
 ) -> tuple[np.ndarray, Evaluation, StageResult]:
-    """Minimise 0.5 ||w * e(u)||^2 over the ``free`` (bool mask) entries of ``u``.
+    """Minimise 0.5 ||w * e(u)||^2 over the ``free`` (bool mask) entries of ``u`` with the
+    project's one Levenberg-Marquardt (:func:`cpasjax.inference.minimize`; ``strict``: converged
+    only when the scaled gradient and the remaining Gauss-Newton step are below
+    ``options.gradient_sigma`` / ``options.step_sigma``).
 
-    ``fun(u)`` returns residual and Jacobian together, so an accepted trial point's Jacobian is
-    reused; a rejected one costs one evaluation. Returns (u, evaluation at u, StageResult).
+    ``fun(u)`` returns residual and Jacobian together. Returns (u, evaluation at u, StageResult).
     """
-    t_start = time.perf_counter()
     ftol = options.ftol if ftol is None else ftol
     max_iter = options.max_iter if max_iter is None else max_iter
     idx = np.flatnonzero(free)
-    u = np.asarray(u0, dtype=float).copy()
-    n_eval = 0
-    cur = start
-    if cur is None:
-        cur = fun(u)
-        n_eval += 1
+    u_full = np.asarray(u0, dtype=float).copy()
+
+    def embed(z):
+        u = u_full.copy()
+        u[idx] = z
+        return u
 
     def bad(ev: Evaluation) -> str | None:
         if int(ev.status) != 0:
@@ -709,87 +737,37 @@ def levenberg_marquardt(
             )
         return None
 
-    def result(conv, msg, it, c0, c1):
-        return StageResult(
-            name,
-            tuple(PARAM_NAMES[i] for i in idx),
-            it,
-            n_eval,
-            c0,
-            c1,
-            conv,
-            msg,
-            time.perf_counter() - t_start,
-            gn_step_sigma(cur, w, idx),
-        )
-
-    why = bad(cur)
-    cost = _cost(np.nan_to_num(cur.e, nan=0.0), w)
-    if why is not None:
-        return u, cur, result(False, f"at the start point: {why}", 0, cost, cost)
-    if idx.size == 0:
-        return u, cur, result(True, "no free parameters", 0, cost, cost)
-    cost0 = cost
-    lam, nu = options.lambda0, 2.0
-    options.say(f"  [{name}] iter   0  cost {cost:.6e}")
-    for it in range(1, max_iter + 1):
-        r = w * cur.e
-        J = w[:, None] * cur.jac[:, idx]
-        g = J.T @ r
-        A = J.T @ J
-        d = np.diag(A).copy()
-        d = np.maximum(d, 1e-12 * max(float(d.max()), 1e-300))
-        if float(np.max(np.abs(g) / np.sqrt(d))) <= options.gtol * math.sqrt(2.0 * cost):
-            return u, cur, result(True, "converged (gradient)", it - 1, cost0, cost)
-        while True:
-            try:
-                delta = np.linalg.solve(A + lam * np.diag(d), -g)
-            except np.linalg.LinAlgError:
-                delta = np.linalg.lstsq(A + lam * np.diag(d), -g, rcond=None)[0]
-            # box trust region in u: the sigmoid is nearly flat beyond |du| ~ 2, and clipping per
-            # component keeps a parameter coming off a bound from freezing the others
-            delta = np.clip(delta, -options.max_step_u, options.max_step_u)
-            pred = -(g @ delta + 0.5 * delta @ A @ delta)
-            u_try = u.copy()
-            u_try[idx] += delta
-            trial = fun(u_try)
-            n_eval += 1
-            why = bad(trial)
-            cost_try = _cost(trial.e, w) if why is None else math.inf
-            rho = (cost - cost_try) / pred if pred > 0 else -math.inf
-            step = float(np.linalg.norm(delta))
-            options.say(
-                f"  [{name}] iter {it:3d}  cost {min(cost_try, 9.99e99):.6e}  step {step:.3e}  "
-                f"lambda {lam:.2e}  rho {rho:+.2f}" + ("" if why is None else f"  ({why})")
-            )
-            if rho > 1e-4:
-                reduction = cost - cost_try
-                u, cur, cost = u_try, trial, cost_try
-                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-                nu = 2.0
-                if reduction <= ftol * cost:
-                    return (
-                        u,
-                        cur,
-                        result(True, "converged (cost reduction < ftol)", it, cost0, cost),
-                    )
-                if step <= options.xtol * (float(np.linalg.norm(u[idx])) + options.xtol):
-                    return u, cur, result(True, "converged (step < xtol)", it, cost0, cost)
-                break
-            lam *= nu
-            nu *= 2.0
-            if lam > options.lambda_max:
-                # No decrease even for a vanishing step: a minimum to within simulator noise if the
-                # model predicted (almost) nothing to gain, otherwise a genuine failure.
-                if pred <= 10.0 * ftol * cost:
-                    return u, cur, result(True, "converged (no further decrease)", it, cost0, cost)
-                msg = f"no decrease at lambda {lam:.1e}" + ("" if why is None else f" ({why})")
-                return u, cur, result(False, msg, it, cost0, cost)
-    return (
-        u,
-        cur,
-        result(False, f"max iterations ({max_iter}) reached", max_iter, cost0, cost),
+    out = inference.minimize(
+        lambda z: fun(embed(z)),
+        u_full[idx],
+        w,
+        jac_of=lambda ev: ev.jac[:, idx],
+        bad=bad,
+        step_cap=options.max_step_u,
+        tol=options.tolerances(ftol),
+        max_iter=max_iter,
+        strict=strict,
+        start=start,
+        name=name,
+        say=options.say if options.verbose else None,
     )
+    sr = StageResult(
+        name,
+        tuple(PARAM_NAMES[i] for i in idx),
+        out.iterations,
+        out.evaluations,
+        out.cost_start,
+        out.cost,
+        out.converged,
+        out.message,
+        out.wall_s,
+        out.criteria.get("gn_step_sigma"),
+        out.criteria.get("scaled_gradient"),
+        out.stopped_by,
+        strict,
+        {"gradient_sigma": options.gradient_sigma, "step_sigma": options.step_sigma},
+    )
+    return embed(out.z), out.ev, sr
 
 
 # ---------------------------------------------------------------------------------------------
@@ -938,7 +916,8 @@ def target_from_evaluation(
     line_load_floor_lbf: float = 100.0,
 ) -> Target:
     """``target`` with the simulated channels and events of ``ev`` as its data (the synthetic
-    flight of :func:`synthetic_target` and of close_loop.synthetic_with_effect)."""
+    flight of :func:`synthetic_target` and of close_loop.synthetic_with_effect), its phase times
+    those of the simulated events."""
     sim = np.asarray(ev.channels, dtype=float)
     sigma = target.sigma.copy()
     il = CHANNELS.index("line_load_lbf")
@@ -946,6 +925,13 @@ def target_from_evaluation(
     ok = target.present & np.isfinite(sim) & ev.valid[None, :]
     ev_t = np.asarray(ev.events, dtype=float)
     ev_ok = target.event_present & np.isfinite(ev_t)
+    # the phase times (stage weights, JUMP_CHANNELS masks) are those of the synthetic flight:
+    # the template's would leave a jump channel unmasked on the synthetic event's frame, a cost
+    # discontinuity (measured: ax 0.04 -> 29 sigma at first motion for a 0.002 step in u)
+    phase = dict(target.phase_times_s)
+    for k in phase:
+        if k in EVENTS and np.isfinite(ev_t[EVENTS.index(k)]):
+            phase[k] = float(ev_t[EVENTS.index(k)])
     clean = dataclasses.replace(
         target,
         values=np.where(ok, sim, np.nan),
@@ -953,6 +939,7 @@ def target_from_evaluation(
         present=ok,
         event_obs_s=np.where(ev_ok, ev_t, 0.0),
         event_present=ev_ok,
+        phase_times_s=phase,
         synthetic=True,
     )
     return add_noise(clean, seed) if noise else clean
@@ -1093,6 +1080,24 @@ class FitResult:
                 "residual_correlation_lag_frames": self.uncertainty.get("lags", {}),
             },
             "identifiability": self.uncertainty.get("identifiability"),
+            "convergence": self.convergence(),
+        }
+
+    def convergence(self) -> dict:
+        """The final stage's convergence criteria at the end point, with their tolerances."""
+        if not self.stages:
+            return {"stopped_by": "no stages", "criteria": {}}
+        st = self.stages[-1]
+        tol = st.tolerances
+        return {
+            "stage": st.name,
+            "stopped_by": st.stopped_by,
+            "criteria": {
+                "scaled_gradient": {"value": st.scaled_gradient, "tol": tol.get("gradient_sigma")},
+                "gn_step_sigma": {"value": st.gn_step_sigma, "tol": tol.get("step_sigma")},
+            },
+            "definition": "scaled gradient max_i |g_i| / (sqrt(A_ii) s); Gauss-Newton step "
+            "max_i |delta_i| / sigma_white_i; converged only when both are within tolerance",
         }
 
 
@@ -1185,6 +1190,7 @@ def fit(
             start=cur,
             ftol=st.ftol,
             max_iter=int(round(st.iter_factor * opt.max_iter)),
+            strict=st.strict,
         )
         stages.append(sr)
         last_free = mask
@@ -1204,17 +1210,11 @@ def fit(
     if not stages:
         converged, message = False, "no free parameters in any stage"
     elif converged:
-        message = "converged"
+        message = stages[-1].message
         if notes:
             message += " (earlier: " + "; ".join(notes) + ")"
     elif len(notes) > 1:
         message = "; ".join(notes)
-    gn = stages[-1].gn_step_sigma if stages else None
-    if gn is not None and gn > GN_STEP_SIGMA_TOL:
-        message += (
-            f"; the remaining Gauss-Newton step is {gn:.2f} sigma (> {GN_STEP_SIGMA_TOL}): "
-            "the optimum is not reached to a tenth of a sigma"
-        )
     cov = covariance(cur, w, u, last_free, target.bounds)
     x = np.asarray(to_physical(jnp.asarray(u), target.bounds))
     values = {k: float(x[i]) for i, k in enumerate(PARAM_NAMES)}
@@ -1369,3 +1369,128 @@ def multistart(
                 ok = False
         same_params.append(ok)
     return MultiStart(results, best, same_cost, same_params, cost_rtol, sigma_frac)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cost profile along the worst-determined direction
+# ---------------------------------------------------------------------------------------------
+
+PROFILE_POINTS = (-2.0, -1.0, -0.5, 0.5, 1.0, 2.0)
+"""Displacements along the direction, in its honest (output-error) sigma."""
+
+
+def profile_direction(
+    ident: dict,
+    sigmas: Mapping[str, float],
+    correlation_names: Sequence[str],
+    correlation: np.ndarray,
+    Jx: np.ndarray,
+    s2: float,
+    cost0: float,
+    cost_at: Callable[[dict[str, float]], float | None],
+    *,
+    direction: int = 0,
+    points: Sequence[float] = PROFILE_POINTS,
+) -> dict:
+    """The cost along the ``direction``-th worst-determined direction of ``ident``
+    (:func:`cpasjax.uncertainty.identifiability` over the names of ``Jx`` = d(w e)/dx), at
+    ``points`` honest sigmas of that combination, beside the white quadratic model.
+
+    The displacement is the unit singular direction v in column-scaled units mapped to physical
+    parameters (dx_i = t v_i / scale_i); its honest sigma is sqrt(v' C_y v) (C_y: the honest
+    covariance in scaled units), its white sigma s / |G v| (G: the column-scaled Jx).
+    ``cost_at(dx)`` re-simulates at the displaced point (None if that fails). A cost that rises
+    slower than the white parabola is a flat valley.
+    """
+    worst = ident.get("worst_directions") or []
+    if direction >= len(worst):
+        raise ValueError(f"the fit has {len(worst)} worst directions, asked for {direction}")
+    names = list(ident["names"])
+    scale = np.asarray(ident["column_scale"], dtype=float)
+    v = np.asarray(worst[direction]["direction"], dtype=float)
+    sig = np.array([sigmas[k] for k in names], dtype=float)
+    cidx = [list(correlation_names).index(k) for k in names]
+    R = np.asarray(correlation, dtype=float)[np.ix_(cidx, cidx)]
+    C_y = np.outer(sig * scale, sig * scale) * R
+    sigma_h = float(np.sqrt(max(v @ C_y @ v, 0.0)))
+    sigma_w = float(np.sqrt(s2)) / max(float(np.linalg.norm((Jx / scale) @ v)), 1e-300)
+    rows = []
+    for a in points:
+        dx = {k: float(a * sigma_h * v[j] / scale[j]) for j, k in enumerate(names)}
+        c = cost_at(dx)
+        rows.append(
+            {
+                "alpha_sigma": float(a),
+                "delta_cost_s2": None if c is None else (c - cost0) / s2,
+                "quadratic_white_s2": 0.5 * (a * sigma_h / sigma_w) ** 2,
+                "dx": dx,
+            }
+        )
+    return {
+        "direction_index": direction,
+        "combination": worst[direction]["combination"],
+        "relative_singular_value": worst[direction]["relative_singular_value"],
+        "sigma_honest_scaled": sigma_h,
+        "sigma_white_scaled": sigma_w,
+        "honest_over_white": sigma_h / sigma_w if sigma_w > 0 else None,
+        "s2": s2,
+        "points": rows,
+        "definition": "delta cost in units of s^2 (cost = 0.5 ||w e||^2) at alpha honest sigmas "
+        "of the combination (dx: the physical displacement); quadratic_white = 0.5 (alpha "
+        "sigma_honest / sigma_white)^2 is the linearised cost; with honest = white sigma it would "
+        "be 0.5 alpha^2",
+    }
+
+
+def cost_profile(
+    result: FitResult,
+    *,
+    direction: int = 0,
+    points: Sequence[float] = PROFILE_POINTS,
+    options: FitOptions | None = None,
+    problem: Problem | None = None,
+) -> dict:
+    """:func:`profile_direction` of a :func:`fit` result (its compiled function; one evaluation
+    per point)."""
+    ident = result.uncertainty.get("identifiability") or {}
+    names = list(ident.get("names", []))
+    target = result.target
+    w = stage_weights(target, "joint")
+    cost0 = _cost(result.final_eval.e, w)
+    s2 = 2.0 * cost0 / max(int(np.sum(w > 0)) - len(names), 1)
+    opt = options or FitOptions(verbose=False)
+    problem = problem or make_problem(target, opt)
+    x0 = np.array([result.values[k] for k in PARAM_NAMES], dtype=float)
+    lo, hi = np.asarray(target.bounds.lo), np.asarray(target.bounds.hi)
+
+    def cost_at(dx):
+        x = x0.copy()
+        for k, d in dx.items():
+            x[PARAM_NAMES.index(k)] += d
+        x = np.clip(x, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))
+        ev = evaluate(problem, to_unconstrained(x, target.bounds))
+        return _cost(ev.e, w) if ev.finite() and int(ev.status) == 0 else None
+
+    return profile_direction(
+        ident,
+        result.sigmas,
+        result.correlation_names,
+        result.correlation,
+        _scaled_jacobian(result, names, w),
+        s2,
+        cost0,
+        cost_at,
+        direction=direction,
+        points=points,
+    )
+
+
+def _scaled_jacobian(result: FitResult, names: Sequence[str], w: np.ndarray) -> np.ndarray:
+    """d(w e)/dx over ``names`` at the fit's end point (physical units)."""
+    ev = result.final_eval
+    target = result.target
+    x = np.array([result.values[k] for k in PARAM_NAMES], dtype=float)
+    u = to_unconstrained(x, target.bounds)
+    D = dphysical_du(u, target.bounds)
+    idx = [PARAM_NAMES.index(k) for k in names]
+    return (w[:, None] * ev.jac[:, idx]) / D[idx][None, :]

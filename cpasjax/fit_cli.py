@@ -56,8 +56,9 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         "--line",
         choices=("auto", "massless", "lumped"),
         default="auto",
-        help="extraction-line model (default auto: massless on standard flights, lumped on "
-        "backstop_reposition flights, whose massless-line sensitivities are unstable)",
+        help="line model (default auto = lumped: the declared lumped-mass lines; massless, "
+        "the paper's simple model, is 2-3x cheaper on standard flights but biased by many "
+        "sigma (README 'Coverage') and unstable on backstop_reposition flights)",
     )
     parser.add_argument(
         "--max-iter",
@@ -321,6 +322,59 @@ def make_plots(
     return files
 
 
+def profile_plot(profile: dict, out: Path, name: str = "profile.png") -> tuple[str, str]:
+    """Cost along the worst-determined direction vs the white parabola (one PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = [p for p in profile["points"] if p["delta_cost_s2"] is not None]
+    a = np.array([0.0] + [p["alpha_sigma"] for p in pts])
+    c = np.array([0.0] + [p["delta_cost_s2"] for p in pts])
+    o = np.argsort(a)
+    aa = np.linspace(min(a.min(), -2), max(a.max(), 2), 101)
+    r = profile["honest_over_white"] or 1.0
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
+    ax.plot(aa, 0.5 * (aa * r) ** 2, "--", color="0.5", label="linearised (white) parabola")
+    ax.plot(aa, 0.5 * aa**2, ":", color="0.3", label="parabola if the honest sigma were white")
+    ax.plot(a[o], c[o], "o-", color="C0", label="cost, re-simulated")
+    comb = ", ".join(f"{v:+.2f} {k}" for k, v in profile["combination"].items())
+    ax.set_title(f"Cost along the worst-determined direction\n{comb}", fontsize=9)
+    ax.set_xlabel("displacement along the direction (honest sigma)")
+    ax.set_ylabel("cost increase (units of s^2)")
+    ax.set_ylim(bottom=min(0.0, float(c.min()) * 1.1))
+    ax.set_ylim(top=max(float(c.max()), 2.0) * 1.15)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _savefig(fig, out / name)
+    plt.close(fig)
+    return ("Cost profile along the worst-determined direction", name)
+
+
+def profile_markdown(profile: dict) -> list[str]:
+    comb = ", ".join(f"{v:+.2f} {k}" for k, v in profile["combination"].items())
+    md = [
+        "",
+        "## Cost along the worst-determined direction",
+        "",
+        f"Direction {comb} (relative singular value "
+        f"{profile['relative_singular_value']:.2e}); its honest sigma is "
+        f"{profile['honest_over_white']:.2f} x its white sigma. Cost increase in units of s^2 "
+        f"(s^2 = {profile['s2']:.4g}) at displacements in honest sigma; the white parabola is what "
+        "the linearised, independent-residual model predicts.",
+        "",
+        "| displacement (honest sigma) | cost increase / s^2 | white parabola / s^2 |",
+        "|---|---|---|",
+    ]
+    for p in profile["points"]:
+        md.append(
+            f"| {p['alpha_sigma']:+.1f} | {_fmt(p['delta_cost_s2'], 3)} | "
+            f"{p['quadratic_white_s2']:.3g} |"
+        )
+    return md
+
+
 def _fmt(v, digits=4):
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -340,7 +394,7 @@ def table2_reference(test_id: str) -> dict[str, float | None]:
     }
 
 
-def report_markdown(result, files, *, line: str, command: str = "") -> str:
+def report_markdown(result, files, *, line: str, command: str = "", profile=None) -> str:
     from cpasjax import fit as F
     from cpasjax.config import PARAM_NAMES, PARAM_UNITS
 
@@ -390,6 +444,8 @@ def report_markdown(result, files, *, line: str, command: str = "") -> str:
         for wd in ident["worst_directions"]:
             comb = ", ".join(f"{v:+.2f} {k}" for k, v in wd["combination"].items())
             out.append(f"- relative singular value {wd['relative_singular_value']:.2e}: {comb}")
+    if profile is not None:
+        out += profile_markdown(profile)
     if result.undetermined:
         out += ["", "Not determined by the data:", ""]
         for k, v in result.undetermined.items():
@@ -544,8 +600,15 @@ def run_fit(args: argparse.Namespace) -> int:
     doc = result.to_dict() | {"line": line}
     if multi is not None:
         doc["multistart"] = multi.to_dict()
+    profile = None
+    if result.free and result.final_eval is not None and int(result.status) == 0:
+        opt.say("cost profile along the worst-determined direction")
+        profile = F.cost_profile(result, options=opt)
+        doc["identifiability"]["profile"] = profile
     write_json_atomic(out / "fit.json", doc)
     files = make_plots(result, out)
+    if profile is not None:
+        files.append(profile_plot(profile, out))
     cmd = "cpasjax fit " + " ".join(
         str(a)
         for a in (
@@ -555,7 +618,10 @@ def run_fit(args: argparse.Namespace) -> int:
             + ["--line", args.line, "--max-iter", args.max_iter]
         )
     )
-    write_text_atomic(out / "report.md", report_markdown(result, files, line=line, command=cmd))
+    write_text_atomic(
+        out / "report.md",
+        report_markdown(result, files, line=line, command=cmd, profile=profile),
+    )
     print(table2_text(result, line))
     if multi is not None:
         print(
@@ -630,6 +696,11 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     doc = res.to_dict() | {"line": line}
+    profile = None
+    if int(res.fitted.ev.status) == 0 and doc.get("identifiability"):
+        opt.say("cost profile along the worst-determined direction")
+        profile = CL.effect_cost_profile(res)
+        doc["identifiability"]["profile"] = profile
     write_json_atomic(out / "fit.json", doc)
     files = make_plots(
         SimpleNamespace(target=res.target, final_eval=res.fitted.ev, start_eval=res.baseline.ev),
@@ -637,6 +708,8 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
         start_label="declared model",
         fit_label=f"with {res.effect}",
     )
+    if profile is not None:
+        files.append(profile_plot(profile, out))
     md = [
         f"# Reconstruction fit with `{res.effect}`: {res.test_id}",
         "",
@@ -655,6 +728,19 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
         )
     for f, d in doc["effect"]["parameters"].items():
         md.append(f"| {f} | {d['unit']} | 0 | {d['value']} | {d['sigma']} |")
+    md += [
+        "",
+        "1-sigma: the output-error bound corrected for coloured residuals (Morelli & Klein); "
+        "fit.json also gives sigma_white, the independent-residual bound.",
+    ]
+    ident = doc.get("identifiability") or {}
+    if ident.get("worst_directions"):
+        md += ["", "Worst-determined parameter combinations (scaled units):", ""]
+        for wd in ident["worst_directions"]:
+            comb = ", ".join(f"{v:+.2f} {k}" for k, v in wd["combination"].items())
+            md.append(f"- relative singular value {wd['relative_singular_value']:.2e}: {comb}")
+    if profile is not None:
+        md += profile_markdown(profile)
     md += ["", "| RMS | declared model | with effect |", "|---|---|---|"]
     for c, v in res.fitted.rms.items():
         md.append(f"| {c} | {_fmt(res.baseline.rms.get(c))} | {_fmt(v)} |")

@@ -134,9 +134,25 @@ def test_levenberg_marquardt_toy_problem_and_failure_reasons() -> None:
     free[[0, 3, 5]] = True
     opt = fit.FitOptions(verbose=False, lambda0=1e-3)
     u, ev, st = fit.levenberg_marquardt(_toy_fun(A, b), np.zeros(9), free, w, opt)
-    assert st.converged, st.message
-    x_ls = np.linalg.lstsq(A[:, free], b, rcond=None)[0]
-    assert np.allclose(u[free], x_ls, atol=1e-6) and np.all(u[~free] == 0.0)
+    assert st.converged and st.stopped_by == "criteria", st.message
+    assert st.gn_step_sigma <= opt.step_sigma and st.scaled_gradient <= opt.gradient_sigma
+    # "converged" means within step_sigma white sigmas of the least-squares solution
+    Af = A[:, free]
+    x_ls = np.linalg.lstsq(Af, b, rcond=None)[0]
+    r = Af @ x_ls - b
+    sig = np.sqrt(float(r @ r) / (40 - 3) * np.diag(np.linalg.inv(Af.T @ Af)))
+    assert np.all(np.abs(u[free] - x_ls) <= opt.step_sigma * sig) and np.all(u[~free] == 0.0)
+    # a tighter criterion goes on to the exact solution
+    tight = fit.FitOptions(verbose=False, lambda0=1e-3, step_sigma=1e-6, gradient_sigma=1e-6)
+    u, _, st = fit.levenberg_marquardt(_toy_fun(A, b), np.zeros(9), free, w, tight)
+    assert st.converged and np.allclose(u[free], x_ls, atol=1e-6), st.message
+    # a small cost gain alone is not convergence: a strict stage stalls, says so and fails
+    slow = fit.FitOptions(verbose=False, lambda0=1e6, ftol=0.5, stall_iters=2)
+    _, _, st = fit.levenberg_marquardt(_toy_fun(A, b), np.zeros(9), free, w, slow)
+    assert not st.converged and st.stopped_by == "stall" and "Gauss-Newton step" in st.message
+    # ... while a preparatory (non-strict) stage stops there as a start point
+    _, _, st = fit.levenberg_marquardt(_toy_fun(A, b), np.zeros(9), free, w, slow, strict=False)
+    assert st.converged and st.stopped_by == "stall"
     # failures say why
     _, _, st = fit.levenberg_marquardt(
         _toy_fun(A, b), np.zeros(9), free, w, fit.FitOptions(verbose=False, max_iter=0)
@@ -148,6 +164,46 @@ def test_levenberg_marquardt_toy_problem_and_failure_reasons() -> None:
     assert not st.converged and "non-finite" in st.message
     _, _, st = fit.levenberg_marquardt(_toy_fun(A, b, scale=1e12), np.zeros(9), free, w, opt)
     assert not st.converged and "Jacobian blow-up" in st.message
+
+
+def test_profile_direction_of_a_linear_model_is_the_white_parabola() -> None:
+    """On a linear least-squares problem with white residuals the re-evaluated cost along the
+    worst direction is exactly 0.5 (alpha sigma_h / sigma_w)^2 s^2, and with the white
+    covariance as the 'honest' one sigma_h = sigma_w (checks the direction/scale mapping)."""
+    from cpasjax import uncertainty
+
+    rng = np.random.default_rng(3)
+    n, names = 200, ["a", "b", "c"]
+    X = rng.standard_normal((n, 3)) * np.array([1.0, 30.0, 0.01])
+    X[:, 2] += 0.002 * X[:, 1]  # a correlated pair: the worst direction mixes b and c
+    y = X @ np.array([1.0, 2.0, 3.0]) + rng.standard_normal(n)
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    e = X @ beta - y
+    s2 = float(e @ e) / (n - 3)
+    cov = s2 * np.linalg.inv(X.T @ X)
+    sig = np.sqrt(np.diag(cov))
+    corr = cov / np.outer(sig, sig)
+    ident = uncertainty.identifiability(X, names)
+
+    def cost_at(dx):
+        r = X @ (beta + np.array([dx[k] for k in names])) - y
+        return 0.5 * float(r @ r)
+
+    prof = fit.profile_direction(
+        ident,
+        dict(zip(names, sig, strict=True)),
+        names,
+        corr,
+        X,
+        s2,
+        cost_at(dict.fromkeys(names, 0.0)),
+        cost_at,
+    )
+    assert prof["honest_over_white"] == pytest.approx(1.0, rel=1e-9)
+    assert set(prof["combination"]) >= {"b", "c"}
+    for p in prof["points"]:
+        assert p["delta_cost_s2"] == pytest.approx(0.5 * p["alpha_sigma"] ** 2, rel=1e-8)
+        assert p["quadratic_white_s2"] == pytest.approx(0.5 * p["alpha_sigma"] ** 2, rel=1e-9)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -347,8 +403,21 @@ def test_cli_writes_fit_json_and_report(tmp_path: Path, capsys) -> None:
     assert isinstance(doc["converged"], bool) and isinstance(doc["iterations"], int)
     assert isinstance(doc["wall_s"], float) and isinstance(doc["undetermined"], list)
     assert [s["name"] for s in doc["stages"]] == ["2-aero", "3-joint"]
+    conv = doc["convergence"]
+    assert conv["stage"] == "3-joint" and conv["stopped_by"]
+    for k in ("scaled_gradient", "gn_step_sigma"):
+        assert conv["criteria"][k]["tol"] > 0 and conv["criteria"][k]["value"] >= 0
+    if doc["converged"]:
+        assert all(c["value"] <= c["tol"] for c in conv["criteria"].values())
+    prof = ident["profile"]
+    assert len(prof["points"]) == len(fit.PROFILE_POINTS) and prof["honest_over_white"] > 0
+    for p in prof["points"]:
+        assert p["delta_cost_s2"] is not None and np.isfinite(p["delta_cost_s2"])
+        if doc["converged"]:  # at a minimum displaced points cost more (to the cost noise)
+            assert p["delta_cost_s2"] > -0.05
     report = (out / "report.md").read_text()
-    for png in ("timeseries.png", "phase.png", "residuals.png"):
+    assert "Cost along the worst-determined direction" in report
+    for png in ("timeseries.png", "phase.png", "residuals.png", "profile.png"):
         assert f"]({png})" in report
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary files left"
