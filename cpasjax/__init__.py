@@ -22,6 +22,7 @@ from .api import (  # noqa: E402
     sim_options,
     simulate,
     system,
+    variant_system,
 )
 from .cache import disable_compilation_cache, enable_compilation_cache  # noqa: E402
 from .config import (  # noqa: E402
@@ -80,4 +81,5 @@ __all__ = [
     "sim_options",
     "simulate",
     "system",
+    "variant_system",
 ]

@@ -59,6 +59,38 @@ def nominal_params_for(flight: Flight | str | Path) -> Params:
     return nominal_params(reference(), fl.table1.altitude_ft, fl.test_id, fl.events["bag_strip_s"])
 
 
+def variant_system(
+    base: System | None = None,
+    *,
+    line_nodes_factor: int = 1,
+    contact_stiffness_factor: float = 1.0,
+    contact_damping_factor: float = 1.0,
+) -> System:
+    """A model that differs from the declared one the way reality does (for synthetic flights
+    made with a model finer than the fitting one): every line with ``line_nodes_factor`` x its
+    lumped masses (same total mass and whole-line stiffness), ramp contact stiffness and
+    damping scaled by the given factors."""
+    import dataclasses
+
+    s = system() if base is None else base
+    if line_nodes_factor < 1 or int(line_nodes_factor) != line_nodes_factor:
+        raise ValueError(f"line_nodes_factor must be an integer >= 1, got {line_nodes_factor!r}")
+    if contact_stiffness_factor <= 0 or contact_damping_factor <= 0:
+        raise ValueError("contact factors must be > 0")
+
+    def finer(ln):
+        return dataclasses.replace(ln, n_lumped=int(ln.n_lumped * line_nodes_factor))
+
+    return dataclasses.replace(
+        s,
+        extraction_line=finer(s.extraction_line),
+        kevlar_line=finer(s.kevlar_line),
+        sling_line=finer(s.sling_line),
+        contact_k_lbf_per_ft=s.contact_k_lbf_per_ft * contact_stiffness_factor,
+        contact_c_lbf_s_per_ft=s.contact_c_lbf_s_per_ft * contact_damping_factor,
+    )
+
+
 @functools.lru_cache(maxsize=32)
 def make_simulator(configuration: str = "standard", options: SimOptions | None = None) -> Simulator:
     """One shared simulator (and so one compiled function) per configuration and options."""
