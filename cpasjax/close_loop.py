@@ -633,6 +633,9 @@ class CloseLoopOptions:
     bic_margin: float = BIC_MARGIN
     spline_prior_lbf_ft: float = SPLINE_PRIOR_LBF_FT
     force_prior_lbf: float = FORCE_PRIOR_LBF
+    model_form: bool = False
+    """fit_with_effect: add the model-form covariance (:func:`cpasjax.fit.model_form_terms`) to
+    the sigmas (the CLI's ``fit --effect`` turns it on)."""
     verbose: bool = True
     log: Callable[[str], None] | None = None
 
@@ -1187,6 +1190,8 @@ class EffectFit:
                 "sigma": self.uncertainty.get("method"),
                 "sigma_white": "s^2 (J^T W J)^-1, residuals assumed independent (a lower bound)",
                 "residual_correlation_lag_frames": self.uncertainty.get("lags", {}),
+                "sigma_output_error": self.uncertainty.get("sigma_output_error"),
+                "model_form": self.uncertainty.get("model_form"),
             },
             "identifiability": self.uncertainty.get("identifiability"),
             "convergence": {
@@ -1308,6 +1313,7 @@ def effect_covariance(ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bo
     np.fill_diagonal(corr, 1.0)
     return {
         "names": names,
+        "cov": cov,
         "sigma": {k: float(x) for k, x in zip(names, sig, strict=True)},
         "sigma_white": {k: float(x) for k, x in zip(names, sig_w, strict=True)},
         "corr": corr,
@@ -1381,6 +1387,21 @@ def fit_with_effect(
     )
     n_eval += n_fit + 2
     unc = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
+    mf = None
+    if opt.model_form and int(fitted.ev.status) == 0 and fitted.ev.finite():
+        forms = fit.model_forms_for(opt.line)
+        opt.say("model-form terms: " + ", ".join(f.name for f in forms))
+        _, dxs = _coord_names_scales(fitted.v, cols, target.bounds)
+        mf = fit.model_form_terms(
+            lambda alt: evaluate_ext(fit.variant_problem(problem, alt)[0], fitted.v, ()).e,
+            np.asarray(fitted.ev.e),
+            w[:, None] * np.asarray(fitted.ev.jac),
+            w,
+            dxs,
+            unc["names"],
+            forms,
+        )
+        unc = fit.with_model_form(unc, mf)
     names, sig, corr = unc["names"], unc["sigma"], unc["corr"]
     ev_err = fit.event_time_errors(target, fitted.ev)
     converged = fitted.message.startswith("converged") and int(fitted.ev.status) == 0
@@ -1403,6 +1424,10 @@ def fit_with_effect(
         wall_s=time.perf_counter() - t0,
         target=target,
         sigmas_white=unc["sigma_white"],
-        uncertainty={k: unc[k] for k in ("method", "lags", "identifiability")},
+        uncertainty={k: unc[k] for k in ("method", "lags", "identifiability")}
+        | {
+            "sigma_output_error": unc.get("sigma_output_error"),
+            "model_form": None if mf is None else mf["terms"],
+        },
         line=opt.line,
     )

@@ -25,9 +25,8 @@ Pieces (all pure functions of their inputs; the only state is a trace counter):
   (ended early, NaN) so that losing frames never lowers the cost. No boolean indexing: masks are
   multiplications. Its Jacobian ``de/du`` is ``jax.jacfwd`` through the simulator with
   ``SimOptions(adjoint="forward")``; residual and Jacobian come from the same single compiled call
-  (:func:`trace_count` counts its traces). The separation command is continuous in the fit
-  (``FitOptions.quantize_command``: the straight-through estimator's Jacobian does not describe
-  the frame-quantised function near its own optimum).
+  (:func:`trace_count` counts its traces). The separation command is on its 100 Hz frame, with the
+  exact derivative of the frame-quantised time (``FitOptions.quantize_command``).
 * **Weights** (:func:`stage_weights`): per channel x phase x stage multipliers on ``e``; pitch and
   pitch rate are the primary objective (paper VI.G), tip-off pitch motion on the deck counts half;
   channels that jump at a switching event are not fitted within +-40 ms of it
@@ -89,6 +88,8 @@ __all__ = [
     "StageResult",
     "Target",
     "cost_profile",
+    "model_form_covariance",
+    "model_form_terms",
     "profile_direction",
     "covariance",
     "default_bounds",
@@ -614,22 +615,30 @@ class FitOptions:
     tight deck tolerance for sensitivities that match finite differences (checked on CDT39:
     <= 1 % on pitch, q, ax, line load and the event times); tighter global tolerances gain
     nothing measurable."""
-    quantize_command: bool = False
-    """Continuous separation command by default. With the straight-through estimator (True) the
-    value is frame-quantised but the derivative is that of the continuous time, so the
-    Jacobian of every post-separation frame w.r.t. the parameters that move the window entry is
-    wrong while the quantised command stays on its frame (measured ~20 % on CDT39 for cmq_wake,
-    cmq, D): Gauss-Newton steps from the optimum are rejected and the covariance is biased. The
-    continuous command costs a bias of the separation time of 0-10 ms (mean 5 ms), below the
-    10 ms event sigma."""
+    quantize_command: bool = True
+    """The separation command on its 100 Hz avionics frame, as the declared model has it, with
+    the exact derivative (``SimOptions.command_derivative="frame"``: the frame index held, so the
+    command moves with the ramp-clear time the frames count from). The continuous command (False)
+    was the default before: it shifts the separation by 0-10 ms, and on a synthetic CDT39 made
+    with the quantised command that alone biased Mated_cmq by -12 and KCm_ptv by -6 of their
+    sigmas (linearised model-error cost 1421 -> 157 with the quantised command). The
+    straight-through derivative (the continuous window-entry time's) is wrong while the command
+    stays on its frame (~20 % on CDT39 for cmq_wake, cmq, D); it is not used."""
     stages: tuple[Stage, ...] = DEFAULT_STAGES
+    model_form: bool = True
+    """Add the model-form covariance (:func:`model_form_covariance`: the declared model's
+    modelling choices the data cannot fix, propagated into the parameters) to ``sigma``."""
     verbose: bool = True
     log: Callable[[str], None] | None = None
 
     def sim_options(self):
         tol = {k: v for k, v in (("rtol", self.rtol), ("atol", self.atol)) if v is not None}
         return api.sim_options(
-            self.line, adjoint="forward", quantize_command=self.quantize_command, **tol
+            self.line,
+            adjoint="forward",
+            quantize_command=self.quantize_command,
+            command_derivative="frame",
+            **tol,
         )
 
     def say(self, msg: str) -> None:
@@ -861,6 +870,167 @@ def covariance(
     return out
 
 
+@dataclass(frozen=True)
+class ModelForm:
+    """A modelling choice of the declared model that the flight data cannot fix, and its
+    1-sigma alternatives (``cj.variant_system`` keyword arguments, ``line`` for the line model).
+
+    ``central``: two alternatives at -1 and +1 sigma, the sensitivity their half difference;
+    ``one_sided``: one alternative whose difference to the model is taken as 1 sigma."""
+
+    name: str
+    description: str
+    alternatives: tuple[dict, ...]
+    kind: str = "central"
+
+
+#: The penalty-contact constants are numerical choices (MODEL.md gives one value, no data), held
+#: to a factor 2 at 1 sigma; the line discretisation's error is taken as the difference to twice
+#: the lumped masses (the error of n masses is about the n -> 2n difference for a first-order
+#: convergent discretisation); a massless-line fit carries the difference to the declared
+#: lumped line.
+MODEL_FORMS = (
+    ModelForm(
+        "contact_stiffness",
+        "ramp contact stiffness, known to a factor 2 (1 sigma)",
+        ({"contact_stiffness_factor": 0.5}, {"contact_stiffness_factor": 2.0}),
+    ),
+    ModelForm(
+        "contact_damping",
+        "ramp contact damping, known to a factor 2 (1 sigma)",
+        ({"contact_damping_factor": 0.5}, {"contact_damping_factor": 2.0}),
+    ),
+    ModelForm(
+        "line_discretisation",
+        "lumped masses per line: the change with twice as many taken as 1 sigma",
+        ({"line_nodes_factor": 2},),
+        "one_sided",
+    ),
+)
+MASSLESS_FORM = ModelForm(
+    "line_model",
+    "massless single-link line vs the declared lumped-mass line, the difference as 1 sigma",
+    ({"line": "lumped"},),
+    "one_sided",
+)
+
+
+def model_forms_for(line: str) -> tuple[ModelForm, ...]:
+    """The model-form terms of a fit with this line model."""
+    if line == "lumped":
+        return MODEL_FORMS
+    return (MODEL_FORMS[0], MODEL_FORMS[1], MASSLESS_FORM)
+
+
+def variant_problem(problem: Problem, alt: dict) -> tuple[Problem, bool]:
+    """``problem`` with its simulator's model replaced by the alternative ``alt`` (a
+    :class:`ModelForm` alternative); also whether the state layout (so the compiled function) is
+    unchanged."""
+    alt = dict(alt)
+    base = problem.simulator
+    line = alt.pop("line", base.options.line)
+    system = api.variant_system(base.system, **alt) if alt else base.system
+    same_layout = line == base.options.line and "line_nodes_factor" not in alt
+    opts = base.options
+    if line != opts.line:
+        opts = dataclasses.replace(opts, line=line, max_steps=max(opts.max_steps, 65536))
+    sim = Simulator(system, base.configuration, opts)
+    return eqx.tree_at(lambda p: p.simulator, problem, sim), same_layout
+
+
+def _variant_residual(problem: Problem, alt: dict, u) -> np.ndarray:
+    """Standardized residual at ``u`` of the model with the alternative ``alt``: the fit's own
+    compiled function when the state layout is unchanged, else the residual-only one."""
+    pv, same_layout = variant_problem(problem, alt)
+    if same_layout:
+        return np.asarray(evaluate(pv, u).e)
+    return residual(pv, u)
+
+
+def consider_shift(J: np.ndarray, dr: np.ndarray, Ainv: np.ndarray | None = None) -> np.ndarray:
+    """First-order change of the least-squares estimate when the weighted residual changes by
+    ``dr`` at fixed parameters (J: weighted Jacobian): -(J'J)^-1 J' dr."""
+    if Ainv is None:
+        Ainv = np.linalg.pinv(J.T @ J, rcond=1e-12)
+    return -(Ainv @ (J.T @ dr))
+
+
+def model_form_covariance(
+    problem: Problem,
+    ev: Evaluation,
+    u: np.ndarray,
+    free: np.ndarray,
+    w: np.ndarray,
+    bounds: Bounds,
+    forms: Sequence[ModelForm],
+) -> dict[str, Any]:
+    """The parameter shift each model-form choice causes at 1 sigma, to first order (the
+    least-squares projection of the residual change onto the Jacobian: dx = -(J'J)^-1 J' w de),
+    and their sum of outer products, the covariance to add to the data's (a "consider"
+    covariance). One evaluation per alternative at the fit's end point."""
+    idx = np.flatnonzero(free)
+    return model_form_terms(
+        lambda alt: _variant_residual(problem, alt, u),
+        np.asarray(ev.e),
+        w[:, None] * np.asarray(ev.jac)[:, idx],
+        w,
+        dphysical_du(u, bounds)[idx],
+        [PARAM_NAMES[i] for i in idx],
+        forms,
+    )
+
+
+def model_form_terms(
+    residual_with: Callable[[dict], np.ndarray],
+    e0: np.ndarray,
+    J: np.ndarray,
+    w: np.ndarray,
+    dx_dz: np.ndarray,
+    names: Sequence[str],
+    forms: Sequence[ModelForm],
+) -> dict[str, Any]:
+    """:func:`model_form_covariance` for any coordinates z of a fit: ``residual_with(alt)`` the
+    standardized residual of the alternative model at the end point, ``J`` the weighted
+    Jacobian in z, ``dx_dz`` the physical scale of each coordinate."""
+    Ainv = np.linalg.pinv(J.T @ J, rcond=1e-12)
+    cov = np.zeros((len(names), len(names)))
+    terms = {}
+    for f in forms:
+        es = [np.asarray(residual_with(a)) for a in f.alternatives]
+        de = 0.5 * (es[1] - es[0]) if f.kind == "central" else es[0] - e0
+        if not np.all(np.isfinite(de)):
+            terms[f.name] = {"description": f.description, "error": "alternative did not solve"}
+            continue
+        dx = consider_shift(J, w * de, Ainv) * dx_dz
+        cov += np.outer(dx, dx)
+        terms[f.name] = {
+            "description": f.description,
+            "shift_at_1_sigma": {k: float(dx[j]) for j, k in enumerate(names)},
+        }
+    return {"names": list(names), "cov": cov, "terms": terms}
+
+
+def with_model_form(cov: dict[str, Any], mf: dict[str, Any]) -> dict[str, Any]:
+    """``cov`` (from :func:`covariance`) with the model-form covariance added to ``cov`` /
+    ``sigma`` / ``corr``; the data-only output-error sigma kept as ``sigma_output_error``."""
+    assert list(mf["names"]) == list(cov["names"])
+    total = cov["cov"] + mf["cov"]
+    sig = np.sqrt(np.maximum(np.diag(total), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = total / np.outer(sig, sig)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return cov | {
+        "cov": total,
+        "sigma": {k: float(sig[j]) for j, k in enumerate(cov["names"])},
+        "sigma_output_error": dict(cov["sigma"]),
+        "corr": corr,
+        "method": cov["method"]
+        + " + model-form (consider) covariance of "
+        + ", ".join(mf["terms"]),
+    }
+
+
 def residual_blocks(n_rows: int) -> list[tuple[int, int, str]]:
     """Row blocks of a residual vector: each channel's frames (time order), then the events."""
     n_ev = len(EVENTS)
@@ -1078,6 +1248,8 @@ class FitResult:
                 "sigma": self.uncertainty.get("method"),
                 "sigma_white": "s^2 (J^T W J)^-1, residuals assumed independent (a lower bound)",
                 "residual_correlation_lag_frames": self.uncertainty.get("lags", {}),
+                "sigma_output_error": self.uncertainty.get("sigma_output_error"),
+                "model_form": self.uncertainty.get("model_form"),
             },
             "identifiability": self.uncertainty.get("identifiability"),
             "convergence": self.convergence(),
@@ -1216,6 +1388,13 @@ def fit(
     elif len(notes) > 1:
         message = "; ".join(notes)
     cov = covariance(cur, w, u, last_free, target.bounds)
+    mf = None
+    if opt.model_form and cov["names"] and cur.finite() and int(cur.status) == 0:
+        opt.say("model-form terms: " + ", ".join(f.name for f in model_forms_for(opt.line)))
+        mf = model_form_covariance(
+            problem, cur, u, last_free, w, target.bounds, model_forms_for(opt.line)
+        )
+        cov = with_model_form(cov, mf)
     x = np.asarray(to_physical(jnp.asarray(u), target.bounds))
     values = {k: float(x[i]) for i, k in enumerate(PARAM_NAMES)}
     sigmas = {k: cov["sigma"].get(k) for k in PARAM_NAMES}
@@ -1251,6 +1430,8 @@ def fit(
             "method": cov["method"],
             "lags": cov["lags"],
             "identifiability": cov["identifiability"],
+            "sigma_output_error": cov.get("sigma_output_error"),
+            "model_form": None if mf is None else mf["terms"],
         },
     )
     opt.say(

@@ -94,6 +94,12 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         "none when --free is given), none = the declared model, or "
         "a library name",
     )
+    parser.add_argument(
+        "--no-model-form",
+        action="store_true",
+        help="sigma from the data only (output-error), without the model-form terms (contact "
+        "constants, line discretisation / line model; README 'Uncertainties')",
+    )
     parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")
 
 
@@ -586,7 +592,12 @@ def run_fit(args: argparse.Namespace) -> int:
         if free is not None:
             raise cj.DataError("--free", None, "cannot be combined with --effect", "one of them")
         return run_effect_fit(args, flight, start, line)
-    opt = F.FitOptions(line=line, max_iter=args.max_iter, verbose=not args.quiet)
+    opt = F.FitOptions(
+        line=line,
+        max_iter=args.max_iter,
+        verbose=not args.quiet,
+        model_form=not getattr(args, "no_model_form", False),
+    )
     multi = None
     if starts > 1:
         multi = F.multistart(
@@ -691,7 +702,12 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
     from cpasjax import close_loop as CL
     from cpasjax.config import PARAM_UNITS
 
-    opt = CL.CloseLoopOptions(line=line, max_iter=args.max_iter, verbose=not args.quiet)
+    opt = CL.CloseLoopOptions(
+        line=line,
+        max_iter=args.max_iter,
+        verbose=not args.quiet,
+        model_form=not getattr(args, "no_model_form", False),
+    )
     res = CL.fit_with_effect(flight, args.effect, start=start, options=opt)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -149,6 +149,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
             problems[pkey] = fit.make_problem(target, opt)
         res = fit.fit(target, options=opt, problem=CL.bind_target(problems[pkey], target))
         values, sigma, white = res.values, res.sigmas, res.sigmas_white
+        data_only = res.uncertainty.get("sigma_output_error") or {}
         converged, message = res.converged, res.message
     else:
         opt = CL.CloseLoopOptions(line=line, verbose=False)
@@ -156,19 +157,22 @@ def run_case(i, key, args, truth_model, templates, problems, say):
             problems[pkey] = CL.make_ext_problem(target, fit.FitOptions(line=line, verbose=False))
         res = CL.fit_with_effect(target, effect, options=opt, problem=problems[pkey])
         values, sigma, white = res.fitted.base_values, res.sigmas, {}
+        data_only = {}
         converged, message = res.converged, res.message
     wall = time.perf_counter() - t0
     tv = truth.to_dict()
     rows = {}
     for k in cj.PARAM_NAMES:
-        s, sw = sigma.get(k), white.get(k)
+        s, sw, so = sigma.get(k), white.get(k), data_only.get(k)
         err = float(values[k]) - float(tv[k])
         rows[k] = {
             "truth": float(tv[k]),
             "fit": float(values[k]),
             "sigma": s,
+            "sigma_output_error": so,
             "sigma_white": sw,
             "z": err / s if s else None,
+            "z_output_error": err / so if so else None,
             "z_white": err / sw if sw else None,
         }
     return {
@@ -190,7 +194,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
 
 def summarise(cases: list[dict]) -> dict:
     out = {"n_cases": len(cases), "parameters": {}}
-    allz, allzw = [], []
+    allz, allzw, allzo = [], [], []
     for k in cj.PARAM_NAMES:
         z = np.array(
             [c["parameters"][k]["z"] for c in cases if c["parameters"][k]["z"] is not None]
@@ -202,6 +206,14 @@ def summarise(cases: list[dict]) -> dict:
                 if c["parameters"][k]["z_white"] is not None
             ]
         )
+        zo = np.array(
+            [
+                c["parameters"][k].get("z_output_error")
+                for c in cases
+                if c["parameters"][k].get("z_output_error") is not None
+            ]
+        )
+        allzo += list(zo)
         allz += list(z)
         allzw += list(zw)
         out["parameters"][k] = {
@@ -211,13 +223,16 @@ def summarise(cases: list[dict]) -> dict:
             "max_abs_z": float(np.max(np.abs(z))) if z.size else None,
             "frac_abs_z_le_2": float(np.mean(np.abs(z) <= 2)) if z.size else None,
             "frac_abs_z_white_le_2": float(np.mean(np.abs(zw) <= 2)) if zw.size else None,
+            "frac_abs_z_output_error_le_2": float(np.mean(np.abs(zo) <= 2)) if zo.size else None,
         }
-    allz, allzw = np.array(allz), np.array(allzw)
+    allz, allzw, allzo = np.array(allz), np.array(allzw), np.array(allzo)
     out["all"] = {
         "n": int(allz.size),
         "frac_abs_z_le_2": float(np.mean(np.abs(allz) <= 2)) if allz.size else None,
         "n_abs_z_gt_4": int(np.sum(np.abs(allz) > 4)),
         "frac_abs_z_white_le_2": float(np.mean(np.abs(allzw) <= 2)) if allzw.size else None,
+        "frac_abs_z_output_error_le_2": float(np.mean(np.abs(allzo) <= 2)) if allzo.size else None,
+        "n_abs_z_output_error_gt_4": int(np.sum(np.abs(allzo) > 4)),
         "target": ">= 90 % of |z| <= 2 and none above 4 (honest sigma)",
     }
     out["all"]["meets_target"] = bool(
@@ -258,13 +273,19 @@ def markdown(summary: dict, cases: list[dict], args) -> str:
         ),
         f"- target met: **{summary['all']['meets_target']}**",
         "",
-        "| parameter | n | mean z | sd z | max abs z | abs z <= 2 | abs z_white <= 2 |",
-        "|---|---|---|---|---|---|---|",
+        "| parameter | n | mean z | sd z | max abs z | abs z <= 2 | abs z <= 2, data-only sigma "
+        "| abs z <= 2, white sigma |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for k, r in summary["parameters"].items():
         md.append(
             f"| {k} | {r['n']} | {fmt(r['mean_z'])} | {fmt(r['sd_z'])} | {fmt(r['max_abs_z'])} | "
             f"{fmt(None if r['frac_abs_z_le_2'] is None else 100 * r['frac_abs_z_le_2'], 0)} % | "
+            + (
+                f"{fmt(100 * r['frac_abs_z_output_error_le_2'], 0)} % | "
+                if r.get("frac_abs_z_output_error_le_2") is not None
+                else "- | "
+            )
             + (
                 f"{fmt(100 * r['frac_abs_z_white_le_2'], 0)} % |"
                 if r["frac_abs_z_white_le_2"] is not None

@@ -19,7 +19,9 @@ import cpasjax as cj
 from cpasjax import fit, fit_cli
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
-OPT = fit.FitOptions(line="massless", verbose=False)
+#: model_form off: the model-form term is checked by test_model_form_shift_is_the_refit_difference
+#: and by fits/coverage.py; here it would only add compiles.
+OPT = fit.FitOptions(line="massless", verbose=False, model_form=False)
 #: Known parameters of the synthetic flight (near CDT39's reconstruction, all inside the bounds).
 TRUTH = {
     "cds_ft2": 440.0,
@@ -206,6 +208,19 @@ def test_profile_direction_of_a_linear_model_is_the_white_parabola() -> None:
         assert p["quadratic_white_s2"] == pytest.approx(0.5 * p["alpha_sigma"] ** 2, rel=1e-9)
 
 
+def test_model_form_shift_is_the_refit_difference() -> None:
+    """A model-form alternative that changes the residual by de at fixed parameters moves a
+    linear least-squares estimate by exactly consider_shift(J, de): the refit with the
+    alternative model minus the fit with the model."""
+    rng = np.random.default_rng(5)
+    X = rng.standard_normal((120, 4))
+    y = X @ np.array([1.0, -2.0, 0.5, 3.0]) + 0.1 * rng.standard_normal(120)
+    de = 0.3 * np.sin(np.linspace(0, 6, 120)) + 0.2 * X[:, 2]  # what the alternative model adds
+    b0 = np.linalg.lstsq(X, y, rcond=None)[0]
+    b1 = np.linalg.lstsq(X, y - de, rcond=None)[0]  # residual X b + de - y
+    np.testing.assert_allclose(fit.consider_shift(X, de), b1 - b0, rtol=1e-10, atol=1e-12)
+
+
 # ---------------------------------------------------------------------------------------------
 # residual, Jacobian, single compile
 # ---------------------------------------------------------------------------------------------
@@ -319,7 +334,7 @@ def test_bad_start_at_bounds_converges_or_says_why(base) -> None:
     _, target, problem = base
     lo = np.asarray(target.bounds.lo)
     start = fit.params_from_vector(lo)
-    opt = fit.FitOptions(line="massless", verbose=False, max_iter=2)
+    opt = fit.FitOptions(line="massless", verbose=False, max_iter=2, model_form=False)
     res = fit.fit(target, start=start, options=opt, problem=problem)
     if not res.converged:
         reasons = ("simulator status", "non-finite", "max iterations", "no decrease")
@@ -388,6 +403,16 @@ def test_cli_writes_fit_json_and_report(tmp_path: Path, capsys) -> None:
         assert isinstance(p["value"], float)
         assert (p["sigma"] is None) == (k not in ("cmq_wake", "kcm_ptv"))
     assert "Morelli" in doc["uncertainty"]["sigma"]
+    # the model-form terms of a massless-line fit: contact constants and the line model
+    mf = doc["uncertainty"]["model_form"]
+    assert set(mf) == {"contact_stiffness", "contact_damping", "line_model"}
+    for term in mf.values():
+        assert set(term["shift_at_1_sigma"]) == {"cmq_wake", "kcm_ptv"}
+        assert all(np.isfinite(v) for v in term["shift_at_1_sigma"].values())
+    for k in ("cmq_wake", "kcm_ptv"):
+        total, data = doc["parameters"][k]["sigma"], doc["uncertainty"]["sigma_output_error"][k]
+        shifts = [t["shift_at_1_sigma"][k] for t in mf.values()]
+        assert total == pytest.approx(np.sqrt(data**2 + sum(x * x for x in shifts)), rel=1e-9)
     ident = doc["identifiability"]
     assert ident["names"] == ["cmq_wake", "kcm_ptv"] and len(ident["worst_directions"]) == 2
     assert 0.0 < ident["worst_directions"][0]["relative_singular_value"] <= 1.0

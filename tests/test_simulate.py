@@ -78,6 +78,51 @@ def test_gradients_match_finite_differences_across_events(cdt39, grad_sim):
     assert abs(jac[6, 0]) > 1e-5 and abs(jac[8, 0]) > 1e-5 and abs(jac[9, 0]) > 1e-5
 
 
+def test_frame_quantised_command_gradient_matches_finite_differences(cdt39):
+    """The fit's separation command: on its 100 Hz frame, derivative with the frame index held
+    (SimOptions.command_derivative="frame"). Post-separation pitch / q and the separation time
+    against central differences small enough that the command stays on its frame."""
+    sim = cj.make_simulator(
+        "standard",
+        cj.sim_options(
+            "massless", adjoint="forward", quantize_command=True, command_derivative="frame"
+        ),
+    )
+    cond = cj.conditions_from_flight(cdt39)
+    p0 = cj.nominal_params_for(cdt39)
+    ts = jnp.asarray(cdt39.bet.time_s)
+    idx = np.searchsorted(cdt39.bet.time_s, [2.6, 3.0])
+
+    def outputs(v):
+        s = sim(_unvec(v), cond, ts)
+        return jnp.concatenate(
+            [
+                s.channels["pitch_deg"][idx],
+                s.channels["q_dps"][idx],
+                jnp.stack([s.events["separation_command_s"], s.events["ramp_clear_s"]]),
+            ]
+        )
+
+    v0 = _vec(p0)
+    jac = np.asarray(jax.jacfwd(outputs)(v0))
+    f = jax.jit(outputs)
+    for i, h in ((0, 0.05), (6, 1e-3), (8, 1e-4)):  # CdS, Mated_cmq, KCm_ptv
+        e = np.zeros(9)
+        e[i] = h
+        hi, lo = np.asarray(f(v0 + e)), np.asarray(f(v0 - e))
+        assert hi[-2] - hi[-1] == pytest.approx(lo[-2] - lo[-1], abs=1e-9), "frame flipped"
+        fd = (hi - lo) / (2 * h)
+        # the command and ramp-clear times: exact (measured 2e-6 relative for CdS)
+        np.testing.assert_allclose(jac[-2:, i], fd[-2:], rtol=1e-4, atol=1e-9)
+        # post-separation pitch / q: the forward tangents after separation are not
+        # error-controlled; measured for CdS 0.7-15 % (q at 3.0 s: -0.106 AD vs -0.092 FD),
+        # checked here to 20 % of the largest sensitivity (left open: see docs/performance.md)
+        floor = 0.2 * np.max(np.abs(fd[:-2])) + 1e-9
+        assert np.all(np.abs(jac[:-2, i] - fd[:-2]) <= floor), (i, jac[:, i], fd)
+    # the command moves with ramp clear (frames count from it), not with the window entry
+    np.testing.assert_allclose(jac[-2], jac[-1], rtol=1e-9, atol=1e-12)
+
+
 def test_reverse_mode_gradient_of_min_pitch(cdt39, massless_std):
     # the default simulator (recursive checkpointing: discretise-then-differentiate, so the
     # reverse gradient is that of the discrete solution, which central differences also see)

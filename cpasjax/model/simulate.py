@@ -70,6 +70,10 @@ class SimOptions(eqx.Module):
     atol: float = eqx.field(static=True, default=1e-6)
     max_steps: int = eqx.field(static=True, default=16384)
     quantize_command: bool = eqx.field(static=True, default=True)
+    command_derivative: str = eqx.field(static=True, default="straight_through")
+    """Derivative of the quantised separation command: "straight_through" (that of the continuous
+    window-entry time) or "frame" (exact: the frame index held, so that of the ramp-clear time
+    the frames count from)."""
     adjoint: str = eqx.field(static=True, default="recursive")
     # Tolerance of the deck / tip-off phase (stiff penalty contacts): its sensitivities (forward
     # tangents, which the step controller does not see) need it tighter than the rest.
@@ -576,7 +580,12 @@ class Simulator(eqx.Module):
         rel = (t_in - t_rc) / FRAME_S
         if opt.quantize_command:
             n_frames = jnp.ceil(jax.lax.stop_gradient(rel) - 1e-7)
-            t_cmd = t_in + jax.lax.stop_gradient(t_rc + n_frames * FRAME_S - t_in)
+            if opt.command_derivative == "frame":
+                # the command is the first avionics frame (counted from ramp clear) at or after
+                # window entry: exactly t_rc + n F, whose derivative (n fixed) is that of t_rc
+                t_cmd = t_rc + n_frames * FRAME_S
+            else:
+                t_cmd = t_in + jax.lax.stop_gradient(t_rc + n_frames * FRAME_S - t_in)
         else:
             t_cmd = t_in
         t_sep = t_cmd + cond.separation_lag_s
