@@ -16,7 +16,8 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/cpasjax check flights/CDT39
-	$(BIN)/cpasjax fit flights/CDT39 --out out/CDT39
+	# exit 1 = "not converged": a result the report states, not a failure of the demo
+	$(BIN)/cpasjax fit flights/CDT39 --out out/CDT39 || test $$? -eq 1
 
 # The persistent XLA cache lets the notebook kernels and CLI subprocesses of the test run reuse
 # what the test process compiled (equinox's runtime-error callbacks would block caching, so errors

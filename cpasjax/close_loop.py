@@ -361,11 +361,14 @@ def lm(
     start: fit.Evaluation | None = None,
     name: str = "lm",
     say: Callable[[str], None] | None = None,
-    strict: bool = True,
+    strict: bool = False,
 ) -> LMResult:
     """Minimise 0.5 ||w e(v)||^2 (+ ridge rows) over the unit directions ``cols`` of v with the
     project's one Levenberg-Marquardt (:func:`cpasjax.inference.minimize`: converged only when
-    the scaled gradient and the remaining Gauss-Newton step are within tolerance)."""
+    the scaled gradient and the remaining Gauss-Newton step are within tolerance). ``strict``:
+    a small cost gain does not stop it (the reported fits of fit_with_effect); False (the
+    selection refits of close_loop) stops at the first small gain, as a means to compare
+    candidates."""
     cols, ridge_idx = list(cols), list(ridge_idx)
     v_full = np.asarray(v0, dtype=float).copy()
     if start is not None and start.jac.shape[1] != len(cols):
@@ -779,17 +782,19 @@ def spline_shape(v: np.ndarray) -> dict[str, Any]:
     }
 
 
-def _refit_with(problem, target, v_base, step, name, w, chi2_0, lnN, max_iter, lm_say):
+def _refit_with(
+    problem, target, v_base, step, name, w, chi2_0, lnN, max_iter, lm_say, strict=False
+):
     """LM over the base + ``name``'s coordinates from the projected start ``v_base + step``
     (restarting at the baseline when that start is worse); returns (Fitted, evaluations, cols)."""
     vc = v_base.copy()
     vc[amplitude_indices(name)] += step
     vc = _clip_effects(vc)
     cols = list(range(N_BASE)) + effect_indices(name)
-    rc = lm(problem, vc, cols, w, max_iter=max_iter, name=name, say=lm_say)
+    rc = lm(problem, vc, cols, w, max_iter=max_iter, name=name, say=lm_say, strict=strict)
     n_eval = rc.evaluations
     if _chi2(rc.ev, w) > chi2_0:  # the projected start was worse: restart at the baseline
-        rc = lm(problem, v_base, cols, w, max_iter=max_iter, name=name, say=lm_say)
+        rc = lm(problem, v_base, cols, w, max_iter=max_iter, name=name, say=lm_say, strict=strict)
         n_eval += rc.evaluations
     return _effect_fitted(name, rc, target, w, lnN), n_eval, cols
 
@@ -1210,7 +1215,7 @@ class EffectFit:
         }
 
 
-def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say):
+def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say, strict=False):
     cur, res, n_eval = None, None, 0
     stages = fit.DEFAULT_STAGES if opt.baseline_stages else fit.JOINT_ONLY
     for st in stages:
@@ -1224,7 +1229,7 @@ def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say):
             name=f"baseline {st.name}",
             say=lm_say,
             ftol=st.ftol or 1e-4,
-            strict=st.strict,
+            strict=st.strict and strict,
         )
         v, cur = res.v, res.ev
         n_eval += res.evaluations
@@ -1356,7 +1361,7 @@ def fit_with_effect(
     v = initial_v(fit.to_unconstrained(fit.params_to_vector(start), target.bounds))
     lm_say = opt.say if opt.verbose else None
     opt.say(f"[fit {target.test_id} + {effect}] 1/3: declared-model staged fit")
-    v_base, ev0, res0, n_eval = _baseline_fit(problem, target, v, opt, lm_say)
+    v_base, ev0, res0, n_eval = _baseline_fit(problem, target, v, opt, lm_say, strict=True)
     chi2_0 = _chi2(ev0, w)
     baseline = Fitted(
         "baseline",
@@ -1384,6 +1389,7 @@ def fit_with_effect(
         lnN,
         2 * opt.max_iter,
         lm_say,
+        strict=True,
     )
     n_eval += n_fit + 2
     unc = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
