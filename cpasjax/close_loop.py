@@ -1191,13 +1191,7 @@ class EffectFit:
                 "parameters": self.baseline.base_values,
                 "bic": self.baseline.bic,
             },
-            "uncertainty": {
-                "sigma": self.uncertainty.get("method"),
-                "sigma_white": "s^2 (J^T W J)^-1, residuals assumed independent (a lower bound)",
-                "residual_correlation_lag_frames": self.uncertainty.get("lags", {}),
-                "sigma_output_error": self.uncertainty.get("sigma_output_error"),
-                "model_form": self.uncertainty.get("model_form"),
-            },
+            "uncertainty": fit.uncertainty_doc(self.uncertainty),
             "identifiability": self.uncertainty.get("identifiability"),
             "convergence": {
                 "stopped_by": "criteria" if self.converged else "see message",

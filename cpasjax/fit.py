@@ -1175,6 +1175,17 @@ def restandardize(ev: Evaluation, old: Target, new: Target) -> Evaluation:
 # ---------------------------------------------------------------------------------------------
 
 
+def uncertainty_doc(unc: Mapping[str, Any]) -> dict[str, Any]:
+    """fit.json "uncertainty" of a fit's uncertainty record (method, lags, model form)."""
+    return {
+        "sigma": unc.get("method"),
+        "sigma_white": "s^2 (J^T W J)^-1, residuals assumed independent (a lower bound)",
+        "residual_correlation_lag_frames": unc.get("lags", {}),
+        "sigma_output_error": unc.get("sigma_output_error"),
+        "model_form": unc.get("model_form"),
+    }
+
+
 @dataclass
 class FitResult:
     """Outcome of :func:`fit` (physical units throughout)."""
@@ -1244,13 +1255,7 @@ class FitResult:
             "stages": [s.to_dict() for s in self.stages],
             "start": self.start.to_dict(),
             "bounds": self.target.bounds.as_dict(),
-            "uncertainty": {
-                "sigma": self.uncertainty.get("method"),
-                "sigma_white": "s^2 (J^T W J)^-1, residuals assumed independent (a lower bound)",
-                "residual_correlation_lag_frames": self.uncertainty.get("lags", {}),
-                "sigma_output_error": self.uncertainty.get("sigma_output_error"),
-                "model_form": self.uncertainty.get("model_form"),
-            },
+            "uncertainty": uncertainty_doc(self.uncertainty),
             "identifiability": self.uncertainty.get("identifiability"),
             "convergence": self.convergence(),
         }

@@ -358,6 +358,19 @@ def profile_plot(profile: dict, out: Path, name: str = "profile.png") -> tuple[s
     return ("Cost profile along the worst-determined direction", name)
 
 
+def identifiability_markdown(ident: dict | None, profile: dict | None) -> list[str]:
+    """report.md lines: the worst-determined combinations, then the cost profile."""
+    md: list[str] = []
+    if ident and ident.get("worst_directions"):
+        md += ["", "Worst-determined parameter combinations (scaled units):", ""]
+        for wd in ident["worst_directions"]:
+            comb = ", ".join(f"{v:+.2f} {k}" for k, v in wd["combination"].items())
+            md.append(f"- relative singular value {wd['relative_singular_value']:.2e}: {comb}")
+    if profile is not None:
+        md += profile_markdown(profile)
+    return md
+
+
 def profile_markdown(profile: dict) -> list[str]:
     comb = ", ".join(f"{v:+.2f} {k}" for k, v in profile["combination"].items())
     md = [
@@ -444,14 +457,7 @@ def report_markdown(result, files, *, line: str, command: str = "", profile=None
         "autocorrelation per channel, Morelli & Klein); 1-sigma (white): s^2 (J^T J)^-1, which "
         "assumes independent residuals and is too small when they are coloured.",
     ]
-    ident = result.uncertainty.get("identifiability")
-    if ident and ident.get("worst_directions"):
-        out += ["", "Worst-determined parameter combinations (scaled units):", ""]
-        for wd in ident["worst_directions"]:
-            comb = ", ".join(f"{v:+.2f} {k}" for k, v in wd["combination"].items())
-            out.append(f"- relative singular value {wd['relative_singular_value']:.2e}: {comb}")
-    if profile is not None:
-        out += profile_markdown(profile)
+    out += identifiability_markdown(result.uncertainty.get("identifiability"), profile)
     if result.undetermined:
         out += ["", "Not determined by the data:", ""]
         for k, v in result.undetermined.items():
@@ -749,14 +755,7 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
         "1-sigma: the output-error bound corrected for coloured residuals (Morelli & Klein); "
         "fit.json also gives sigma_white, the independent-residual bound.",
     ]
-    ident = doc.get("identifiability") or {}
-    if ident.get("worst_directions"):
-        md += ["", "Worst-determined parameter combinations (scaled units):", ""]
-        for wd in ident["worst_directions"]:
-            comb = ", ".join(f"{v:+.2f} {k}" for k, v in wd["combination"].items())
-            md.append(f"- relative singular value {wd['relative_singular_value']:.2e}: {comb}")
-    if profile is not None:
-        md += profile_markdown(profile)
+    md += identifiability_markdown(doc.get("identifiability"), profile)
     md += ["", "| RMS | declared model | with effect |", "|---|---|---|"]
     for c, v in res.fitted.rms.items():
         md.append(f"| {c} | {_fmt(res.baseline.rms.get(c))} | {_fmt(v)} |")
