@@ -657,7 +657,7 @@ class Simulator(eqx.Module):
         peak = {}
         for name in ("line_load_lbf", "reposition_line_lbf", "sling_lbf"):
             p = jnp.max(jnp.where(valid, ch[name], -jnp.inf))
-            if loads_ts is not None:
+            if loads_ts is not None and name in ld:  # standard networks probe no line_load_lbf
                 p = jnp.maximum(p, jnp.max(jnp.where(jnp.isfinite(ld[name]), ld[name], -jnp.inf)))
             peak["peak_" + name] = p
         finite = jnp.all(jnp.isfinite(jnp.where(valid, ch["pitch_deg"], 0.0)))
