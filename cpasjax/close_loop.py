@@ -32,6 +32,7 @@ Pieces:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -385,7 +386,11 @@ def lm(
         return None if ev.finite() else "non-finite residual or Jacobian"
 
     cap = np.array([2.0 if i < N_BASE else np.inf for i in cols])
-    tol = fit.FitOptions(ftol=ftol).tolerances()
+    # close-loop's own start damping and scaling floor (its refits start from a Gauss-Newton
+    # projection): the values its LM had before the unification
+    tol = dataclasses.replace(
+        fit.FitOptions(ftol=ftol).tolerances(), lambda0=1e-2, damping_floor=1e-9
+    )
     out = inference.minimize(
         lambda z: evaluate_ext(problem, embed(z), cols),
         v_full[cols],
