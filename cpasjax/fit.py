@@ -684,15 +684,6 @@ class StageResult:
         return dataclasses.asdict(self) | {"free": list(self.free)}
 
 
-def gn_step_sigma(ev: Evaluation, w: np.ndarray, idx: np.ndarray) -> float | None:
-    """max_i |delta_i| / sigma_i of the undamped Gauss-Newton step delta = -(J^T J)^+ J^T r at
-    ``ev`` (J = w de/du over the columns ``idx``, r = w e), sigma_i^2 = s^2 (J^T J)^+_ii."""
-    if idx.size == 0 or not ev.finite():
-        return None
-    J = w[:, None] * ev.jac[:, idx]
-    return inference.criteria(J, w * ev.e, int(np.sum(w > 0)))["gn_step_sigma"]
-
-
 def _cost(e, w):
     r = w * e
     return 0.5 * float(r @ r)
