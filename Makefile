@@ -25,11 +25,16 @@ demo: $(STAMP)
 TEST_ENV := EQX_ON_ERROR=nan JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax_cache \
 	JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
 
+# Two pytest worker processes (one per core; a test file stays on one worker, so its module
+# fixtures compile once): about half the wall time of one process on the 2-core machine.
+TEST_WORKERS ?= 2
+XDIST := -n $(TEST_WORKERS) --dist loadfile
+
 test: $(STAMP)
-	$(TEST_ENV) $(BIN)/python -m pytest -q
+	$(TEST_ENV) $(BIN)/python -m pytest -q $(XDIST)
 
 test-full: $(STAMP)
-	$(TEST_ENV) $(BIN)/python -m pytest -q -m ""
+	$(TEST_ENV) $(BIN)/python -m pytest -q $(XDIST) -m ""
 
 lint: $(STAMP)
 	$(BIN)/ruff check cpasjax tests fits benchmarks

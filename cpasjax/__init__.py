@@ -42,12 +42,20 @@ from .flight import Flight, load_flight  # noqa: E402
 from .model.dynamics import State  # noqa: E402
 from .model.effects import LIBRARY as EFFECT_LIBRARY  # noqa: E402
 from .model.effects import Effects  # noqa: E402
-from .model.simulate import STATUS, SimOptions, Simulator, Solution, handover_class  # noqa: E402
+from .model.simulate import (  # noqa: E402
+    FRAME_S,
+    STATUS,
+    SimOptions,
+    Simulator,
+    Solution,
+    handover_class,
+)
 
 __version__ = "0.1.0"
 __all__ = [
     "PARAM_NAMES",
     "PARAM_UNITS",
+    "FRAME_S",
     "STATUS",
     "Conditions",
     "CpasError",

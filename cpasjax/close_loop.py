@@ -266,18 +266,25 @@ def _residual_c(c, v0, D, problem: fit.Problem):
         jnp.where(problem.event_present, fit.INVALID_PENALTY, 0.0),
     )
     res = jnp.concatenate([e.reshape(-1), e_ev])
-    return res, (res, sim, sol.valid, ev, sol.status, sol.steps)
+    return res, (res, sim, sol.valid, ev, sol.status, sol.steps, fit.command_frames(sol))
 
 
 @eqx.filter_jit
 def _evaluate_ext(problem, v0, D):
     _TRACES["ext"] += 1
     c = jnp.zeros(D.shape[1])
-    jac, (res, sim, valid, ev, status, steps) = jax.jacfwd(_residual_c, has_aux=True)(
+    jac, (res, sim, valid, ev, status, steps, frames) = jax.jacfwd(_residual_c, has_aux=True)(
         c, v0, D, problem
     )
     return fit.Evaluation(
-        e=res, jac=jac, channels=sim, valid=valid, events=ev, status=status, steps=steps
+        e=res,
+        jac=jac,
+        channels=sim,
+        valid=valid,
+        events=ev,
+        status=status,
+        steps=steps,
+        frames=frames,
     )
 
 
@@ -399,6 +406,7 @@ def lm(
         prior=(lambda z: _ridge(embed(z), cols, ridge_idx, prior)) if ridge_idx else None,
         project=lambda z: _clip_effects(embed(z))[cols],
         step_cap=cap,
+        cap_mode="scale",
         tol=tol,
         max_iter=max_iter,
         strict=strict,
@@ -641,6 +649,9 @@ class CloseLoopOptions:
     bic_margin: float = BIC_MARGIN
     spline_prior_lbf_ft: float = SPLINE_PRIOR_LBF_FT
     force_prior_lbf: float = FORCE_PRIOR_LBF
+    frame_search: int = 2
+    """fit_with_effect: the command-frame search after the joint fit (:func:`fit.frame_search`;
+    0: off)."""
     model_form: bool = False
     """fit_with_effect: add the model-form covariance (:func:`cpasjax.fit.model_form_terms`) to
     the sigmas (the CLI's ``fit --effect`` turns it on)."""
@@ -1150,6 +1161,8 @@ class EffectFit:
     uncertainty: dict = field(default_factory=dict)
     """Method, residual-autocorrelation lags per channel, identifiability."""
     line: str = "massless"
+    frames: fit.FrameSearch | None = None
+    """The command-frame search after the joint fit (None: not run)."""
 
     def to_dict(self) -> dict[str, Any]:
         """fit.json layout (+ "effect" and the declared-model baseline for comparison)."""
@@ -1211,6 +1224,7 @@ class EffectFit:
                     },
                 },
             },
+            "command_frame_search": None if self.frames is None else self.frames.to_dict(),
         }
 
 
@@ -1390,7 +1404,32 @@ def fit_with_effect(
         lm_say,
         strict=True,
     )
-    n_eval += n_fit + 2
+    n_eval += n_fit
+    frames = None
+    if opt.frame_search and int(fitted.ev.status) == 0 and fitted.ev.finite():
+
+        def refit(transform, f_from):
+            nonlocal n_eval
+            rc = lm(
+                transform(problem),
+                f_from.v,
+                cols,
+                w,
+                max_iter=2 * opt.max_iter,
+                name=f"{effect} held frame",
+                say=lm_say,
+                strict=True,
+            )
+            n_eval += rc.evaluations
+            f_new = _effect_fitted(effect, rc, target, w, lnN)
+            return f_new, f_new.ev, 0.5 * f_new.chi2, f_new.message
+
+        opt.say(f"command-frame search (up to {opt.frame_search} frames each way)")
+        f_new, _, _, frames = fit.frame_search(
+            refit, fitted, fitted.ev, 0.5 * fitted.chi2, max_frames=opt.frame_search, say=opt.say
+        )
+        fitted = f_new  # a consistent held frame: the declared logic's trajectory too
+    n_eval += 2
     unc = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
     mf = None
     if opt.model_form and int(fitted.ev.status) == 0 and fitted.ev.finite():
@@ -1435,4 +1474,5 @@ def fit_with_effect(
             "model_form": None if mf is None else mf["terms"],
         },
         line=opt.line,
+        frames=frames,
     )

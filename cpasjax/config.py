@@ -286,6 +286,10 @@ class Conditions(eqx.Module):
     rate_box_dps: Any  # (2,) logic-window pitch-rate box
     window_s: Any  # (2,) window open / close, s after ramp clear
     separation_lag_s: Any  # command -> physical separation
+    command_frame: Any = float("nan")
+    """Separation command frame (100 Hz avionics frames after ramp clear) held fixed; NaN: the
+    first frame at or after window entry (the logic's). The fit holds it while it searches the
+    neighbouring frames (:func:`cpasjax.fit.frame_search`)."""
     configuration: str = eqx.field(static=True, default="standard")
 
     def mated_mass_slug(self):
@@ -419,6 +423,7 @@ def make_conditions(
         rate_box_dps=f(logic["pitch_rate_box_dps"]),
         window_s=f([logic["window_open_t_rc_s"], logic["window_close_t_rc_s"]]),
         separation_lag_s=f(logic["separation_lag_s"]),
+        command_frame=f(np.nan),
         configuration=configuration,
     )
 

@@ -70,7 +70,7 @@ from . import api, inference, uncertainty
 from .config import PARAM_NAMES, PARAM_UNITS, Conditions, Params
 from .errors import DataError
 from .flight import Flight
-from .model.simulate import STATUS, Simulator
+from .model.simulate import FRAME_S, STATUS, Simulator
 
 __all__ = [
     "BOUNDS",
@@ -435,6 +435,7 @@ class Evaluation(eqx.Module):
     events: Any  # (E,) simulated event times
     status: Any
     steps: Any
+    frames: Any = None  # (2,) command and window entry, frames after ramp clear (command_frames)
 
     def finite(self) -> bool:
         return bool(np.all(np.isfinite(self.e)) and np.all(np.isfinite(self.jac)))
@@ -460,15 +461,32 @@ def _residual(u, problem: Problem):
         jnp.where(problem.event_present, INVALID_PENALTY, 0.0),
     )
     res = jnp.concatenate([e.reshape(-1), e_ev])
-    return res, (res, sim, sol.valid, ev, sol.status, sol.steps)
+    return res, (res, sim, sol.valid, ev, sol.status, sol.steps, command_frames(sol))
+
+
+def command_frames(sol):
+    """(separation command, window entry) in avionics frames after ramp clear (NaN entry: a
+    held command frame came first)."""
+    rc = sol.events["ramp_clear_s"]
+    f = jnp.stack([sol.events["separation_command_s"] - rc, sol.events["window_entry_s"] - rc])
+    return jax.lax.stop_gradient(f / FRAME_S)
 
 
 @eqx.filter_jit
 def _evaluate(problem: Problem, u):
     _TRACES["evaluate"] += 1
-    jac, (res, sim, valid, ev, status, steps) = jax.jacfwd(_residual, has_aux=True)(u, problem)
+    jac, (res, sim, valid, ev, status, steps, frames) = jax.jacfwd(_residual, has_aux=True)(
+        u, problem
+    )
     return Evaluation(
-        e=res, jac=jac, channels=sim, valid=valid, events=ev, status=status, steps=steps
+        e=res,
+        jac=jac,
+        channels=sim,
+        valid=valid,
+        events=ev,
+        status=status,
+        steps=steps,
+        frames=frames,
     )
 
 
@@ -624,6 +642,12 @@ class FitOptions:
     sigmas (linearised model-error cost 1421 -> 157 with the quantised command). The
     straight-through derivative (the continuous window-entry time's) is wrong while the command
     stays on its frame (~20 % on CDT39 for cmq_wake, cmq, D); it is not used."""
+    frame_search: int = 2
+    """After the last stage, refit with the separation command held at up to this many frames
+    before and after the converged one (:func:`frame_search`); 0 turns the search off. The cost
+    is piecewise smooth in the parameters (the command is the first frame at or after window
+    entry), so a fit stays in its start's frame: on a synthetic CDT39 + tip-off flight it
+    converged one frame early, 43 chi2 above the truth's cost, KCm_ptv at -5 sigma."""
     stages: tuple[Stage, ...] = DEFAULT_STAGES
     model_form: bool = True
     """Add the model-form covariance (:func:`model_form_covariance`: the declared model's
@@ -1210,6 +1234,8 @@ class FitResult:
     """The plain s^2 (J^T J)^-1 bound (independent residuals assumed): a lower bound."""
     uncertainty: dict = field(default_factory=dict)
     """Method, residual-autocorrelation lags per channel, identifiability."""
+    frames: FrameSearch | None = None
+    """The command-frame search after the last stage (None: not run)."""
 
     def to_dict(self) -> dict:
         """The fit.json content."""
@@ -1249,6 +1275,7 @@ class FitResult:
             "uncertainty": uncertainty_doc(self.uncertainty),
             "identifiability": self.uncertainty.get("identifiability"),
             "convergence": self.convergence(),
+            "command_frame_search": None if self.frames is None else self.frames.to_dict(),
         }
 
     def convergence(self) -> dict:
@@ -1307,6 +1334,81 @@ def _target_and_problem(flight_or_target, opt: FitOptions, problem: Problem | No
     return target, problem or make_problem(target, opt)
 
 
+def frame_consistent(ev: Evaluation) -> bool:
+    """Whether the command frame of ``ev`` is the logic's: its window entry falls in the frame
+    before it (always, unless the frame was held)."""
+    if ev.frames is None:
+        return True
+    n_cmd, rel = (float(x) for x in np.asarray(ev.frames))
+    return bool(np.isfinite(rel) and math.ceil(rel - 1e-7) == round(n_cmd))
+
+
+def with_command_frame(problem, frame: float | None):
+    """``problem`` (anything with ``.conditions``) with the separation command held at
+    ``frame`` (frames after ramp clear; None: the logic's). Same compiled functions."""
+    val = jnp.asarray(np.nan if frame is None else float(frame), dtype=float)
+    return eqx.tree_at(lambda p: p.conditions.command_frame, problem, val)
+
+
+@dataclass
+class FrameSearch:
+    """Outcome of :func:`frame_search`."""
+
+    frame: int | None
+    """The command frame of the result (frames after ramp clear)."""
+    history: list[dict]
+    """Every frame tried: frame, cost, consistent, accepted, message."""
+    evaluations: int
+
+    def to_dict(self) -> dict:
+        return {"frame": self.frame, "tried": self.history}
+
+
+def frame_search(refit, state, ev: Evaluation, cost: float, *, max_frames: int = 2, say=None):
+    """Discrete search over the separation command frame around a converged fit.
+
+    The command is the first 100 Hz frame at or after window entry, so the cost is piecewise
+    smooth in the parameters and a gradient fit stays in the frame it started in. From the fit
+    at frame n, ``refit`` refits with the command held at n - 1 and at n + 1, then on in the
+    better one's direction while the cost falls (up to ``max_frames`` frames away). A
+    held-frame fit is taken only when it is consistent (its
+    window entry falls in the frame before the held one, so the logic commands that frame too:
+    a point of the declared model) and cheaper. ``refit(transform, state) -> (state, ev, cost,
+    message)``, ``transform(problem)`` holding the frame. Returns (state, ev, cost, FrameSearch).
+    """
+    if ev.frames is None or max_frames <= 0 or not np.all(np.isfinite(np.asarray(ev.frames))):
+        return state, ev, cost, FrameSearch(None, [], 0)
+    n0 = int(round(float(np.asarray(ev.frames)[0])))
+    hist = [{"frame": n0, "cost": cost, "consistent": frame_consistent(ev), "message": "the fit"}]
+    best = (state, ev, cost, n0)
+    n_eval = 0
+
+    def attempt(n, from_state):
+        nonlocal n_eval
+        st, e, c, msg = refit(lambda p: with_command_frame(p, n), from_state)
+        n_eval += 1
+        ok = int(e.status) == 0 and frame_consistent(e)
+        hist.append({"frame": n, "cost": c, "consistent": ok, "message": msg})
+        if say:
+            say(f"  command frame {n}: cost {c:.6e}, {'consistent' if ok else 'inconsistent'}")
+        return (st, e, c, n) if ok else None
+
+    # both neighbours first, then on in the better one's direction while the cost falls
+    tried = [r for r in (attempt(n0 - 1, state), attempt(n0 + 1, state)) if r is not None]
+    tried = [r for r in tried if r[2] < best[2]]
+    if tried:
+        best = min(tried, key=lambda r: r[2])
+        direction = best[3] - n0
+        for k in range(2, max_frames + 1):
+            r = attempt(n0 + direction * k, best[0])
+            if r is None or r[2] >= best[2]:
+                break
+            best = r
+    for h in hist:
+        h["accepted"] = h["frame"] == best[3]
+    return best[0], best[1], best[2], FrameSearch(best[3], hist, n_eval)
+
+
 def fit(
     flight_or_target: Flight | Target | str,
     *,
@@ -1361,7 +1463,7 @@ def fit(
             strict=st.strict,
         )
         stages.append(sr)
-        last_free = mask
+        last_free, last_stage = mask, st
         xs = np.asarray(to_physical(jnp.asarray(u), target.bounds))
         opt.say(
             f"stage {st.name}: {sr.message}; cost {sr.cost_start:.6e} -> {sr.cost_end:.6e}"
@@ -1375,6 +1477,51 @@ def fit(
             notes.append(message)
             if int(cur.status) != 0 or not cur.finite():
                 break
+    frames = None
+    if opt.frame_search and stages and int(cur.status) == 0 and cur.finite():
+        n_stage = len(stages)
+
+        def refit(transform, u_from):
+            nonlocal n_eval
+            p_n = transform(problem)
+
+            def fun_n(uu):
+                nonlocal n_eval
+                n_eval += 1
+                return evaluate(p_n, uu)
+
+            u_n, ev_n, sr_n = levenberg_marquardt(
+                fun_n,
+                u_from,
+                last_free,
+                w,
+                opt,
+                name=f"{last_stage.name} held frame",
+                ftol=last_stage.ftol,
+                max_iter=int(round(last_stage.iter_factor * opt.max_iter)),
+                strict=last_stage.strict,
+            )
+            stages.append(sr_n)
+            return u_n, ev_n, _cost(ev_n.e, w), sr_n.message
+
+        opt.say(f"command-frame search (up to {opt.frame_search} frames each way)")
+        u_new, ev_new, _, frames = frame_search(
+            refit, u, cur, _cost(cur.e, w), max_frames=opt.frame_search, say=opt.say
+        )
+        tried_stages, stages = stages[n_stage:], stages[:n_stage]
+        if ev_new is not cur:
+            k = [h["frame"] for h in frames.history[1:]].index(frames.frame)
+            sr = dataclasses.replace(
+                tried_stages[k], name=f"{last_stage.name} (command frame {frames.frame})"
+            )
+            stages.append(sr)
+            u, cur = u_new, fun(u_new)  # the declared model's logic at the taken frame
+            converged, message = sr.converged, f"stage {sr.name}: {sr.message}"
+            if not frame_consistent(cur) or int(round(float(cur.frames[0]))) != frames.frame:
+                notes.append(f"the logic's command frame at the result is not {frames.frame}")
+            if not sr.converged:
+                notes = [n for n in notes if not n.startswith(f"stage {last_stage.name}:")]
+                notes.append(message)
     if not stages:
         converged, message = False, "no free parameters in any stage"
     elif converged:
@@ -1429,6 +1576,7 @@ def fit(
             "sigma_output_error": cov.get("sigma_output_error"),
             "model_form": None if mf is None else mf["terms"],
         },
+        frames=frames,
     )
     opt.say(
         f"fit {target.test_id}: {message}; {res.iterations} iterations, {n_eval} evaluations, "

@@ -100,6 +100,15 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         help="sigma from the data only (output-error), without the model-form terms (contact "
         "constants, line discretisation / line model; README 'Uncertainties')",
     )
+    parser.add_argument(
+        "--frame-search",
+        type=int,
+        default=2,
+        metavar="N",
+        help="after the last stage, refit with the separation command held up to N frames "
+        "earlier / later and keep a consistent cheaper one (the cost is piecewise smooth in the "
+        "100 Hz command frame; README 'Convergence'); 0 = off (default 2)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")
 
 
@@ -413,6 +422,17 @@ def table2_reference(test_id: str) -> dict[str, float | None]:
     }
 
 
+def frame_search_text(fs) -> str:
+    """One line on the command-frame search (fit.FrameSearch or None)."""
+    if fs is None or fs.frame is None:
+        return "not searched"
+    tried = ", ".join(
+        f"{h['frame']}: cost {h['cost']:.2f}" + ("" if h["consistent"] else " (inconsistent)")
+        for h in sorted(fs.history, key=lambda h: h["frame"])
+    )
+    return f"{fs.frame} after ramp clear (tried {tried})"
+
+
 def report_markdown(result, files, *, line: str, command: str = "", profile=None) -> str:
     from cpasjax import fit as F
     from cpasjax.config import PARAM_NAMES, PARAM_UNITS
@@ -427,6 +447,7 @@ def report_markdown(result, files, *, line: str, command: str = "", profile=None
         f"- configuration: {tg.configuration}; line model: {line}",
         f"- converged: **{result.converged}** ({result.message})",
         f"- simulator status at the result: {result.status}",
+        f"- separation command frame: {frame_search_text(result.frames)}",
         f"- iterations: {result.iterations}; evaluations (residual + Jacobian): "
         f"{result.evaluations}; wall time {result.wall_s:.1f} s (compile included)",
         f"- final cost 0.5 sum (w e)^2 = {result.cost:.6g}; standardized residual variance "
@@ -603,6 +624,7 @@ def run_fit(args: argparse.Namespace) -> int:
         max_iter=args.max_iter,
         verbose=not args.quiet,
         model_form=not getattr(args, "no_model_form", False),
+        frame_search=getattr(args, "frame_search", 2),
     )
     multi = None
     if starts > 1:
@@ -713,6 +735,7 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
         max_iter=args.max_iter,
         verbose=not args.quiet,
         model_form=not getattr(args, "no_model_form", False),
+        frame_search=getattr(args, "frame_search", 2),
     )
     res = CL.fit_with_effect(flight, args.effect, start=start, options=opt)
     out = Path(args.out)
@@ -739,6 +762,7 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
         f"{res.evaluations} evaluations; {res.wall_s:.1f} s wall (compile included)",
         f"- effect: {doc['effect']['description']}",
         f"- BIC {res.fitted.bic:.1f} (declared model {res.baseline.bic:.1f})",
+        f"- separation command frame: {frame_search_text(res.frames)}",
         "",
         "| parameter | unit | declared model | with effect | 1-sigma |",
         "|---|---|---|---|---|",

@@ -7,6 +7,7 @@ shares ONE compiled residual + Jacobian function (checked with fit.trace_count()
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 import json
 import shutil
@@ -548,3 +549,45 @@ def test_multistart_two_parameters_reach_one_optimum(clean_synthetic) -> None:
     for k in ("cmq_wake", "kcm_ptv"):
         assert abs(ms.results[ms.best].values[k] - TRUTH[k]) <= 3.0 * ms.results[ms.best].sigmas[k]
     json.dumps(fit_cli._clean(ms.to_dict()), allow_nan=False)
+
+
+def test_frame_search_takes_the_cheaper_consistent_neighbour() -> None:
+    """frame_search on a model whose cost is smooth within a command frame and jumps between
+    frames: from the fit at frame 229 it tries 228 and 230, takes the consistent cheaper one
+    (230), goes on to 231 (worse: stops), and never takes an inconsistent frame however cheap."""
+
+    def ev_at(frame, entry):
+        return fit.Evaluation(
+            e=np.zeros(1),
+            jac=np.zeros((1, 1)),
+            channels=None,
+            valid=None,
+            events=None,
+            status=np.asarray(0),
+            steps=None,
+            frames=np.array([float(frame), entry]),
+        )
+
+    costs = {228: (5.0, 228.5), 230: (8.0, 229.4), 231: (9.0, 229.6)}  # 228, 231 inconsistent
+    holder = collections.namedtuple("Problem", "conditions")(
+        cj.conditions_from_flight(cj.load_flight(FLIGHTS / "CDT39"))
+    )
+
+    def refit(transform, state):
+        n = float(transform(holder).conditions.command_frame)
+        c, entry = costs[int(n)]
+        return ("state", int(n)), ev_at(n, entry), c, f"fit at {n:g}"
+
+    state, ev, cost, fs = fit.frame_search(refit, ("state", 229), ev_at(229, 228.3), 10.0)
+    assert fs.frame == 230 and state == ("state", 230) and cost == 8.0
+    tried = {h["frame"]: h for h in fs.history}
+    assert set(tried) == {228, 229, 230, 231}
+    assert not tried[228]["consistent"] and not tried[231]["consistent"]
+    assert tried[230]["accepted"] and not tried[229]["accepted"]
+    assert fit.frame_consistent(ev_at(230, 229.01)) and not fit.frame_consistent(ev_at(230, 230.2))
+    assert not fit.frame_consistent(ev_at(230, np.nan))  # the held frame came first
+    # nothing cheaper: the fit stays
+    costs.update({228: (11.0, 227.5), 230: (12.0, 229.4)})  # 228 consistent now, but dearer
+    state, _, cost, fs = fit.frame_search(refit, ("state", 229), ev_at(229, 228.3), 10.0)
+    assert fs.frame == 229 and state == ("state", 229) and cost == 10.0
+    assert len(fs.history) == 3

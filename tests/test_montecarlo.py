@@ -296,7 +296,7 @@ def test_failed_cases_counted_with_reason(tmp_path, monkeypatch):
     assert status.count(lock) == n_lock
 
 
-@pytest.mark.slow
+@pytest.mark.extended  # 2 worker processes compile on a 2-core machine: ~11 min
 def test_two_worker_processes_equal_single_process(base_run, worker_run):
     out, thread, box = worker_run
     thread.join(timeout=900)

@@ -145,6 +145,42 @@ def massless_std():
     return cj.make_simulator("standard", cj.sim_options("massless"))
 
 
+def test_held_command_frame(cdt39, massless_std):
+    """Conditions.command_frame: held at the logic's own frame the flight is the same; held
+    later, the command is exactly that frame after ramp clear and the window entry unchanged;
+    held before the window entry, the entry is NaN (the frame came first). One compiled
+    function for all (the frame is data)."""
+    cond = cj.conditions_from_flight(cdt39)
+    p0 = cj.nominal_params_for(cdt39)
+    ts = jnp.asarray(cdt39.bet.time_s)
+    F = cj.FRAME_S
+
+    def run(frame):
+        c = eqx.tree_at(lambda c: c.command_frame, cond, jnp.asarray(float(frame)))
+        return massless_std(p0, c, ts)
+
+    free = massless_std(p0, cond, ts)
+    ev = {k: float(v) for k, v in free.events.items()}
+    n = round((ev["separation_command_s"] - ev["ramp_clear_s"]) / F)
+    assert np.ceil((ev["window_entry_s"] - ev["ramp_clear_s"]) / F - 1e-7) == n
+    same = run(n)
+    for k in ("window_entry_s", "separation_command_s", "physical_separation_s"):
+        assert float(same.events[k]) == pytest.approx(ev[k], abs=1e-9), k
+    d = np.nanmax(np.abs(np.asarray(same.channels["pitch_deg"] - free.channels["pitch_deg"])))
+    assert d < 1e-6
+    later = run(n + 2)
+    assert float(later.events["separation_command_s"]) == pytest.approx(
+        ev["ramp_clear_s"] + (n + 2) * F, abs=1e-12
+    )
+    assert float(later.events["window_entry_s"]) == pytest.approx(ev["window_entry_s"], abs=1e-9)
+    assert int(later.status) == 0
+    early = run(n - 30)
+    assert np.isnan(float(early.events["window_entry_s"])) and int(early.status) == 0
+    assert float(early.events["separation_command_s"]) == pytest.approx(
+        ev["ramp_clear_s"] + (n - 30) * F, abs=1e-12
+    )
+
+
 def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)

@@ -106,6 +106,7 @@ def minimize(
     prior: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
     project: Callable[[np.ndarray], np.ndarray] | None = None,
     step_cap: np.ndarray | float = np.inf,
+    cap_mode: str = "clip",
     tol: Tolerances = Tolerances(),
     max_iter: int = 25,
     strict: bool = True,
@@ -116,7 +117,11 @@ def minimize(
     """Levenberg-Marquardt on ``fun(z)`` (an object with ``.e``; ``jac_of(ev)`` its Jacobian in
     z). ``bad(ev)``: a reason the evaluation is unusable, or None (default: non-finite residual
     or Jacobian). ``prior(z)``: extra residual rows and their Jacobian. ``project(z)``: maps a
-    trial point into the feasible set. ``step_cap``: per-component bound of one step."""
+    trial point into the feasible set. ``step_cap``: per-component bound of one step, applied by
+    ``cap_mode``: "clip" (each component on its own: a parameter coming off a bound does not
+    freeze the others) or "scale" (the whole step shrunk, its direction kept)."""
+    if cap_mode not in ("clip", "scale"):
+        raise ValueError(f"cap_mode: expected 'clip' or 'scale', got {cap_mode!r}")
     t0 = time.perf_counter()
     z = np.asarray(z0, dtype=float).copy()
     n_eval = 0
@@ -192,7 +197,12 @@ def minimize(
                 delta = np.linalg.solve(A + lam * np.diag(d), -g)
             except np.linalg.LinAlgError:
                 delta = np.linalg.lstsq(A + lam * np.diag(d), -g, rcond=None)[0]
-            delta = np.clip(delta, -cap, cap)
+            if cap_mode == "clip":
+                delta = np.clip(delta, -cap, cap)
+            else:
+                over = float(np.max(np.abs(delta) / cap))
+                if over > 1.0:
+                    delta = delta / over
             z_try = z + delta
             if project is not None:
                 z_try = project(z_try)

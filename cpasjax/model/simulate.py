@@ -569,12 +569,16 @@ class Simulator(eqx.Module):
             t_a = t_release
         else:
             t_a = t_rc
-        # phase 2: free mated flight until window entry (or window close)
-        fr, lf, t_in, y, _ = solve(
-            window_spec, y, ctx, t_a, t_rc + cond.window_s[1] + 0.01, _window_cond
-        )
+        # phase 2: free mated flight until window entry (or window close; or a held command
+        # frame, Conditions.command_frame, if that comes first)
+        forced = jnp.isfinite(cond.command_frame)
+        n_forced = jnp.where(forced, cond.command_frame, 0.0)
+        t_forced = t_rc + n_forced * FRAME_S
+        t_close = t_rc + cond.window_s[1] + 0.01
+        t_stop = jnp.where(forced, jnp.maximum(jnp.minimum(t_close, t_forced), t_a), t_close)
+        fr, lf, t_in, y, hit = solve(window_spec, y, ctx, t_a, t_stop, _window_cond)
         frames.append(fr), loadframes.append(lf), bounds.append((t_a, t_in))
-        entered = t_in < t_rc + cond.window_s[1] - 1e-9
+        entered = jnp.where(forced, hit, t_in < t_rc + cond.window_s[1] - 1e-9)
         th_in = jnp.degrees(y.body_theta_rad[0])
         q_in = jnp.degrees(y.body_q_rps[0])
         rel = (t_in - t_rc) / FRAME_S
@@ -588,6 +592,8 @@ class Simulator(eqx.Module):
                 t_cmd = t_in + jax.lax.stop_gradient(t_rc + n_frames * FRAME_S - t_in)
         else:
             t_cmd = t_in
+        # a held frame: the command at exactly that frame (its derivative: that of t_rc)
+        t_cmd = jnp.where(forced, jnp.maximum(t_forced, t_in), t_cmd)
         t_sep = t_cmd + cond.separation_lag_s
         fr, lf, _, y, _ = solve(window_spec, y, ctx, t_in, t_sep, None)
         frames.append(fr), loadframes.append(lf), bounds.append((t_in, t_sep))
@@ -669,7 +675,8 @@ class Simulator(eqx.Module):
             "cg_over_edge_s": t_cg,
             "ramp_clear_s": t_rc,
             "confluence_release_s": jnp.asarray(t_release),
-            "window_entry_s": t_in,
+            # NaN where a held command frame came before the window was entered
+            "window_entry_s": jnp.where(forced & ~hit, jnp.nan, t_in),
             "separation_command_s": t_cmd,
             "physical_separation_s": t_sep,
             "programmer_line_stretch_s": t_prog,
