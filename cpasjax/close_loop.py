@@ -273,19 +273,7 @@ def _residual_c(c, v0, D, problem: fit.Problem):
 def _evaluate_ext(problem, v0, D):
     _TRACES["ext"] += 1
     c = jnp.zeros(D.shape[1])
-    jac, (res, sim, valid, ev, status, steps, frames) = jax.jacfwd(_residual_c, has_aux=True)(
-        c, v0, D, problem
-    )
-    return fit.Evaluation(
-        e=res,
-        jac=jac,
-        channels=sim,
-        valid=valid,
-        events=ev,
-        status=status,
-        steps=steps,
-        frames=frames,
-    )
+    return fit.evaluation_from(*jax.jacfwd(_residual_c, has_aux=True)(c, v0, D, problem))
 
 
 def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evaluation:

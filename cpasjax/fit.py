@@ -472,12 +472,10 @@ def command_frames(sol):
     return jax.lax.stop_gradient(f / FRAME_S)
 
 
-@eqx.filter_jit
-def _evaluate(problem: Problem, u):
-    _TRACES["evaluate"] += 1
-    jac, (res, sim, valid, ev, status, steps, frames) = jax.jacfwd(_residual, has_aux=True)(
-        u, problem
-    )
+def evaluation_from(jac, aux) -> Evaluation:
+    """An Evaluation from a Jacobian and the aux tuple of a residual function (this module's
+    and close-the-loop's: res, channels, valid, events, status, steps, command frames)."""
+    res, sim, valid, ev, status, steps, frames = aux
     return Evaluation(
         e=res,
         jac=jac,
@@ -488,6 +486,12 @@ def _evaluate(problem: Problem, u):
         steps=steps,
         frames=frames,
     )
+
+
+@eqx.filter_jit
+def _evaluate(problem: Problem, u):
+    _TRACES["evaluate"] += 1
+    return evaluation_from(*jax.jacfwd(_residual, has_aux=True)(u, problem))
 
 
 @eqx.filter_jit
