@@ -188,6 +188,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         "truth_steps": int(sol.steps),
         "truth_wall_s": t_truth,
         "fit_wall_s": wall,
+        "command_frame_search": None if res.frames is None else res.frames.to_dict(),
         "parameters": rows,
     }
 
