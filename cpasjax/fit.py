@@ -83,11 +83,16 @@ __all__ = [
     "Evaluation",
     "FitOptions",
     "FitResult",
+    "FrameSearch",
     "Problem",
     "Stage",
     "StageResult",
     "Target",
+    "command_frames",
     "cost_profile",
+    "evaluation_from",
+    "frame_consistent",
+    "frame_search",
     "model_form_covariance",
     "model_form_terms",
     "profile_direction",
@@ -108,6 +113,7 @@ __all__ = [
     "to_physical",
     "to_unconstrained",
     "trace_count",
+    "with_command_frame",
 ]
 
 #: Fitted BET channels, in residual order.
