@@ -1367,8 +1367,7 @@ class FrameSearch:
     frame: int | None
     """The command frame of the result (frames after ramp clear)."""
     history: list[dict]
-    """Every frame tried: frame, cost, consistent, accepted, message."""
-    evaluations: int
+    """Every frame tried (the fit's own first): frame, cost, consistent, accepted, message."""
 
     def to_dict(self) -> dict:
         return {"frame": self.frame, "tried": self.history}
@@ -1387,16 +1386,13 @@ def frame_search(refit, state, ev: Evaluation, cost: float, *, max_frames: int =
     message)``, ``transform(problem)`` holding the frame. Returns (state, ev, cost, FrameSearch).
     """
     if ev.frames is None or max_frames <= 0 or not np.all(np.isfinite(np.asarray(ev.frames))):
-        return state, ev, cost, FrameSearch(None, [], 0)
+        return state, ev, cost, FrameSearch(None, [])
     n0 = int(round(float(np.asarray(ev.frames)[0])))
     hist = [{"frame": n0, "cost": cost, "consistent": frame_consistent(ev), "message": "the fit"}]
     best = (state, ev, cost, n0)
-    n_eval = 0
 
     def attempt(n, from_state):
-        nonlocal n_eval
         st, e, c, msg = refit(lambda p: with_command_frame(p, n), from_state)
-        n_eval += 1
         ok = int(e.status) == 0 and frame_consistent(e)
         hist.append({"frame": n, "cost": c, "consistent": ok, "message": msg})
         if say:
@@ -1416,7 +1412,7 @@ def frame_search(refit, state, ev: Evaluation, cost: float, *, max_frames: int =
             best = r
     for h in hist:
         h["accepted"] = h["frame"] == best[3]
-    return best[0], best[1], best[2], FrameSearch(best[3], hist, n_eval)
+    return best[0], best[1], best[2], FrameSearch(best[3], hist)
 
 
 def fit(
@@ -1441,10 +1437,10 @@ def fit(
     free_all = _free_mask(PARAM_NAMES if free is None else tuple(free))
     n_eval = 0
 
-    def fun(u):
+    def fun(u, prob=problem):
         nonlocal n_eval
         n_eval += 1
-        return evaluate(problem, u)
+        return evaluate(prob, u)
 
     u = to_unconstrained(params_to_vector(start), target.bounds)
     cur = fun(u)
@@ -1489,20 +1485,12 @@ def fit(
                 break
     frames = None
     if opt.frame_search and stages and int(cur.status) == 0 and cur.finite():
-        n_stage = len(stages)
 
-        def refit(transform, u_from):
-            nonlocal n_eval
+        def refit(transform, state):
             p_n = transform(problem)
-
-            def fun_n(uu):
-                nonlocal n_eval
-                n_eval += 1
-                return evaluate(p_n, uu)
-
             u_n, ev_n, sr_n = levenberg_marquardt(
-                fun_n,
-                u_from,
+                lambda uu: fun(uu, p_n),
+                state[0],
                 last_free,
                 w,
                 opt,
@@ -1511,19 +1499,14 @@ def fit(
                 max_iter=int(round(last_stage.iter_factor * opt.max_iter)),
                 strict=last_stage.strict,
             )
-            stages.append(sr_n)
-            return u_n, ev_n, _cost(ev_n.e, w), sr_n.message
+            return (u_n, sr_n), ev_n, _cost(ev_n.e, w), sr_n.message
 
         opt.say(f"command-frame search (up to {opt.frame_search} frames each way)")
-        u_new, ev_new, _, frames = frame_search(
-            refit, u, cur, _cost(cur.e, w), max_frames=opt.frame_search, say=opt.say
+        (u_new, sr), ev_new, _, frames = frame_search(
+            refit, (u, stages[-1]), cur, _cost(cur.e, w), max_frames=opt.frame_search, say=opt.say
         )
-        tried_stages, stages = stages[n_stage:], stages[:n_stage]
         if ev_new is not cur:
-            k = [h["frame"] for h in frames.history[1:]].index(frames.frame)
-            sr = dataclasses.replace(
-                tried_stages[k], name=f"{last_stage.name} (command frame {frames.frame})"
-            )
+            sr = dataclasses.replace(sr, name=f"{last_stage.name} (command frame {frames.frame})")
             stages.append(sr)
             u, cur = u_new, fun(u_new)  # the declared model's logic at the taken frame
             converged, message = sr.converged, f"stage {sr.name}: {sr.message}"
