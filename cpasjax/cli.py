@@ -251,8 +251,9 @@ def _os_error_text(e: OSError) -> str:
 
 
 _NO_CACHE_HELP = (
-    "do not use the persistent compilation cache (default: on, in ~/.cache/cpasjax/xla or "
-    "$CPASJAX_CACHE_DIR; CPASJAX_NO_CACHE=1 turns it off everywhere)"
+    "do not use the persistent caches of compiled executables and traced programs (default: "
+    "on, in ~/.cache/cpasjax/xla and .../exported or $CPASJAX_CACHE_DIR; CPASJAX_NO_CACHE=1 "
+    "turns both off everywhere, CPASJAX_NO_EXPORT_CACHE=1 the traced programs alone)"
 )
 
 

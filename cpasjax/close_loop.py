@@ -47,6 +47,7 @@ import numpy as np
 from . import fit, inference, uncertainty
 from .config import PARAM_NAMES, Params
 from .errors import DataError
+from .exported import cached_jit
 from .model.effects import (
     EFFECT_PARAMS,
     LIBRARY,
@@ -269,7 +270,7 @@ def _residual_c(c, v0, D, problem: fit.Problem):
     return res, (res, sim, sol.valid, ev, sol.status, sol.steps, fit.command_frames(sol))
 
 
-@eqx.filter_jit
+@cached_jit(name="close-loop-evaluate")
 def _evaluate_ext(problem, v0, D):
     _TRACES["ext"] += 1
     c = jnp.zeros(D.shape[1])

@@ -69,6 +69,7 @@ import numpy as np
 from . import api, inference, uncertainty
 from .config import PARAM_NAMES, PARAM_UNITS, Conditions, Params
 from .errors import DataError
+from .exported import cached_jit
 from .flight import Flight
 from .model.simulate import FRAME_S, STATUS, Simulator
 
@@ -494,13 +495,13 @@ def evaluation_from(jac, aux) -> Evaluation:
     )
 
 
-@eqx.filter_jit
+@cached_jit(name="fit-evaluate")
 def _evaluate(problem: Problem, u):
     _TRACES["evaluate"] += 1
     return evaluation_from(*jax.jacfwd(_residual, has_aux=True)(u, problem))
 
 
-@eqx.filter_jit
+@cached_jit(name="fit-residual")
 def _residual_only(problem: Problem, u):
     return _residual(u, problem)[0]
 

@@ -442,17 +442,9 @@ def make_grid(t_start_s: float, rate_hz: float = GRID_RATE_HZ, t_end_s: float = 
     return api.default_grid(t0, t_end_s, rate_hz)
 
 
-@functools.lru_cache(maxsize=8)
-def lane_solver(configuration: str, options_items: tuple, grid_spec: tuple):
-    """``jit(vmap(sim))`` returning the per-case scalars and the pitch / rate histories.
-    One per process and (configuration, options, grid); jax compiles it once per lane width."""
+def _lanes(sim, ts, P, C):
+    """The vmapped per-case function: per-case scalars and the pitch / rate histories."""
     import jax
-
-    from . import api
-    from .model.simulate import SimOptions
-
-    sim = api.make_simulator(configuration, SimOptions(**dict(options_items)))
-    ts = api.default_grid(*grid_spec)
 
     def one(p, c):
         sol = sim(p, c, ts)
@@ -466,7 +458,29 @@ def lane_solver(configuration: str, options_items: tuple, grid_spec: tuple):
             "q_dps": sol.channels["q_dps"],
         }
 
-    return jax.jit(jax.vmap(one))
+    return jax.vmap(one)(P, C)
+
+
+@functools.lru_cache(maxsize=1)
+def _lanes_jit():
+    from .exported import cached_jit
+
+    return cached_jit(_lanes, name="montecarlo-lanes")
+
+
+@functools.lru_cache(maxsize=8)
+def lane_solver(configuration: str, options_items: tuple, grid_spec: tuple):
+    """``jit(vmap(sim))`` of (params, conditions) batches (:func:`_lanes`), one per process and
+    (configuration, options, grid); compiled once per lane width, the traced program kept on
+    disk (:mod:`cpasjax.exported`)."""
+    import jax.numpy as jnp
+
+    from . import api
+    from .model.simulate import SimOptions
+
+    sim = api.make_simulator(configuration, SimOptions(**dict(options_items)))
+    ts = jnp.asarray(api.default_grid(*grid_spec), dtype=float)
+    return functools.partial(_lanes_jit(), sim, ts)
 
 
 def _to_pytrees(configuration, p: dict, c: dict, sel):

@@ -23,6 +23,7 @@ import numpy as np
 import optimistix as optx
 
 from ..config import Conditions, Params, System, mass_split
+from ..exported import cached_jit
 from .dynamics import (
     Context,
     Effects,
@@ -461,11 +462,10 @@ class Simulator(eqx.Module):
         sep = PhaseSpec("separated", build_network(self.system, "released", line, body=1), 2)
         return (tuple(specs + [stowed]), released, sep)
 
-    @eqx.filter_jit
     def __call__(
         self, params: Params, cond: Conditions, ts, loads_ts=None, effects: Effects | None = None
     ) -> Solution:
-        return self._run(params, cond, jnp.asarray(ts, dtype=float), loads_ts, effects)
+        return _simulate(self, params, cond, ts, loads_ts, effects)
 
     def _run(self, params, cond, ts, loads_ts, effects):
         system, opt = self.system, self.options
@@ -717,3 +717,8 @@ def handover_class(alpha_capsule_deg: float) -> str:
     if a <= 150.0:
         return "heat_shield_forward"
     return "over_rotating"
+
+
+@cached_jit(name="simulate")
+def _simulate(sim: Simulator, params, cond, ts, loads_ts, effects) -> Solution:
+    return sim._run(params, cond, jnp.asarray(ts, dtype=float), loads_ts, effects)
