@@ -4,7 +4,7 @@ Usage::
 
     .venv/bin/python fits/coverage.py [--n 20] [--out fits/results/coverage]
         [--configurations standard,backstop_reposition] [--line auto|massless|lumped]
-        [--effect auto|none|NAME] [--seed 0]
+        [--effect auto|none|NAME] [--seed 0] [--shard K/N]
 
 Each case: parameters drawn across the paper's Table 2 (the aero values of one of the seven
 tests, each moved by up to AERO_JITTER) and across the ranges of the inflation parameters
@@ -317,6 +317,12 @@ def main(argv=None) -> int:
     ap.add_argument("--effect", default="auto")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--summary-only", action="store_true", help="tabulate cases.jsonl only")
+    ap.add_argument(
+        "--shard",
+        default="0/1",
+        help="K/N: run only the cases with index %% N == K (N processes share one --out; each "
+        "case's draws depend only on --seed and its index)",
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -331,6 +337,12 @@ def main(argv=None) -> int:
     def say(msg):
         print(msg, file=sys.stderr, flush=True)
 
+    try:
+        shard_k, shard_n = (int(v) for v in args.shard.split("/"))
+        if not 0 <= shard_k < shard_n:
+            raise ValueError
+    except ValueError:
+        ap.error(f"--shard: expected K/N with 0 <= K < N, got {args.shard!r}")
     configs = [c.strip() for c in args.configurations.split(",") if c.strip()]
     plan = case_plan(args.n, configs)
     if not args.summary_only:
@@ -340,7 +352,7 @@ def main(argv=None) -> int:
         }
         problems = {}
         for i, key in enumerate(plan):
-            if i in done:
+            if i in done or i % shard_n != shard_k:
                 continue
             t0 = time.perf_counter()
             say(f"case {i + 1}/{len(plan)}: {key[0]} {key[1]}k ft ({TEMPLATES[key]} template)")
@@ -354,6 +366,11 @@ def main(argv=None) -> int:
                 f"{time.perf_counter() - t0:.0f} s; z: "
                 + ", ".join(f"{k} {v:+.1f}" for k, v in zs.items())
             )
+    if path.exists():  # other shards may have appended meanwhile
+        for ln in path.read_text().splitlines():
+            if ln.strip():
+                c = json.loads(ln)
+                done.setdefault(c["case"], c)
     cases = [done[i] for i in sorted(done) if i < len(plan)]
     summary = summarise(cases)
     atomic_write_text(out / "coverage.json", json.dumps(summary, indent=1) + "\n")
