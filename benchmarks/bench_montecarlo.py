@@ -115,10 +115,9 @@ def bench_batch(flight, line, b, frames_hz=None, sharded=False):
     import jax
     import numpy as np
 
-    from cpasjax import montecarlo as mc
-
     s, task = _cases(flight, line, b, frames_hz)
-    fn = mc.lane_solver(task["configuration"], task["options"], task["grid"])
+    # the Monte Carlo's lanes (montecarlo._lanes), as a plain jit to time compile and run apart
+    fn = jax.jit(jax.vmap(_one_fn(task)))
     P, C = _pytrees(task, np.arange(b))
     if sharded:
         # jit of the vmapped function on batch-sharded inputs: XLA's SPMD partitioner gives each

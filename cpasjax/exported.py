@@ -20,12 +20,14 @@ supplies the executable.
   (host callbacks: ``EQX_ON_ERROR=raise``) run through plain ``eqx.filter_jit``.
 - Folder: ``exported/`` beside the XLA cache folder (``cpasjax.cache``); off with the XLA cache
   (``--no-cache``, ``CPASJAX_NO_CACHE=1``) or with ``CPASJAX_NO_EXPORT_CACHE=1`` alone.
-  Files are written atomically; an unreadable file is replaced.
+  Files are written atomically; an unreadable file is replaced; the store keeps the
+  ``MAX_PROGRAMS`` most recently used programs.
 """
 
 from __future__ import annotations
 
 import functools
+import gc
 import hashlib
 import importlib.metadata
 import io
@@ -34,6 +36,7 @@ import pickle
 import platform
 import sys
 import types
+import weakref
 from pathlib import Path
 
 import equinox as eqx
@@ -45,14 +48,18 @@ from .cache import cache_disabled_by_env, default_cache_dir
 
 ENV_OFF = "CPASJAX_NO_EXPORT_CACHE"
 SUFFIX = ".jaxexport"
+CROWDED_FRACTION = 0.5  # of vm.max_map_count (release_if_crowded)
+MAX_PROGRAMS = 256  # ~0.5-5 MB each; the least recently used beyond this are deleted
 _TRUSTED_MODULES = frozenset(
     {"cpasjax", "jax", "jaxlib", "numpy", "equinox", "diffrax", "optimistix", "lineax", "builtins"}
 )
 _VERSIONED = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax", "numpy")
 
 #: Counts per process: programs built (traced + exported + stored), loaded from disk, reused from
-#: memory, and calls that went through plain filter_jit (see module doc).
-STATS = {"built": 0, "loaded": 0, "memory": 0, "bypassed": 0}
+#: memory, calls that went through plain filter_jit (see module doc), and releases of every
+#: compiled executable (release_if_crowded).
+STATS = {"built": 0, "loaded": 0, "memory": 0, "bypassed": 0, "released": 0}
+_INSTANCES: weakref.WeakSet = weakref.WeakSet()
 
 
 class _Uncacheable(Exception):
@@ -72,8 +79,10 @@ class _KeyPickler(pickle.Pickler):
 
 def _static_bytes(obj) -> bytes:
     buf = io.BytesIO()
+    pickler = _KeyPickler(buf, protocol=4)
+    pickler.fast = True  # no memo: equal values give equal bytes whatever objects they share
     try:
-        _KeyPickler(buf, protocol=4).dump(obj)
+        pickler.dump(obj)
     except (pickle.PicklingError, TypeError, AttributeError) as exc:
         raise _Uncacheable(str(exc)) from exc
     return buf.getvalue()
@@ -121,6 +130,52 @@ def store_dir() -> Path:
     return base.parent / "exported" if base.name == "xla" else base / "exported"
 
 
+def _prune(folder: Path, keep: int = MAX_PROGRAMS) -> None:
+    """Delete all but the ``keep`` most recently used programs (and their tree files)."""
+    progs = sorted(folder.glob(f"*{SUFFIX}"), key=lambda f: f.stat().st_mtime, reverse=True)
+    for f in progs[keep:]:
+        for g in (f, f.with_suffix(".tree")):
+            try:
+                g.unlink()
+            except OSError:
+                pass
+
+
+def map_areas() -> tuple[int, int] | None:
+    """(memory map areas this process uses, the kernel's limit ``vm.max_map_count``); None where
+    /proc does not tell."""
+    try:
+        with open("/proc/self/maps", "rb") as fh:
+            used = sum(1 for _ in fh)
+        with open("/proc/sys/vm/max_map_count") as fh:
+            limit = int(fh.read())
+    except (OSError, ValueError):
+        return None
+    return used, limit
+
+
+def release_if_crowded(fraction: float = CROWDED_FRACTION) -> bool:
+    """Free every compiled executable (``jax.clear_caches`` and the programs in memory here)
+    when this process uses more than ``fraction`` of its memory map areas.
+
+    XLA:CPU maps each compiled kernel separately (~2,200 areas for the massless simulator, ~5,000
+    for a lumped fit's residual + Jacobian) and keeps them while the executable is cached; the
+    kernel's default limit is 65,530, and the next compile beyond it aborts the process ("LLVM
+    ERROR: Unable to allocate section memory"). A long process (a coverage study, a test
+    session) that compiles many programs therefore frees them all now and then: those it calls
+    again are reloaded from the store and the XLA cache. Called before every new program of a
+    :class:`CachedJit`; returns whether it freed anything."""
+    m = map_areas()
+    if m is None or m[0] < fraction * m[1]:
+        return False
+    jax.clear_caches()
+    for f in list(_INSTANCES):
+        f._memo.clear()
+    gc.collect()
+    STATS["released"] += 1
+    return True
+
+
 class _Entry:
     def __init__(self, exported, out_def, out_static):
         self.call = jax.jit(exported.call)
@@ -139,16 +194,18 @@ class CachedJit:
         self._fun = fun
         self._jit = eqx.filter_jit(fun)
         self.name = name
+        _INSTANCES.add(self)
         self._memo: dict[str, _Entry | None] = {}  # key -> entry (None: export impossible)
         functools.update_wrapper(self, fun)
 
     def __call__(self, *args, **kwargs):
-        if not enabled():
-            return self._jit(*args, **kwargs)
         dyn, static = eqx.partition((args, kwargs), eqx.is_array)
         leaves, dyn_def = jax.tree_util.tree_flatten(dyn)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
             STATS["bypassed"] += 1
+            return self._jit(*args, **kwargs)
+        if not enabled():
+            release_if_crowded()  # a new compile may follow (the store cannot tell here)
             return self._jit(*args, **kwargs)
         try:
             key = self._key(static, dyn_def, leaves)
@@ -162,6 +219,7 @@ class CachedJit:
                 return self._jit(*args, **kwargs)
             STATS["memory"] += 1
             return entry(leaves)
+        release_if_crowded()
         entry = self._load(key) or self._build(key, static, dyn_def, leaves)
         self._memo[key] = entry
         if entry is None:
@@ -202,6 +260,10 @@ class CachedJit:
         except Exception:  # unreadable or from another build: rebuild and replace it
             return None
         STATS["loaded"] += 1
+        try:
+            os.utime(prog)  # the store keeps the most recently used programs (_prune)
+        except OSError:
+            pass
         return _Entry(exported, out_def, out_static)
 
     def _build(self, key, static, dyn_def, leaves) -> _Entry | None:
@@ -233,6 +295,7 @@ class CachedJit:
         try:
             atomic_write(tree_path, lambda tmp: Path(tmp).write_bytes(tree))
             atomic_write(prog, lambda tmp: Path(tmp).write_bytes(blob))
+            _prune(prog.parent)
         except OSError:
             pass  # a read-only or full disk: this process still uses the program
         STATS["built"] += 1
@@ -246,4 +309,13 @@ def cached_jit(fun=None, *, name: str | None = None):
     return CachedJit(fun, name or fun.__name__)
 
 
-__all__ = ["ENV_OFF", "STATS", "CachedJit", "cached_jit", "enabled", "store_dir"]
+__all__ = [
+    "ENV_OFF",
+    "STATS",
+    "map_areas",
+    "release_if_crowded",
+    "CachedJit",
+    "cached_jit",
+    "enabled",
+    "store_dir",
+]

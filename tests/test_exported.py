@@ -1,7 +1,8 @@
 """The traced-program store (cpasjax.exported): a second process loads the program instead of
-tracing it and gets bit-identical results; static arguments and shapes are part of the key; an
-unreadable file is rebuilt; calls under a transformation and programs that cannot be exported
-(host callbacks) go through plain filter_jit with the same results."""
+tracing it and gets bit-identical results; static arguments and shapes are part of the key (values,
+not object identity); an unreadable file is rebuilt; a release of every executable frees memory
+map areas and the programs come back from the store; calls under a transformation and programs
+that cannot be exported (host callbacks) go through plain filter_jit with the same results."""
 
 import json
 import os
@@ -43,6 +44,12 @@ SCRIPT = textwrap.dedent(
                      "label": r["label"]}
     g = jax.grad(lambda s: solve(y0 * s, ts, 2.0, "x")["ys"][2, 0])(1.0)  # under a trace
     out["grad"] = float(g)
+    before = exported.map_areas()[0]
+    freed = exported.release_if_crowded(0.0)  # free every executable now
+    after = exported.map_areas()[0]
+    again = solve(y0, ts, 2.0, "x")  # from the store (and the XLA cache) again
+    out["release"] = {"freed": freed, "areas_freed": before - after,
+                      "same": [float(v) for v in again["ys"].ravel()] == out["a"]["ys"]}
     out["stats"] = exported.STATS
     print("RESULT " + json.dumps(out))
     """
@@ -77,16 +84,16 @@ def runs(tmp_path_factory):
 
 
 def _values(r):
-    return {k: v for k, v in r.items() if k != "stats"}
+    return {k: v for k, v in r.items() if k not in ("stats", "release")}
 
 
 def test_second_process_loads_and_matches_bit_for_bit(runs):
     first, second, _, _, progs = runs
-    assert first["stats"]["built"] == 3 and first["stats"]["loaded"] == 0
+    assert first["stats"]["built"] == 3 and first["stats"]["loaded"] == 1  # 1: after release
     assert first["stats"]["memory"] == 1  # the second call with new values, same shapes
     assert first["stats"]["bypassed"] >= 1  # the call under jax.grad
     assert len(progs) == 3
-    assert second["stats"]["built"] == 0 and second["stats"]["loaded"] == 3
+    assert second["stats"]["built"] == 0 and second["stats"]["loaded"] == 4
     assert _values(second) == _values(first)  # floats through json repr: exact
 
 
@@ -109,9 +116,16 @@ def test_values_are_right(runs):
     assert first["grad"] == pytest.approx(math.exp(-0.4), rel=1e-6)
 
 
+def test_release_frees_map_areas_and_programs_reload(runs):
+    for r in runs[:3]:
+        assert r["release"]["freed"] and r["stats"]["released"] == 1
+        assert r["release"]["areas_freed"] > 100  # XLA:CPU maps each kernel separately
+        assert r["release"]["same"]
+
+
 def test_unreadable_program_is_rebuilt(runs):
     first, _, third, _, _ = runs
-    assert third["stats"]["built"] == 1 and third["stats"]["loaded"] == 2
+    assert third["stats"]["built"] == 1 and third["stats"]["loaded"] == 3
     assert _values(third) == _values(first)
 
 
@@ -119,3 +133,35 @@ def test_program_with_host_callbacks_falls_back_to_filter_jit(runs):
     first, _, _, raising, _ = runs
     assert raising["stats"]["built"] == 0 and raising["stats"]["loaded"] == 0
     assert _values(raising) == _values(first)
+
+
+def test_key_depends_on_values_not_on_object_identity():
+    import equinox as eqx
+    import jax
+    import numpy as np
+
+    from cpasjax import exported
+
+    f = exported.CachedJit(lambda *a: a, "test-key")
+
+    def key(*args):
+        dyn, static = eqx.partition((args, {}), eqx.is_array)
+        leaves, dyn_def = jax.tree_util.tree_flatten(dyn)
+        return f._key(static, dyn_def, leaves)
+
+    s, t = "standard" * 3, "".join(["standard"] * 3)  # equal strings, two objects
+    x = np.zeros(3)
+    assert s is not t and key(x, s, s) == key(x, s, t)
+    assert key(x, s, 1.0) != key(x, s, 2.0)  # a static value
+    assert key(x, s) != key(np.zeros(4), s)  # a shape
+    assert key(x) != key(x.astype(np.float32))  # a dtype
+
+    class Outside:  # a class whose code is not in the key: no disk program
+        pass
+
+    try:
+        key(x, Outside())
+    except exported._Uncacheable:
+        pass
+    else:
+        raise AssertionError("a class from outside the package must not be keyed")
