@@ -176,6 +176,11 @@ def release_if_crowded(fraction: float = CROWDED_FRACTION) -> bool:
     return True
 
 
+def _aval(x) -> jax.ShapeDtypeStruct:
+    """Shape, dtype and weak type of an argument (numpy arrays are never weak)."""
+    return jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
+
+
 class _Entry:
     def __init__(self, exported, out_def, out_static):
         self.call = jax.jit(exported.call)
@@ -238,9 +243,8 @@ class CachedJit:
         )
         h.update(_static_bytes(static))
         h.update(_static_bytes(dyn_def))
-        for x in leaves:
-            weak = bool(getattr(x, "weak_type", False))
-            h.update(f"{tuple(x.shape)}|{x.dtype.str}|{weak};".encode())
+        for a in map(_aval, leaves):
+            h.update(f"{tuple(a.shape)}|{a.dtype.str}|{a.weak_type};".encode())
         return h.hexdigest()[:40]
 
     def _paths(self, key):
@@ -276,12 +280,8 @@ class CachedJit:
             holder["static"] = out_static
             return out_leaves
 
-        specs = [
-            jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
-            for x in leaves
-        ]
         try:
-            exported = jax.export.export(jax.jit(flat))(*specs)
+            exported = jax.export.export(jax.jit(flat))(*map(_aval, leaves))
             # the output's structure as an object with 0-d placeholders (a pickled treedef of
             # equinox modules does not survive: its MISSING sentinel is not restored)
             skeleton = jax.tree_util.tree_unflatten(

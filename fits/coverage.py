@@ -308,6 +308,14 @@ def markdown(summary: dict, cases: list[dict], args) -> str:
     return "\n".join(md) + "\n"
 
 
+def read_cases(path: Path) -> dict[int, dict]:
+    """Case index -> record of ``cases.jsonl`` (empty if there is none yet)."""
+    if not path.exists():
+        return {}
+    cases = [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+    return {c["case"]: c for c in cases}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=20)
@@ -327,12 +335,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "cases.jsonl"
-    done = {}
-    if path.exists():
-        for ln in path.read_text().splitlines():
-            if ln.strip():
-                c = json.loads(ln)
-                done[c["case"]] = c
+    done = read_cases(path)
 
     def say(msg):
         print(msg, file=sys.stderr, flush=True)
@@ -366,11 +369,7 @@ def main(argv=None) -> int:
                 f"{time.perf_counter() - t0:.0f} s; z: "
                 + ", ".join(f"{k} {v:+.1f}" for k, v in zs.items())
             )
-    if path.exists():  # other shards may have appended meanwhile
-        for ln in path.read_text().splitlines():
-            if ln.strip():
-                c = json.loads(ln)
-                done.setdefault(c["case"], c)
+    done = {**read_cases(path), **done}  # other shards may have appended meanwhile
     cases = [done[i] for i in sorted(done) if i < len(plan)]
     summary = summarise(cases)
     atomic_write_text(out / "coverage.json", json.dumps(summary, indent=1) + "\n")
