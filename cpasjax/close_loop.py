@@ -638,6 +638,9 @@ class CloseLoopOptions:
     bic_margin: float = BIC_MARGIN
     spline_prior_lbf_ft: float = SPLINE_PRIOR_LBF_FT
     force_prior_lbf: float = FORCE_PRIOR_LBF
+    start_search: bool = True
+    """Without a given start: start from the lowest-cost Table 2 aero row
+    (:func:`cpasjax.fit.search_start`)."""
     frame_search: int = 2
     """fit_with_effect: the command-frame search after the joint fit (:func:`fit.frame_search`;
     0: off)."""
@@ -689,6 +692,8 @@ class CloseLoopResult:
     discrepancy_shape: dict[str, Any]
     target: fit.Target = field(repr=False)
     wall_s: float = 0.0
+    start_search: fit.StartSearch | None = None
+    """The baseline's start search (None: a start was given or the search is off)."""
 
     def to_dict(self) -> dict[str, Any]:
         def fd(f: Fitted) -> dict[str, Any]:
@@ -722,6 +727,7 @@ class CloseLoopResult:
             "discrepancy_shape": self.discrepancy_shape,
             "nested_shape": self.nested_shape,
             "wall_s": self.wall_s,
+            "start_search": None if self.start_search is None else self.start_search.to_dict(),
         }
 
 
@@ -953,8 +959,7 @@ def close_loop(
     w = fit.stage_weights(target, "joint")
     N = int(np.sum(w > 0))
     lnN = math.log(N)
-    start = target.nominal if start is None else start
-    v = initial_v(fit.to_unconstrained(fit.params_to_vector(start), target.bounds))
+    v, search = _start_v(problem, target, start, w, opt.start_search, say)
     lm_say = say if opt.verbose else None
 
     # 1. baseline
@@ -1115,6 +1120,7 @@ def close_loop(
         discrepancy_shape=shape,
         target=target,
         wall_s=time.perf_counter() - t0,
+        start_search=search,
     )
 
 
@@ -1152,6 +1158,8 @@ class EffectFit:
     line: str = "massless"
     frames: fit.FrameSearch | None = None
     """The command-frame search after the joint fit (None: not run)."""
+    start_search: fit.StartSearch | None = None
+    """The start search before the declared-model fit (None: a start was given or it is off)."""
 
     def to_dict(self) -> dict[str, Any]:
         """fit.json layout (+ "effect" and the declared-model baseline for comparison)."""
@@ -1214,7 +1222,27 @@ class EffectFit:
                 },
             },
             "command_frame_search": None if self.frames is None else self.frames.to_dict(),
+            "start_search": None if self.start_search is None else self.start_search.to_dict(),
         }
+
+
+def _start_v(problem, target, start, w, search_on: bool, say):
+    """Extended start vector (effects at their defaults) and the start search
+    (:func:`cpasjax.fit.search_start`, when no start is given and the search is on)."""
+    search = None
+    if start is None and search_on:
+
+        def cost_of(p):
+            v = initial_v(fit.to_unconstrained(fit.params_to_vector(p), target.bounds))
+            ev = evaluate_ext(problem, v)
+            return 0.5 * _chi2(ev, w) if int(ev.status) == 0 else math.inf
+
+        say("start search (Table 2 aero rows)")
+        search = fit.search_start(cost_of, target.nominal, target.bounds, say=say)
+        say(f"  start from {search.labels[search.chosen]}")
+        start = search.start
+    start = target.nominal if start is None else start
+    return initial_v(fit.to_unconstrained(fit.params_to_vector(start), target.bounds)), search
 
 
 def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say, strict=False):
@@ -1359,8 +1387,7 @@ def fit_with_effect(
     )
     w = fit.stage_weights(target, "joint")
     lnN = math.log(int(np.sum(w > 0)))
-    start = target.nominal if start is None else start
-    v = initial_v(fit.to_unconstrained(fit.params_to_vector(start), target.bounds))
+    v, search = _start_v(problem, target, start, w, opt.start_search, opt.say)
     lm_say = opt.say if opt.verbose else None
     opt.say(f"[fit {target.test_id} + {effect}] 1/3: declared-model staged fit")
     v_base, ev0, res0, n_eval = _baseline_fit(problem, target, v, opt, lm_say, strict=True)
@@ -1464,4 +1491,5 @@ def fit_with_effect(
         },
         line=opt.line,
         frames=frames,
+        start_search=search,
     )

@@ -660,6 +660,9 @@ class FitOptions:
     entry), so a fit stays in its start's frame: on a synthetic CDT39 + tip-off flight it
     converged one frame early, 43 chi2 above the truth's cost, KCm_ptv at -5 sigma."""
     stages: tuple[Stage, ...] = DEFAULT_STAGES
+    start_search: bool = True
+    """Without a given start: start from the lowest-cost of the reference nominal and the
+    nominal with each Table 2 aero row (:func:`search_start`; one evaluation each)."""
     model_form: bool = True
     """Add the model-form covariance (:func:`model_form_covariance`: the declared model's
     modelling choices the data cannot fix, propagated into the parameters) to ``sigma``."""
@@ -1247,6 +1250,8 @@ class FitResult:
     """Method, residual-autocorrelation lags per channel, identifiability."""
     frames: FrameSearch | None = None
     """The command-frame search after the last stage (None: not run)."""
+    start_search: StartSearch | None = None
+    """The start search before the first stage (None: a start was given or the search is off)."""
 
     def to_dict(self) -> dict:
         """The fit.json content."""
@@ -1287,6 +1292,7 @@ class FitResult:
             "identifiability": self.uncertainty.get("identifiability"),
             "convergence": self.convergence(),
             "command_frame_search": None if self.frames is None else self.frames.to_dict(),
+            "start_search": None if self.start_search is None else self.start_search.to_dict(),
         }
 
     def convergence(self) -> dict:
@@ -1434,7 +1440,6 @@ def fit(
     t0 = time.perf_counter()
     opt = options or FitOptions()
     target, problem = _target_and_problem(flight_or_target, opt, problem)
-    start = target.nominal if start is None else start
     free_all = _free_mask(PARAM_NAMES if free is None else tuple(free))
     n_eval = 0
 
@@ -1443,8 +1448,27 @@ def fit(
         n_eval += 1
         return evaluate(prob, u)
 
-    u = to_unconstrained(params_to_vector(start), target.bounds)
-    cur = fun(u)
+    search = None
+    free_names = PARAM_NAMES if free is None else tuple(free)
+    if start is None and opt.start_search and set(free_names) & set(START_AERO_KEYS):
+        w_joint = stage_weights(target, "joint")
+        evals: dict[int, tuple[np.ndarray, Evaluation]] = {}
+
+        def cost_of(p):
+            uu = to_unconstrained(params_to_vector(p), target.bounds)
+            ev = fun(uu)
+            evals[len(evals)] = (uu, ev)
+            return _cost(ev.e, w_joint) if int(ev.status) == 0 else math.inf
+
+        opt.say("start search (Table 2 aero rows)")
+        search = search_start(cost_of, target.nominal, target.bounds, say=opt.say, free=free)
+        opt.say(f"  start from {search.labels[search.chosen]}")
+        start = search.start
+        u, cur = evals[search.chosen]
+    else:
+        start = target.nominal if start is None else start
+        u = to_unconstrained(params_to_vector(start), target.bounds)
+        cur = fun(u)
     start_eval = cur
     stages: list[StageResult] = []
     converged, message = True, "converged"
@@ -1571,12 +1595,112 @@ def fit(
             "model_form": None if mf is None else mf["terms"],
         },
         frames=frames,
+        start_search=search,
     )
     opt.say(
         f"fit {target.test_id}: {message}; {res.iterations} iterations, {n_eval} evaluations, "
         f"{res.wall_s:.1f} s"
     )
     return res
+
+
+# ---------------------------------------------------------------------------------------------
+# Start search
+# ---------------------------------------------------------------------------------------------
+
+#: The pitch-plane parameters a start candidate takes from a Table 2 row (paper Table 2).
+START_AERO_KEYS = {
+    "cmq_wake": "table2_mated_cmq_wake_nd",
+    "cmq": "table2_mated_cmq_nd",
+    "wake_distance_in": "table2_wake_distance_in",
+    "kcm_ptv": "table2_kcm_ptv_nd",
+}
+
+
+@dataclass
+class StartSearch:
+    """Outcome of :func:`search_start`: the candidates' costs and the one the fit starts from."""
+
+    labels: list[str]
+    starts: list[Params]
+    costs: list[float]
+    chosen: int
+
+    @property
+    def start(self) -> Params:
+        return self.starts[self.chosen]
+
+    def to_dict(self) -> dict:
+        return {
+            "method": "lowest joint-weighted cost among the base start and the base with each "
+            "distinct aero row of the paper's Table 2 (Mated_cmq_wake, Mated_cmq, D, KCm_ptv)",
+            "chosen": self.labels[self.chosen],
+            "candidates": [
+                {
+                    "label": lab,
+                    "cost": c if math.isfinite(c) else None,
+                    "aero": {k: float(getattr(p, k)) for k in START_AERO_KEYS},
+                }
+                for lab, p, c in zip(self.labels, self.starts, self.costs, strict=True)
+            ],
+        }
+
+
+def start_candidates(
+    base: Params, bounds: Bounds | None = None, free: Sequence[str] | None = None
+) -> list[tuple[str, Params]]:
+    """``base`` and, for each distinct aero row of the paper's Table 2, ``base`` with that row's
+    Mated_cmq_wake, Mated_cmq, D and KCm_ptv (those of them in ``free``, default all; clipped
+    into ``bounds``)."""
+    keys = [k for k in START_AERO_KEYS if free is None or k in free]
+    out = [("base", base)]
+    if not keys:
+        return out
+    seen = {tuple(float(getattr(base, k)) for k in keys)}
+    lo = hi = None
+    if bounds is not None:
+        lo, hi = np.asarray(bounds.lo), np.asarray(bounds.hi)
+    for test_id, row in sorted(api.reference()["tests"].items()):
+        if not all(key in row for key in START_AERO_KEYS.values()):
+            continue
+        vals = {k: float(row[START_AERO_KEYS[k]]) for k in keys}
+        if lo is not None:
+            for k in vals:
+                i = PARAM_NAMES.index(k)
+                span = hi[i] - lo[i]
+                vals[k] = float(np.clip(vals[k], lo[i] + 0.02 * span, hi[i] - 0.02 * span))
+        key = tuple(vals[k] for k in keys)
+        if key in seen:
+            continue
+        seen.add(key)
+        out.append(
+            (f"Table 2 {test_id}", base.replace(**{k: jnp.asarray(v) for k, v in vals.items()}))
+        )
+    return out
+
+
+def search_start(
+    cost_of: Callable[[Params], float],
+    base: Params,
+    bounds: Bounds | None = None,
+    say=None,
+    free: Sequence[str] | None = None,
+) -> StartSearch:
+    """The start with the lowest ``cost_of`` among :func:`start_candidates` (a non-finite cost
+    ranks last; only ``free`` parameters are moved). The pitch-plane cost is multimodal where
+    the wake and free-stream damping have opposite signs (Table 2's CDT33/CDT35 against the
+    others): on a synthetic CDT311 made with CDT35-like aero the fit from the CDT311 row stopped
+    in a local minimum (cost 7,203 against 4,461 at the truth, a ridge of 29,000 between), D +14
+    sigma and Mated_cmq_wake +10."""
+    cands = start_candidates(base, bounds, free)
+    costs = []
+    for lab, p in cands:
+        c = float(cost_of(p))
+        costs.append(c if math.isfinite(c) else math.inf)
+        if say:
+            say(f"  start candidate {lab}: cost {c:.6g}")
+    chosen = int(np.argmin(costs))
+    return StartSearch([lab for lab, _ in cands], [p for _, p in cands], costs, chosen)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -433,6 +433,17 @@ def frame_search_text(fs) -> str:
     return f"{fs.frame} after ramp clear (tried {tried})"
 
 
+def start_search_text(ss) -> str:
+    """One line on the start search (fit.StartSearch or None)."""
+    if ss is None:
+        return "given start (no search)"
+    tried = ", ".join(
+        f"{lab}: {c:.5g}" if np.isfinite(c) else f"{lab}: failed"
+        for lab, c in zip(ss.labels, ss.costs, strict=True)
+    )
+    return f"{ss.labels[ss.chosen]}, the cheapest of {len(ss.labels)} (cost {tried})"
+
+
 def report_markdown(result, files, *, line: str, command: str = "", profile=None) -> str:
     from cpasjax import fit as F
     from cpasjax.config import PARAM_NAMES, PARAM_UNITS
@@ -448,6 +459,7 @@ def report_markdown(result, files, *, line: str, command: str = "", profile=None
         f"- converged: **{result.converged}** ({result.message})",
         f"- simulator status at the result: {result.status}",
         f"- separation command frame: {frame_search_text(result.frames)}",
+        f"- start: {start_search_text(result.start_search)}",
         f"- iterations: {result.iterations}; evaluations (residual + Jacobian): "
         f"{result.evaluations}; wall time {result.wall_s:.1f} s (compile included)",
         f"- final cost 0.5 sum (w e)^2 = {result.cost:.6g}; standardized residual variance "

@@ -4,7 +4,7 @@ Usage::
 
     .venv/bin/python fits/coverage.py [--n 20] [--out fits/results/coverage]
         [--configurations standard,backstop_reposition] [--line auto|massless|lumped]
-        [--effect auto|none|NAME] [--seed 0] [--shard K/N]
+        [--effect auto|none|NAME] [--seed 0] [--shard K/N] [--cases I,J,...]
 
 Each case: parameters drawn across the paper's Table 2 (the aero values of one of the seven
 tests, each moved by up to AERO_JITTER) and across the ranges of the inflation parameters
@@ -151,6 +151,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         values, sigma, white = res.values, res.sigmas, res.sigmas_white
         data_only = res.uncertainty.get("sigma_output_error") or {}
         converged, message = res.converged, res.message
+        start_search = None if res.start_search is None else res.start_search.to_dict()
     else:
         opt = CL.CloseLoopOptions(line=line, verbose=False)
         if pkey not in problems:
@@ -159,6 +160,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         values, sigma, white = res.fitted.base_values, res.sigmas, {}
         data_only = {}
         converged, message = res.converged, res.message
+        start_search = None
     wall = time.perf_counter() - t0
     tv = truth.to_dict()
     rows = {}
@@ -189,6 +191,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         "truth_wall_s": t_truth,
         "fit_wall_s": wall,
         "command_frame_search": None if res.frames is None else res.frames.to_dict(),
+        "start_search": start_search,
         "parameters": rows,
     }
 
@@ -331,7 +334,13 @@ def main(argv=None) -> int:
         help="K/N: run only the cases with index %% N == K (N processes share one --out; each "
         "case's draws depend only on --seed and its index)",
     )
+    ap.add_argument(
+        "--cases",
+        default=None,
+        help="comma-separated case indices: run only these (with --shard, those of the shard)",
+    )
     args = ap.parse_args(argv)
+    only = None if args.cases is None else {int(v) for v in args.cases.split(",") if v.strip()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "cases.jsonl"
@@ -355,7 +364,7 @@ def main(argv=None) -> int:
         }
         problems = {}
         for i, key in enumerate(plan):
-            if i in done or i % shard_n != shard_k:
+            if i in done or i % shard_n != shard_k or (only is not None and i not in only):
                 continue
             t0 = time.perf_counter()
             say(f"case {i + 1}/{len(plan)}: {key[0]} {key[1]}k ft ({TEMPLATES[key]} template)")

@@ -5,10 +5,11 @@ Usage::
     .venv/bin/python fits/reconstruct_all.py [--line auto|massless|lumped] [--max-iter N]
         [--flights CDT33,CDT39] [--out fits/results] [--reuse] [--effect tipoff_moment]
 
-``--line auto`` (default): massless line on standard flights, lumped line on the two
-backstop_reposition flights (their massless-line forward sensitivities are unstable, see
-``fit.default_line``). ``--reuse`` keeps an existing ``<out>/<TEST>.json`` fitted with the same
-line and only fits the others.
+``--line auto`` (default): ``fit.default_line``, the declared lumped-mass lines on every
+configuration (``--line massless`` is the paper's simple model: cheaper, biased, and unstable in
+its forward sensitivities on backstop_reposition flights). Each fit starts from the cheapest of
+the nominal and the Table 2 aero rows (``fit.search_start``). ``--reuse`` keeps an existing
+``<out>/<TEST>.json`` fitted with the same line and only fits the others.
 
 ``--effect NAME``: the same flights fitted with a close-the-loop library effect switched on
 (``close_loop.fit_with_effect``), tabulated beside the declared-model fit in
@@ -212,7 +213,7 @@ def main(argv=None) -> int:
     w = csv.writer(buf, lineterminator="\n")
     head = ["test_id", "configuration", "line"]
     for _, p, key, _ in COLUMNS:
-        head += [p, f"{p}_sigma"] + ([f"{p}_table2"] if key else [])
+        head += [p, f"{p}_sigma", f"{p}_sigma_white"] + ([f"{p}_table2"] if key else [])
     head += [
         "rms_pitch_deg",
         "rms_q_dps",
@@ -220,6 +221,9 @@ def main(argv=None) -> int:
         "rms_az_g",
         "rms_line_load_lbf",
         "converged",
+        "scaled_gradient",
+        "gn_step_sigma",
+        "start",
         "iterations",
         "evaluations",
         "wall_s",
@@ -231,13 +235,21 @@ def main(argv=None) -> int:
         tid, par, rms = d["flight"], d["parameters"], d["rms"]
         row = [tid, d["configuration"], d["line"]]
         for _, p, key, _ in COLUMNS:
-            row += [f"{par[p]['value']:.6g}", _num(par[p]["sigma"], ".3g")]
+            row += [
+                f"{par[p]['value']:.6g}",
+                _num(par[p]["sigma"], ".3g"),
+                _num(par[p].get("sigma_white"), ".3g"),
+            ]
             if key:
                 row.append(ref.get(tid, {}).get(key, ""))
         row += [_num(rms.get(c), ".4g") for c in ("pitch_deg", "q_dps", "ax_g", "az_g")]
+        crit = (d.get("convergence") or {}).get("criteria", {})
         row += [
             _num(rms.get("line_load_lbf"), ".4g"),
             d["converged"],
+            _num((crit.get("scaled_gradient") or {}).get("value"), ".3g"),
+            _num((crit.get("gn_step_sigma") or {}).get("value"), ".3g"),
+            (d.get("start_search") or {}).get("chosen", "given"),
             d["iterations"],
             d["evaluations"],
             f"{d['wall_s']:.1f}",
@@ -253,11 +265,15 @@ def main(argv=None) -> int:
         "# Table 2 reconstructed by the staged gradient fit",
         "",
         f"Line model: {', '.join(f'**{x}**' for x in lines)} (per flight below); staged "
-        f"Levenberg-Marquardt (cpasjax.fit defaults, max {args.max_iter} iterations per stage); "
-        "values ± 1-sigma (Gauss-Newton covariance, standardized-residual variance s^2; the "
-        "residuals are not white, so these are lower bounds). Paper Table 2 values in brackets "
-        "(the paper gives no inflation parameters). Sum of the per-flight fit wall times "
-        f"(compile included, see below): {sum(d['wall_s'] for d in docs):.0f} s."
+        f"Levenberg-Marquardt (cpasjax.fit defaults, max {args.max_iter} iterations per stage, "
+        "start from the cheapest Table 2 aero row); values ± 1-sigma, the honest one: the "
+        "output-error covariance corrected for the residuals' autocorrelation per channel "
+        "(Morelli & Klein) plus the model-form terms (contact constants, line discretisation); "
+        "the plain s^2 (J^T W J)^-1 bound is `<param>_sigma_white` in table2.csv. Paper Table 2 "
+        "values in brackets (the paper gives no inflation parameters). Converged means the "
+        "scaled gradient and the remaining Gauss-Newton step are within tolerance (details "
+        "below). Sum of the per-flight fit wall times (compile included): "
+        f"{sum(d['wall_s'] for d in docs):.0f} s.",
         "",
         "| test | line | "
         + " | ".join(h for h, _, _, _ in COLUMNS)
@@ -285,9 +301,10 @@ def main(argv=None) -> int:
         "",
         "## Fit details",
         "",
-        "| test | iterations | evaluations | wall s | s^2 | RMS ax (g) | RMS az (g) | "
-        "RMS line load (lbf) | event errors (ms) | undetermined | message |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| test | start | iterations | evaluations | wall s | s^2 | RMS ax (g) | RMS az (g) | "
+        "RMS line load (lbf) | event errors (ms) | worst-determined direction (relative "
+        "singular value) | undetermined | message |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for d in docs:
         ev = ", ".join(
@@ -295,11 +312,20 @@ def main(argv=None) -> int:
         )
         und = "; ".join(f"{u['name']} ({', '.join(u['reasons'])})" for u in d["undetermined"])
         rms = d["rms"]
+        worst = ((d.get("identifiability") or {}).get("worst_directions") or [None])[0]
+        wd = (
+            "-"
+            if worst is None
+            else ", ".join(f"{v:+.2f} {k}" for k, v in worst["combination"].items())
+            + f" ({worst['relative_singular_value']:.1e})"
+        )
+        start = (d.get("start_search") or {}).get("chosen", "given")
         md.append(
-            f"| {d['flight']} | {d['iterations']} | {d['evaluations']} | {d['wall_s']:.1f} | "
+            f"| {d['flight']} | {start} | {d['iterations']} | {d['evaluations']} | "
+            f"{d['wall_s']:.1f} | "
             f"{d['residual_variance_s2']:.3g} | {_num(rms.get('ax_g'), '.4f')} | "
             f"{_num(rms.get('az_g'), '.4f')} | {_num(rms.get('line_load_lbf'), '.0f')} | {ev} | "
-            f"{und or '-'} | {d['message']} |"
+            f"{wd} | {und or '-'} | {d['message']} |"
         )
     atomic_write_text(out / "table2.md", "\n".join(md) + "\n")
     print(f"wrote {out / 'table2.md'} and {out / 'table2.csv'} ({wall:.0f} s)")

@@ -18,7 +18,9 @@ import cpasjax as cj
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
 TOL = {"event_s": 1e-3, "pitch_deg": 0.01, "q_dps": 0.05, "peak_load_rel": 0.005}
-REFERENCE = {"rtol": 1e-10, "atol": 1e-10, "deck_rtol": 1e-11, "max_steps": 400_000}
+#: The tolerances are data (not part of the compiled function's key): the reference run reuses
+#: the default simulator's compiled function (same max_steps, measured to suffice).
+REFERENCE = {"rtol": 1e-10, "atol": 1e-10, "deck_rtol": 1e-11}
 EVENTS = (
     "first_motion_s",
     "aft_edge_off_s",

@@ -169,6 +169,55 @@ def test_levenberg_marquardt_toy_problem_and_failure_reasons() -> None:
     assert not st.converged and "Jacobian blow-up" in st.message
 
 
+def test_start_search_candidates_and_choice(base) -> None:
+    """The start candidates: the base and each distinct Table 2 aero row (only free parameters
+    moved, inside the bounds); the search takes the cheapest, a failed (infinite) cost last."""
+    _, target, _ = base
+    nominal = target.nominal
+    rows = {
+        tuple(float(t[k]) for k in fit.START_AERO_KEYS.values())
+        for t in cj.reference()["tests"].values()
+    }
+    cands = fit.start_candidates(nominal, target.bounds)
+    assert cands[0] == ("base", nominal)
+    aero = [tuple(float(getattr(p, k)) for k in fit.START_AERO_KEYS) for _, p in cands]
+    assert len(set(aero)) == len(aero)  # no duplicate start
+    assert set(aero) <= rows | {aero[0]} and len(aero) >= len(rows)  # every row (base is one)
+    lo, hi = np.asarray(target.bounds.lo), np.asarray(target.bounds.hi)
+    for _, p in cands:
+        x = fit.params_to_vector(p)
+        assert np.all((x > lo) & (x < hi))
+        for k in cj.PARAM_NAMES:  # inflation values are the base's
+            if k not in fit.START_AERO_KEYS:
+                assert float(getattr(p, k)) == float(getattr(nominal, k))
+    only = fit.start_candidates(nominal, target.bounds, free=("kcm_ptv", "cds_ft2"))
+    for _, p in only:
+        for k in ("cmq_wake", "cmq", "wake_distance_in"):
+            assert float(getattr(p, k)) == float(getattr(nominal, k))
+    assert len(only) == len(
+        {float(t["table2_kcm_ptv_nd"]) for t in cj.reference()["tests"].values()}
+        | {float(nominal.kcm_ptv)}
+    )
+    assert fit.start_candidates(nominal, target.bounds, free=("cds_ft2",)) == [("base", nominal)]
+    # the cheapest: distance to one row's aero; a candidate whose simulation fails ranks last
+    goal = np.array(aero[2])
+
+    def cost_of(p):
+        a = np.array([float(getattr(p, k)) for k in fit.START_AERO_KEYS])
+        return (
+            np.inf
+            if np.allclose(a, aero[1])
+            else float(np.sum(((a - goal) / (1 + abs(goal))) ** 2))
+        )
+
+    srch = fit.search_start(cost_of, nominal, target.bounds)
+    assert srch.chosen == 2 and srch.labels[2] == cands[2][0]
+    assert srch.costs[1] == np.inf
+    doc = srch.to_dict()
+    assert doc["chosen"] == cands[2][0] and len(doc["candidates"]) == len(cands)
+    json.dumps(doc, allow_nan=False)
+
+
 def test_profile_direction_of_a_linear_model_is_the_white_parabola() -> None:
     """On a linear least-squares problem with white residuals the re-evaluated cost along the
     worst direction is exactly 0.5 (alpha sigma_h / sigma_w)^2 s^2, and with the white
@@ -441,8 +490,17 @@ def test_cli_writes_fit_json_and_report(tmp_path: Path, capsys) -> None:
         assert p["delta_cost_s2"] is not None and np.isfinite(p["delta_cost_s2"])
         if doc["converged"]:  # at a minimum displaced points cost more (to the cost noise)
             assert p["delta_cost_s2"] > -0.05
+    # the start search moved only the free aero parameters (cmq_wake, kcm_ptv)
+    ss = doc["start_search"]
+    labels = [c["label"] for c in ss["candidates"]]
+    assert labels[0] == "base" and len(labels) >= 4 and ss["chosen"] in labels
+    chosen = ss["candidates"][labels.index(ss["chosen"])]
+    assert chosen["cost"] == min(c["cost"] for c in ss["candidates"] if c["cost"] is not None)
+    assert len({c["aero"]["cmq"] for c in ss["candidates"]}) == 1
+    assert doc["start"]["cmq_wake"] == pytest.approx(chosen["aero"]["cmq_wake"])
     report = (out / "report.md").read_text()
     assert "Cost along the worst-determined direction" in report
+    assert f"- start: {ss['chosen']}, the cheapest of {len(labels)}" in report
     for png in ("timeseries.png", "phase.png", "residuals.png", "profile.png"):
         assert f"]({png})" in report
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

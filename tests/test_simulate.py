@@ -226,9 +226,14 @@ def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
 
 
 def test_tolerance_convergence(cdt39):
+    """Events and min pitch converge as the tolerances tighten; the tolerances are data, so the
+    three simulators share one compiled function."""
+    from cpasjax import exported
+
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)
     ts = jnp.asarray(cdt39.bet.time_s)
+    before = dict(exported.STATS)
     res = []
     for tol in (1e-5, 1e-7, 1e-9):
         sim = cj.make_simulator(
@@ -244,6 +249,9 @@ def test_tolerance_convergence(cdt39):
                 + [float(s.outputs["min_pitch_deg"])]
             )
         )
+    new = {k: exported.STATS[k] - before[k] for k in before}
+    if exported.enabled():
+        assert new["built"] + new["loaded"] <= 1 and new["memory"] >= 2, new
     e1 = np.abs(res[0] - res[2])
     e2 = np.abs(res[1] - res[2])
     assert np.all(e2 <= e1 + 1e-9)

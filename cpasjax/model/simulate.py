@@ -13,6 +13,7 @@ it, as the avionics time it from the physical ramp clear.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import diffrax
@@ -63,7 +64,9 @@ CHANNELS = (
 
 
 class SimOptions(eqx.Module):
-    """Static options of a simulator (one compiled function per distinct value)."""
+    """Options of a simulator: one compiled function per distinct value of every field except
+    the tolerances ``rtol``, ``atol`` and ``deck_rtol``, which the simulator passes as data (a
+    convergence study or a tight reference run reuses the compiled function)."""
 
     line: str = eqx.field(static=True, default="lumped")
     solver: str = eqx.field(static=True, default="tsit5")
@@ -435,22 +438,33 @@ class Simulator(eqx.Module):
 
     system: System
     configuration: str = eqx.field(static=True)
-    options: SimOptions = eqx.field(static=True)
+    static_options: SimOptions = eqx.field(static=True)
+    """The options with the tolerances zeroed (the compiled function's key)."""
+    tolerances: Any
+    """(3,) rtol, atol, deck_rtol: data, not part of the compiled function's key."""
     _phases: tuple = eqx.field(static=True)
 
     def __init__(
         self, system: System, configuration: str = "standard", options: SimOptions | None = None
     ):
+        opt = SimOptions() if options is None else options
         self.system = system
         self.configuration = configuration
-        self.options = SimOptions() if options is None else options
+        self.static_options = dataclasses.replace(opt, rtol=0.0, atol=0.0, deck_rtol=0.0)
+        self.tolerances = jnp.asarray([opt.rtol, opt.atol, opt.deck_rtol], dtype=float)
         self._phases = self._build_phases()
+
+    @property
+    def options(self) -> SimOptions:
+        """The options this simulator was made with (outside a transformation)."""
+        r, a, d = (float(x) for x in np.asarray(self.tolerances))
+        return dataclasses.replace(self.static_options, rtol=r, atol=a, deck_rtol=d)
 
     def phases(self):
         return self._phases
 
     def _build_phases(self):
-        line = self.options.line
+        line = self.static_options.line
         carried = build_network(self.system, "carried", line, body=0)
         specs = [PhaseSpec("locked", carried, 1), PhaseSpec("deck", carried, 1)]
         if self.configuration == "standard":
@@ -468,7 +482,8 @@ class Simulator(eqx.Module):
         return _simulate(self, params, cond, ts, loads_ts, effects)
 
     def _run(self, params, cond, ts, loads_ts, effects):
-        system, opt = self.system, self.options
+        system, opt = self.system, self.static_options
+        rtol, atol, deck_rtol = self.tolerances[0], self.tolerances[1], self.tolerances[2]
         if cond.configuration != self.configuration:
             raise ValueError(
                 f"conditions are {cond.configuration!r}, simulator is {self.configuration!r}"
@@ -482,7 +497,7 @@ class Simulator(eqx.Module):
             "sling": system.sling_line.n_lumped + 1 if lumped else 1,
         }
         solver = _solver(opt.solver)
-        controller = diffrax.PIDController(rtol=opt.rtol, atol=opt.atol)
+        controller = diffrax.PIDController(rtol=rtol, atol=atol)
         adjoint = _adjoint(opt.adjoint)
         root = optx.Newton(rtol=1e-9, atol=1e-9)
         t0 = params.t_inflation_s
@@ -495,7 +510,7 @@ class Simulator(eqx.Module):
         def solve(spec, y, ctx, ta, tb, event_fn):
             nonlocal status, steps
             ctrl = (
-                diffrax.PIDController(rtol=opt.deck_rtol, atol=opt.deck_rtol)
+                diffrax.PIDController(rtol=deck_rtol, atol=deck_rtol)
                 if spec.kind == "deck"
                 else controller
             )
