@@ -50,11 +50,15 @@ from .model.simulate import (  # noqa: E402
     Solution,
     handover_class,
 )
+from .params import PARAM_SPECS, TABLE2_KEYS, ParamSpec  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = [
     "PARAM_NAMES",
+    "PARAM_SPECS",
     "PARAM_UNITS",
+    "ParamSpec",
+    "TABLE2_KEYS",
     "FRAME_S",
     "STATUS",
     "Conditions",

@@ -3,10 +3,14 @@ never sees a half-written file; an error leaves the old file, or none, and no te
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 
 def atomic_write(path: str | Path, writer: Callable[[str], None]) -> None:
@@ -32,6 +36,30 @@ def atomic_write_text(path: str | Path, text: str) -> None:
             fh.write(text)
 
     atomic_write(path, w)
+
+
+def json_safe(obj):
+    """A JSON-safe copy (the one sanitiser of every output file): non-finite floats -> None,
+    numpy scalars -> Python, tuples -> lists, dict keys -> str."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    return obj
+
+
+def atomic_write_json(path: str | Path, obj, indent: int = 2) -> None:
+    """``obj`` through :func:`json_safe` as JSON (strict: no NaN), written atomically."""
+    atomic_write_text(path, json.dumps(json_safe(obj), indent=indent, allow_nan=False) + "\n")
 
 
 def atomic_savefig(fig, path: str | Path, dpi: int = 110, close: bool = True) -> None:

@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fit, inference, uncertainty
+from .atomic import json_safe
 from .config import PARAM_NAMES, Params
 from .errors import DataError
 from .exported import cached_jit
@@ -731,15 +732,7 @@ class CloseLoopResult:
         }
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float | np.floating):
-        f = float(x)
-        return f if math.isfinite(f) else None
-    return x
+_jsonable = json_safe
 
 
 def _chi2(ev, w):

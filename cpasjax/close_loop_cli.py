@@ -23,12 +23,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write, atomic_write_text
+from .atomic import atomic_write, atomic_write_text, json_safe
 from .fit_cli import _LABELS
-from .inputs import ascii_int, check_flight_model, check_out_dir, os_error_text
+from .inputs import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    ascii_int,
+    check_flight_model,
+    check_out_dir,
+    os_error_text,
+)
 
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
 CLOSE_LOOP_HELP = (
     "find the effect the model lacks from a flight's fit residual, add it, and report the error "
     "before and after"
@@ -91,9 +96,7 @@ def write_text(path: Path, text: str) -> None:
 def write_json(path: Path, obj) -> None:
     import json
 
-    from .fit_cli import _clean
-
-    write_text(path, json.dumps(_clean(obj), indent=2, allow_nan=False) + "\n")
+    write_text(path, json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
 
 
 def report_dict(result) -> dict:

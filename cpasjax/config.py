@@ -17,6 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import DataError
+from .flight import CONFIGURATIONS  # noqa: F401  (re-exported: one definition, the flight format's)
+from .params import PARAM_NAMES, PARAM_UNITS  # noqa: F401  (re-exported: the one parameter table)
 from .physics import atmosphere, lines
 from .physics.aero import AeroTable
 
@@ -49,29 +51,6 @@ def _pt_ft(p_in):
 # ----------------------------------------------------------------------------------------------
 # Parameters
 # ----------------------------------------------------------------------------------------------
-
-PARAM_NAMES = (
-    "cds_ft2",
-    "n_fill",
-    "expopen",
-    "ck",
-    "t_inflation_s",
-    "cmq_wake",
-    "cmq",
-    "wake_distance_in",
-    "kcm_ptv",
-)
-PARAM_UNITS = {
-    "cds_ft2": "ft^2",
-    "n_fill": "nd",
-    "expopen": "nd",
-    "ck": "nd",
-    "t_inflation_s": "s (t-RC)",
-    "cmq_wake": "nd",
-    "cmq": "nd",
-    "wake_distance_in": "in",
-    "kcm_ptv": "nd",
-}
 
 
 class Params(eqx.Module):
@@ -260,8 +239,6 @@ class System(eqx.Module):
 # ----------------------------------------------------------------------------------------------
 # Conditions (per flight)
 # ----------------------------------------------------------------------------------------------
-
-CONFIGURATIONS = ("standard", "backstop_reposition")
 
 
 class Conditions(eqx.Module):

@@ -67,6 +67,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import api, inference, uncertainty
+from . import params as _params
 from .config import PARAM_NAMES, PARAM_UNITS, Conditions, Params
 from .errors import DataError
 from .exported import cached_jit
@@ -129,30 +130,10 @@ EVENTS = (
     "separation_command_s",
     "physical_separation_s",
 )
-#: Physical bounds (lo, hi). t_inflation_s is relative to the observed bag strip.
-BOUNDS = {
-    "cds_ft2": (200.0, 800.0),
-    "n_fill": (1.0, 12.0),
-    "expopen": (0.5, 3.0),
-    "ck": (1.0, 2.0),
-    "t_inflation_s": (-0.5, 0.5),
-    "cmq_wake": (-15.0, 15.0),
-    "cmq": (-15.0, 15.0),
-    "wake_distance_in": (300.0, 3000.0),
-    "kcm_ptv": (0.3, 2.0),
-}
-#: Table 2 / paper names of the parameters.
-PAPER_NAMES = {
-    "cds_ft2": "CdS",
-    "n_fill": "n",
-    "expopen": "expopen",
-    "ck": "Ck",
-    "t_inflation_s": "t_inflation",
-    "cmq_wake": "Mated_cmq_wake",
-    "cmq": "Mated_cmq",
-    "wake_distance_in": "D",
-    "kcm_ptv": "KCm_ptv",
-}
+#: Physical bounds (lo, hi; t_inflation_s relative to the observed bag strip) and the paper's
+#: names: from the one parameter table, :data:`cpasjax.params.PARAM_SPECS`.
+BOUNDS = _params.BOUNDS
+PAPER_NAMES = _params.PAPER_NAMES
 #: Fixed padded sizes shared by every flight (one compiled function per configuration).
 N_FRAMES_PAD = 768
 #: Standardized residual given to a data frame / event the simulation does not reach.
@@ -1608,13 +1589,9 @@ def fit(
 # Start search
 # ---------------------------------------------------------------------------------------------
 
-#: The pitch-plane parameters a start candidate takes from a Table 2 row (paper Table 2).
-START_AERO_KEYS = {
-    "cmq_wake": "table2_mated_cmq_wake_nd",
-    "cmq": "table2_mated_cmq_nd",
-    "wake_distance_in": "table2_wake_distance_in",
-    "kcm_ptv": "table2_kcm_ptv_nd",
-}
+#: The pitch-plane parameters a start candidate takes from a Table 2 row (paper Table 2), with
+#: their reference-file keys.
+START_AERO_KEYS = _params.TABLE2_KEYS
 
 
 @dataclass

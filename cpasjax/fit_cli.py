@@ -20,19 +20,16 @@ fit.json ``message``), 2 bad input (data error, missing folder, bad --params / -
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_savefig, atomic_write_text
-from .inputs import EXIT_TEXT, ascii_int, run_guarded, short
+from .atomic import atomic_savefig, atomic_write_json, atomic_write_text
+from .inputs import EXIT_BAD_INPUT, EXIT_OK, EXIT_TEXT, ascii_int, run_guarded, short
+from .inputs import EXIT_FAILED as EXIT_NOT_CONVERGED  # 1: a result that did not converge
 
-EXIT_OK = 0
-EXIT_NOT_CONVERGED = 1
-EXIT_BAD_INPUT = 2
 FIT_HELP = "fit the nine reconstruction parameters of a flight (staged Levenberg-Marquardt)"
 
 
@@ -137,23 +134,8 @@ def write_text_atomic(path: Path, text: str) -> None:
     atomic_write_text(path, text)
 
 
-def _clean(obj):
-    """JSON-safe copy: non-finite floats -> None, numpy scalars -> Python."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(float(obj)) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
-
-
 def write_json_atomic(path: Path, obj) -> None:
-    write_text_atomic(path, json.dumps(_clean(obj), indent=2, allow_nan=False) + "\n")
+    atomic_write_json(path, obj)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -412,14 +394,9 @@ def _fmt(v, digits=4):
 def table2_reference(test_id: str) -> dict[str, float | None]:
     """The paper's Table 2 values of a flight (reference file), by parameter name."""
     from cpasjax import api
+    from cpasjax.params import table2_values
 
-    ref = api.reference()["tests"].get(test_id, {})
-    return {
-        "cmq_wake": ref.get("table2_mated_cmq_wake_nd"),
-        "cmq": ref.get("table2_mated_cmq_nd"),
-        "wake_distance_in": ref.get("table2_wake_distance_in"),
-        "kcm_ptv": ref.get("table2_kcm_ptv_nd"),
-    }
+    return table2_values(api.reference()["tests"].get(test_id, {}))
 
 
 def frame_search_text(fs) -> str:

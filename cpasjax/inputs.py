@@ -12,7 +12,7 @@ Everything a user hands to a ``cpasjax`` command passes through here, or through
 * :func:`check_out_dir`: ``--out`` must be a folder (created if missing) in which a file can be
   created; an existing regular file, or a place where nothing can be written, is refused up front.
 * :func:`param_bounds` / :func:`check_params`: the nine parameters against
-  :data:`cpasjax.fit.BOUNDS` (t_inflation_s relative to the flight's observed bag strip), the
+  :data:`cpasjax.params.BOUNDS` (t_inflation_s relative to the flight's observed bag strip), the
   effect fields against :data:`cpasjax.model.effects.EFFECT_PARAMS`, naming the parameter.
 * :func:`read_params_file`: ``--params`` (``{"name": value}`` or a fit.json, its effect
   included) fully validated.
@@ -289,9 +289,9 @@ def _interval(lo, hi) -> str:
 
 
 def param_bounds(bag_strip_s: float) -> dict[str, tuple[float, float]]:
-    """Physical bounds of the nine parameters for a flight (:data:`cpasjax.fit.BOUNDS`,
+    """Physical bounds of the nine parameters for a flight (:data:`cpasjax.params.BOUNDS`,
     t_inflation_s around the observed bag strip)."""
-    from .fit import BOUNDS
+    from .params import BOUNDS
 
     out = dict(BOUNDS)
     lo, hi = out["t_inflation_s"]

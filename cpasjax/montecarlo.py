@@ -39,9 +39,10 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_savefig, atomic_write, atomic_write_text
+from .atomic import atomic_savefig, atomic_write, atomic_write_text, json_safe
 from .errors import CpasError, DataError
 from .inputs import check_out_dir, loads_json, param_bounds, read_json_file, short
+from .outputs import EVENT_NAMES  # one definition (events.json's order)
 
 FORMAT = "cpasjax-dispersions/1"
 RUN_FORMAT = "cpasjax-montecarlo/1"
@@ -76,19 +77,6 @@ VARIABLES = PARAM_VARS + COND_VARS + OTHER_VARS
 MODES = ("absolute", "scale", "offset")
 ANCHORS = ("nominal_simulated_first_motion", "observed_first_motion")
 
-EVENT_NAMES = (
-    "bag_strip_s",
-    "first_motion_s",
-    "aft_edge_off_s",
-    "cg_over_edge_s",
-    "ramp_clear_s",
-    "confluence_release_s",
-    "window_entry_s",
-    "separation_command_s",
-    "physical_separation_s",
-    "programmer_line_stretch_s",
-    "end_s",
-)
 OUTPUT_NAMES = (
     "window_entry_pitch_deg",
     "window_entry_q_dps",
@@ -1097,17 +1085,7 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def _clean(doc):
-    """NaN/inf -> None, recursively (JSON has no NaN)."""
-    if isinstance(doc, dict):
-        return {k: _clean(v) for k, v in doc.items()}
-    if isinstance(doc, (list, tuple)):
-        return [_clean(v) for v in doc]
-    if isinstance(doc, (float, np.floating)):
-        return float(doc) if math.isfinite(doc) else None
-    if isinstance(doc, np.generic):
-        return doc.item()
-    return doc
+_clean = json_safe
 
 
 def run_montecarlo(

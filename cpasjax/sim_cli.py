@@ -21,16 +21,6 @@ def add_simulate_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--line", choices=("lumped", "massless"), default="lumped")
 
 
-def read_params_json(path, base, bag_strip_s: float | None = None):
-    """Parameters of ``--params`` (``{"name": value}`` or a fit.json) over ``base``, each checked
-    against its bounds (t_inflation_s around ``bag_strip_s``, default ``base.t_inflation_s``,
-    which is the observed bag strip for nominal parameters)."""
-    from .inputs import read_params_file
-
-    strip = float(base.t_inflation_s) if bag_strip_s is None else bag_strip_s
-    return read_params_file(path, base, strip, with_effect=False)[0]
-
-
 def read_effects_json(path):
     """The ``effect`` of a fit.json written by ``cpasjax fit --effect`` as an Effects (None when
     the file has none); every field checked against its bounds."""

@@ -52,12 +52,7 @@ TEMPLATES = {
 #: in every test, and where they are equal D is not defined by the flight at all); inflation:
 #: +-15 % about the altitude band's CdS, n 3.5-6, expopen 0.9-1.6, Ck 1.1-1.4 (the reference's
 #: nominal 4.5 / 1.2 / 1.2 inside), inflation start within +-50 ms of the observed bag strip.
-AERO_KEYS = {
-    "cmq_wake": "table2_mated_cmq_wake_nd",
-    "cmq": "table2_mated_cmq_nd",
-    "wake_distance_in": "table2_wake_distance_in",
-    "kcm_ptv": "table2_kcm_ptv_nd",
-}
+AERO_KEYS = cj.TABLE2_KEYS
 AERO_JITTER = {"cmq_wake": 1.0, "cmq": 1.0, "wake_distance_in": 150.0, "kcm_ptv": 0.1}
 INFLATION_RANGES = {"n_fill": (3.5, 6.0), "expopen": (0.9, 1.6), "ck": (1.1, 1.4)}
 CDS_FACTOR = (0.85, 1.15)
@@ -276,6 +271,13 @@ def markdown(summary: dict, cases: list[dict], args) -> str:
             else "not computed on effect fits"
         ),
         f"- target met: **{summary['all']['meets_target']}**",
+        f"- fitted with the start search (`fit.search_start`): "
+        f"{sum(1 for c in cases if c.get('start_search'))} of {len(cases)} cases"
+        + (
+            "; the others were fitted from the template's nominal before the search existed"
+            if any(not c.get("start_search") for c in cases)
+            else ""
+        ),
         "",
         "| parameter | n | mean z | sd z | max abs z | abs z <= 2 | abs z <= 2, data-only sigma "
         "| abs z <= 2, white sigma |",
@@ -298,14 +300,17 @@ def markdown(summary: dict, cases: list[dict], args) -> str:
         )
     md += [
         "",
-        "| case | template | converged | fit s | worst parameter | z |",
-        "|---|---|---|---|---|---|",
+        "| case | template | start | converged | fit s | worst parameter | z |",
+        "|---|---|---|---|---|---|---|",
     ]
     for c in cases:
         zs = {k: v["z"] for k, v in c["parameters"].items() if v["z"] is not None}
         worst = max(zs, key=lambda k: abs(zs[k])) if zs else None
+        ss = c.get("start_search")
+        start = ss["chosen"] if ss else "nominal (no start search)"
         md.append(
-            f"| {c['case']} | {c['template']} | {c['converged']} | {c['fit_wall_s']:.0f} | "
+            f"| {c['case']} | {c['template']} | {start} | {c['converged']} | "
+            f"{c['fit_wall_s']:.0f} | "
             f"{worst} | {fmt(zs.get(worst))} |"
         )
     return "\n".join(md) + "\n"

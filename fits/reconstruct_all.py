@@ -26,14 +26,13 @@ import argparse
 import csv
 import io
 import json
-import math
 import sys
 import time
 from pathlib import Path
 
 import cpasjax as cj
 from cpasjax import fit
-from cpasjax.atomic import atomic_write_text
+from cpasjax.atomic import atomic_write_text, json_safe
 
 ROOT = Path(__file__).resolve().parent.parent
 ORDER = ("CDT33", "CDT35", "CDT37", "CDT39", "CDT310", "CDT311", "CDT315")
@@ -49,16 +48,6 @@ COLUMNS = (
     ("Ck", "ck", None, 3),
     ("t_inflation (s)", "t_inflation_s", None, 4),
 )
-
-
-def _clean(obj):
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def _pm(value, sigma, digits):
@@ -185,7 +174,7 @@ def main(argv=None) -> int:
                 docs.append(json.loads(path.read_text()))
                 continue
             doc = fit_flight_effect(test_id, args.effect, args.line, args.max_iter, args.quiet)
-            atomic_write_text(path, json.dumps(_clean(doc), indent=2) + "\n")
+            atomic_write_text(path, json.dumps(json_safe(doc), indent=2) + "\n")
             docs.append(doc)
         effect_table(docs, args.effect, out)
         return 0 if all(d["converged"] for d in docs) else 1
@@ -204,7 +193,7 @@ def main(argv=None) -> int:
                 docs.append(doc | {"configuration": cfg})
                 continue
         doc = fit_flight(test_id, args.line, args.max_iter, args.quiet)
-        atomic_write_text(path, json.dumps(_clean(doc), indent=2) + "\n")
+        atomic_write_text(path, json.dumps(json_safe(doc), indent=2) + "\n")
         docs.append(doc)
     wall = time.perf_counter() - t_all
 
