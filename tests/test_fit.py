@@ -94,6 +94,50 @@ def test_reparametrisation_roundtrip_and_bounds() -> None:
     assert np.allclose(fit.dphysical_du(u, b), fd, rtol=1e-6)
 
 
+def test_parameter_table_is_the_one_source() -> None:
+    """cj.PARAM_SPECS: the parameter vector's order is Params' fields, every table derives from
+    it, every flight's nominal (Table 2 aero) lies inside the bounds, and every Table 2 key is in
+    the reference file."""
+    import dataclasses
+
+    specs = cj.PARAM_SPECS
+    assert tuple(s.name for s in specs) == cj.PARAM_NAMES
+    assert tuple(f.name for f in dataclasses.fields(cj.Params)) == cj.PARAM_NAMES
+    assert {k: s.unit for k, s in zip(cj.PARAM_NAMES, specs, strict=True)} == cj.PARAM_UNITS
+    assert fit.BOUNDS == {s.name: s.bounds for s in specs}
+    assert fit.PAPER_NAMES["wake_distance_in"] == "D" and fit.START_AERO_KEYS is cj.TABLE2_KEYS
+    for s in specs:
+        lo, hi = s.bounds
+        assert lo < hi and 0 < s.scale < hi - lo and s.description, s.name
+    tests = cj.reference()["tests"]
+    assert set(cj.TABLE2_KEYS) == {"cmq_wake", "cmq", "wake_distance_in", "kcm_ptv"}
+    for test_id in tests:
+        fl = cj.load_flight(FLIGHTS / test_id)
+        b = fit.default_bounds(fl.events["bag_strip_s"]).as_dict()
+        nom = cj.nominal_params_for(fl).to_dict()
+        for k, key in cj.TABLE2_KEYS.items():
+            assert nom[k] == tests[test_id][key]
+        for k, v in nom.items():
+            assert b[k][0] < v < b[k][1], (test_id, k, v)
+    assert fit_cli.table2_reference("CDT39")["kcm_ptv"] == tests["CDT39"]["table2_kcm_ptv_nd"]
+
+
+def test_json_safe_is_strict_json(tmp_path: Path) -> None:
+    """The one output sanitiser: NaN/inf -> null, numpy scalars and arrays -> Python, written
+    atomically as strict JSON."""
+    from cpasjax.atomic import atomic_write_json, json_safe
+
+    doc = {
+        "a": np.float64("nan"),
+        "b": [np.inf, 1.5, np.int64(3), np.bool_(True)],
+        2: (np.array([1.0, np.nan]),),
+    }
+    assert json_safe(doc) == {"a": None, "b": [None, 1.5, 3, True], "2": [[1.0, None]]}
+    atomic_write_json(tmp_path / "x.json", doc)
+    assert json.loads((tmp_path / "x.json").read_text())["b"] == [None, 1.5, 3, True]
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
 def test_stage_weights_fixed_size_and_zero_where_missing(base) -> None:
     _, target, _ = base
     n = len(fit.CHANNELS) * fit.N_FRAMES_PAD + len(fit.EVENTS)
@@ -269,6 +313,48 @@ def test_model_form_shift_is_the_refit_difference() -> None:
     b0 = np.linalg.lstsq(X, y, rcond=None)[0]
     b1 = np.linalg.lstsq(X, y - de, rcond=None)[0]  # residual X b + de - y
     np.testing.assert_allclose(fit.consider_shift(X, de), b1 - b0, rtol=1e-10, atol=1e-12)
+    # model_form_terms / with_model_form: a central pair (its half difference is 1 sigma) and a
+    # one-sided alternative (its difference is 1 sigma); the total sigma is the data sigma and
+    # the shifts added in quadrature
+    r0 = X @ b0 - y
+    alts = {0.5: r0 - 0.5 * de, 2.0: r0 + 0.5 * de, "one": r0 + 0.1 * X[:, 0]}
+    forms = (
+        fit.ModelForm("pair", "central pair", ({"k": 0.5}, {"k": 2.0})),
+        fit.ModelForm("one", "one-sided", ({"k": "one"},), "one_sided"),
+    )
+    names = ["a", "b", "c", "d"]
+    mf = fit.model_form_terms(
+        lambda alt: alts[alt["k"]], r0, X, np.ones(120), np.ones(4), names, forms
+    )
+    shift_pair = fit.consider_shift(X, 0.5 * (alts[2.0] - alts[0.5]))
+    shift_one = fit.consider_shift(X, alts["one"] - r0)
+    for k, j in zip(names, range(4), strict=True):
+        assert mf["terms"]["pair"]["shift_at_1_sigma"][k] == pytest.approx(shift_pair[j])
+        assert mf["terms"]["one"]["shift_at_1_sigma"][k] == pytest.approx(shift_one[j])
+    data_sigma = {k: 0.01 * (j + 1) for j, k in enumerate(names)}
+    cov = {
+        "names": names,
+        "cov": np.diag([v**2 for v in data_sigma.values()]),
+        "sigma": data_sigma,
+        "method": "data",
+    }
+    tot = fit.with_model_form(cov, mf)
+    for j, k in enumerate(names):
+        want = np.sqrt(data_sigma[k] ** 2 + shift_pair[j] ** 2 + shift_one[j] ** 2)
+        assert tot["sigma"][k] == pytest.approx(want, rel=1e-12)
+        assert tot["sigma_output_error"][k] == data_sigma[k]
+    assert "pair, one" in tot["method"]
+    # the terms a fit carries: contact constants and the line (massless: the declared lumped line)
+    assert [f.name for f in fit.model_forms_for("massless")] == [
+        "contact_stiffness",
+        "contact_damping",
+        "line_model",
+    ]
+    assert [f.name for f in fit.model_forms_for("lumped")] == [
+        "contact_stiffness",
+        "contact_damping",
+        "line_discretisation",
+    ]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -291,6 +377,11 @@ def test_residual_fixed_size_masked_and_finite(base) -> None:
     ev2 = fit.evaluate(problem, u0 + 0.01)
     assert fit.trace_count() == traces  # same compiled function at another point
     assert not np.allclose(ev2.e, ev.e)
+    # a model-form alternative with the same state layout (contact stiffness x2) runs on the same
+    # compiled function and changes the residual
+    e_alt = fit._variant_residual(problem, {"contact_stiffness_factor": 2.0}, u0)
+    assert fit.trace_count() == traces
+    assert np.all(np.isfinite(e_alt)) and not np.allclose(e_alt, ev.e)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -426,6 +517,7 @@ def test_cli_writes_fit_json_and_report(tmp_path: Path, capsys) -> None:
             "cmq_wake,kcm_ptv",
             "--line",
             "massless",
+            "--no-model-form",  # the terms: test_model_form_shift_is_the_refit_difference
             "--quiet",
         ]
     )
@@ -453,16 +545,7 @@ def test_cli_writes_fit_json_and_report(tmp_path: Path, capsys) -> None:
         assert isinstance(p["value"], float)
         assert (p["sigma"] is None) == (k not in ("cmq_wake", "kcm_ptv"))
     assert "Morelli" in doc["uncertainty"]["sigma"]
-    # the model-form terms of a massless-line fit: contact constants and the line model
-    mf = doc["uncertainty"]["model_form"]
-    assert set(mf) == {"contact_stiffness", "contact_damping", "line_model"}
-    for term in mf.values():
-        assert set(term["shift_at_1_sigma"]) == {"cmq_wake", "kcm_ptv"}
-        assert all(np.isfinite(v) for v in term["shift_at_1_sigma"].values())
-    for k in ("cmq_wake", "kcm_ptv"):
-        total, data = doc["parameters"][k]["sigma"], doc["uncertainty"]["sigma_output_error"][k]
-        shifts = [t["shift_at_1_sigma"][k] for t in mf.values()]
-        assert total == pytest.approx(np.sqrt(data**2 + sum(x * x for x in shifts)), rel=1e-9)
+    assert doc["uncertainty"]["model_form"] is None  # --no-model-form
     ident = doc["identifiability"]
     assert ident["names"] == ["cmq_wake", "kcm_ptv"] and len(ident["worst_directions"]) == 2
     assert 0.0 < ident["worst_directions"][0]["relative_singular_value"] <= 1.0

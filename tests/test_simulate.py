@@ -27,6 +27,12 @@ def grad_sim():
     return cj.make_simulator("standard", opts)
 
 
+def _padded(fl):
+    """The flight's BET grid padded as ``cj.simulate`` pads it (1024 frames): the tests of the
+    default massless simulator share its compiled program with test_flights_with_table2_values."""
+    return jnp.asarray(cj.pad_grid(fl.bet.time_s, 1024)[0])
+
+
 def _vec(p):
     return jnp.stack([getattr(p, k) for k in cj.PARAM_NAMES])
 
@@ -129,7 +135,7 @@ def test_reverse_mode_gradient_of_min_pitch(cdt39, massless_std):
     sim = massless_std
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)
-    ts = jnp.asarray(cdt39.bet.time_s)
+    ts = _padded(cdt39)
 
     def min_pitch(cmq_wake):
         return sim(p0.replace(cmq_wake=cmq_wake), cond, ts).outputs["min_pitch_deg"]
@@ -152,7 +158,7 @@ def test_held_command_frame(cdt39, massless_std):
     function for all (the frame is data)."""
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)
-    ts = jnp.asarray(cdt39.bet.time_s)
+    ts = _padded(cdt39)
     F = cj.FRAME_S
 
     def run(frame):
@@ -168,7 +174,8 @@ def test_held_command_frame(cdt39, massless_std):
     # another last step, equal to the solver tolerance (measured 9e-9 s)
     for k in ("window_entry_s", "separation_command_s", "physical_separation_s"):
         assert float(same.events[k]) == pytest.approx(ev[k], abs=1e-6), k
-    d = np.nanmax(np.abs(np.asarray(same.channels["pitch_deg"] - free.channels["pitch_deg"])))
+    nb = len(cdt39.bet.time_s)  # the flight's own frames (not the padding)
+    d = np.nanmax(np.abs(np.asarray(same.channels["pitch_deg"] - free.channels["pitch_deg"]))[:nb])
     assert d < 1e-4  # the solver's tolerance level (1.6e-5 deg measured; accuracy test: 0.01)
     later = run(n + 2)
     assert float(later.events["separation_command_s"]) == pytest.approx(
@@ -186,7 +193,7 @@ def test_held_command_frame(cdt39, massless_std):
 def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)
-    ts = jnp.asarray(cdt39.bet.time_s)
+    ts = _padded(cdt39)
     batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), p0)
     batch = eqx.tree_at(
         lambda p: (p.cmq_wake, p.cds_ft2),
@@ -216,13 +223,17 @@ def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
     out2 = run_batch(eqx.tree_at(lambda p: p.cmq, batch, batch.cmq + 0.1))
     assert not np.allclose(out2.channels["pitch_deg"], out.channels["pitch_deg"], equal_nan=True)
 
-    @eqx.filter_jit
-    @eqx.debug.assert_max_traces(max_traces=1)
-    def run_one(p):
-        return massless_std(p, cond, ts)
+    # the simulator itself: new parameter values reuse its compiled program (the program
+    # store's counters: nothing new built or loaded; checked when the store is on, as in CI)
+    from cpasjax import exported
 
-    run_one(p0)
-    run_one(p0.replace(cds_ft2=470.0, kcm_ptv=0.9))
+    massless_std(p0, cond, ts)
+    before = dict(exported.STATS)
+    massless_std(p0.replace(cds_ft2=470.0, kcm_ptv=0.9), cond, ts)
+    if exported.enabled():
+        assert exported.STATS["built"] == before["built"]
+        assert exported.STATS["loaded"] == before["loaded"]
+        assert exported.STATS["memory"] == before["memory"] + 1
 
 
 def test_tolerance_convergence(cdt39):
