@@ -18,6 +18,7 @@ import pytest
 
 import cpasjax as cj
 from cpasjax import fit, fit_cli
+from cpasjax.atomic import json_safe
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
 #: model_form off: the model-form term is checked by test_model_form_shift_is_the_refit_difference
@@ -125,7 +126,7 @@ def test_parameter_table_is_the_one_source() -> None:
 def test_json_safe_is_strict_json(tmp_path: Path) -> None:
     """The one output sanitiser: NaN/inf -> null, numpy scalars and arrays -> Python, written
     atomically as strict JSON."""
-    from cpasjax.atomic import atomic_write_json, json_safe
+    from cpasjax.atomic import atomic_write_json
 
     doc = {
         "a": np.float64("nan"),
@@ -482,7 +483,7 @@ def test_bad_start_at_bounds_converges_or_says_why(base) -> None:
         assert any(r in res.message for r in reasons), res.message
     if res.status != 0:
         assert not res.converged and cj.STATUS[res.status] in res.message
-    json.dumps(fit_cli._clean(res.to_dict()), allow_nan=False)
+    json.dumps(json_safe(res.to_dict()), allow_nan=False)
 
 
 def test_unknown_free_parameter_is_a_data_error(base) -> None:
@@ -689,7 +690,7 @@ def test_multistart_two_parameters_reach_one_optimum(clean_synthetic) -> None:
     assert ms.fraction == 1.0, ms.to_dict()
     for k in ("cmq_wake", "kcm_ptv"):
         assert abs(ms.results[ms.best].values[k] - TRUTH[k]) <= 3.0 * ms.results[ms.best].sigmas[k]
-    json.dumps(fit_cli._clean(ms.to_dict()), allow_nan=False)
+    json.dumps(json_safe(ms.to_dict()), allow_nan=False)
 
 
 def test_frame_search_takes_the_cheaper_consistent_neighbour() -> None:
