@@ -166,8 +166,8 @@ class System(eqx.Module):
     lumped_damping_ratio: float
     epjd_mass_slug: float
     confluence_mass_slug: float
-    contact_k_lbf_per_ft: float
-    contact_c_lbf_s_per_ft: float
+    contact_k_lbf_per_ft: Any
+    contact_c_lbf_s_per_ft: Any
     friction_mu: float
     friction_v_ref_fps: float
     ramp_edge_from_ac_cg_ft: Any
@@ -215,8 +215,14 @@ class System(eqx.Module):
             lumped_damping_ratio=0.3,
             epjd_mass_slug=ref["hardware_masses"]["epjd_mass_lbm"] / LBM_PER_SLUG,
             confluence_mass_slug=ref["hardware_masses"]["confluence_6to2_mass_lbm"] / LBM_PER_SLUG,
-            contact_k_lbf_per_ft=ramp["contact_stiffness_lbf_per_in"] * IN_PER_FT,
-            contact_c_lbf_s_per_ft=ramp["contact_damping_lbf_s_per_in"] * IN_PER_FT,
+            # arrays, not floats: data of the compiled function (the model-form alternatives of
+            # the contact constants reuse the fit's program)
+            contact_k_lbf_per_ft=jnp.asarray(
+                ramp["contact_stiffness_lbf_per_in"] * IN_PER_FT, dtype=float
+            ),
+            contact_c_lbf_s_per_ft=jnp.asarray(
+                ramp["contact_damping_lbf_s_per_in"] * IN_PER_FT, dtype=float
+            ),
             friction_mu=float(ramp["roller_friction_coefficient_nd"]),
             friction_v_ref_fps=0.5,
             ramp_edge_from_ac_cg_ft=jnp.asarray(

@@ -157,6 +157,11 @@ def main(argv=None) -> int:
     ap.add_argument("--reuse", action="store_true", help="keep existing fits with the same line")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument(
+        "--summary-only",
+        action="store_true",
+        help="tabulate the existing <out>/<TEST>.json files as they are (whatever line), fit none",
+    )
+    ap.add_argument(
         "--effect",
         default="none",
         help="fit with a library effect switched on (e.g. tipoff_moment): writes "
@@ -182,6 +187,15 @@ def main(argv=None) -> int:
     t_all = time.perf_counter()
     for test_id in [s.strip() for s in args.flights.split(",") if s.strip()]:
         path = out / f"{test_id}.json"
+        if args.summary_only:
+            if path.exists():
+                doc = json.loads(path.read_text())
+                cfg = (
+                    doc.get("configuration")
+                    or cj.load_flight(ROOT / "flights" / test_id).configuration
+                )
+                docs.append(doc | {"configuration": cfg})
+            continue
         if args.reuse and path.exists():
             doc = json.loads(path.read_text())
             cfg = (
@@ -278,6 +292,7 @@ def main(argv=None) -> int:
                 c += f" [{ref[tid][key]:g}]"
             cells.append(c)
         star = "*" if d["configuration"] == "backstop_reposition" else ""
+        star += "" if "start_search" in d else "†"
         md.append(
             f"| {tid}{star} | {d['line']} | "
             + " | ".join(cells)
@@ -286,7 +301,13 @@ def main(argv=None) -> int:
         )
     md += [
         "",
-        "\\* backstop reposition.",
+        "\\* backstop reposition."
+        + (
+            " † an older fit, kept (before the start search, the honest sigma and the "
+            "convergence criteria: its ± is the white Gauss-Newton sigma)."
+            if any("start_search" not in d for d in docs)
+            else ""
+        ),
         "",
         "## Fit details",
         "",
