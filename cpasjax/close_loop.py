@@ -724,15 +724,12 @@ class CloseLoopResult:
             "augmented": fd(self.augmented) | {"name": self.augmented.name},
             "n_residuals": self.n_residuals,
             "projection": proj,
-            "analysis": _jsonable(self.analysis),
+            "analysis": json_safe(self.analysis),
             "discrepancy_shape": self.discrepancy_shape,
             "nested_shape": self.nested_shape,
             "wall_s": self.wall_s,
             "start_search": None if self.start_search is None else self.start_search.to_dict(),
         }
-
-
-_jsonable = json_safe
 
 
 def _chi2(ev, w):
@@ -1106,7 +1103,7 @@ def close_loop(
         discrepancy=disc,
         nested=nested,
         nested_shape=nested_shape,
-        identified_effect=_jsonable(ident),
+        identified_effect=json_safe(ident),
         augmented=aug,
         projection=proj,
         analysis=analysis,

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write, atomic_write_text, json_safe
+from .atomic import atomic_write, atomic_write_json, atomic_write_text
 from .fit_cli import _LABELS
 from .inputs import (
     EXIT_BAD_INPUT,
@@ -94,9 +94,7 @@ def write_text(path: Path, text: str) -> None:
 
 
 def write_json(path: Path, obj) -> None:
-    import json
-
-    write_text(path, json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
+    atomic_write_json(path, obj)
 
 
 def report_dict(result) -> dict:

@@ -1433,12 +1433,12 @@ def fit(
     free_names = PARAM_NAMES if free is None else tuple(free)
     if start is None and opt.start_search and set(free_names) & set(START_AERO_KEYS):
         w_joint = stage_weights(target, "joint")
-        evals: dict[int, tuple[np.ndarray, Evaluation]] = {}
+        evals: list[tuple[np.ndarray, Evaluation]] = []  # one per candidate, in order
 
         def cost_of(p):
             uu = to_unconstrained(params_to_vector(p), target.bounds)
             ev = fun(uu)
-            evals[len(evals)] = (uu, ev)
+            evals.append((uu, ev))
             return _cost(ev.e, w_joint) if int(ev.status) == 0 else math.inf
 
         opt.say("start search (Table 2 aero rows)")

@@ -134,10 +134,6 @@ def write_text_atomic(path: Path, text: str) -> None:
     atomic_write_text(path, text)
 
 
-def write_json_atomic(path: Path, obj) -> None:
-    atomic_write_json(path, obj)
-
-
 # ---------------------------------------------------------------------------------------------
 # inputs
 # ---------------------------------------------------------------------------------------------
@@ -633,7 +629,7 @@ def run_fit(args: argparse.Namespace) -> int:
         opt.say("cost profile along the worst-determined direction")
         profile = F.cost_profile(result, options=opt)
         doc["identifiability"]["profile"] = profile
-    write_json_atomic(out / "fit.json", doc)
+    atomic_write_json(out / "fit.json", doc)
     files = make_plots(result, out)
     if profile is not None:
         files.append(profile_plot(profile, out))
@@ -735,7 +731,7 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
         opt.say("cost profile along the worst-determined direction")
         profile = CL.effect_cost_profile(res)
         doc["identifiability"]["profile"] = profile
-    write_json_atomic(out / "fit.json", doc)
+    atomic_write_json(out / "fit.json", doc)
     files = make_plots(
         SimpleNamespace(target=res.target, final_eval=res.fitted.ev, start_eval=res.baseline.ev),
         out,

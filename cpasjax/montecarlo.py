@@ -1085,9 +1085,6 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-_clean = json_safe
-
-
 def run_montecarlo(
     flight_dir,
     out_dir,
@@ -1213,7 +1210,7 @@ def _montecarlo(
         "nominal_case": nominal_case,
         "n_cases": n,
     }
-    atomic_write_text(manifest_path, _json_text(_clean(manifest)))
+    atomic_write_text(manifest_path, _json_text(json_safe(manifest)))
     tasks = {k: s.case_task(idx, anchor) for k, idx in todo.items()}
     inputs = {k: t.pop("inputs") for k, t in tasks.items()}
     failed_chunks = {}
@@ -1277,7 +1274,7 @@ def _montecarlo(
         **summarize(res),
         "nominal_case": nominal_case,
     }
-    atomic_write_text(out / "summary.json", _json_text(_clean(summary)))
+    atomic_write_text(out / "summary.json", _json_text(json_safe(summary)))
     wall = time.perf_counter() - t_start
     atomic_write_text(
         out / "timing.json",
@@ -1623,7 +1620,7 @@ def tune_window(
         },
         "wall_s": time.perf_counter() - t_start,
     }
-    atomic_write_text(out / "window_tune.json", _json_text(_clean(result)))
+    atomic_write_text(out / "window_tune.json", _json_text(json_safe(result)))
     if plots:
         plot_window_tune(table, before, after, out / "plots", s.flight.test_id)
     return result

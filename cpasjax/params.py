@@ -22,7 +22,8 @@ class ParamSpec:
     bounds: tuple[float, float]
     """Physical bounds of the fit (t_inflation_s: relative to the flight's observed bag strip)."""
     scale: float
-    """A typical size of a change (for step caps and plots): about a tenth of the bound range."""
+    """A typical size of a change, about a tenth of the bound range (metadata for users and
+    plots; the fit's steps are capped in its own unconstrained coordinates)."""
     table2_key: str | None
     """Key of the paper's Table 2 value in the reference file's ``tests[TEST]`` (None: the paper
     gives no value)."""
@@ -113,7 +114,6 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ),
 )
 
-SPEC = {s.name: s for s in PARAM_SPECS}
 PARAM_NAMES: tuple[str, ...] = tuple(s.name for s in PARAM_SPECS)
 PARAM_UNITS: dict[str, str] = {s.name: s.unit for s in PARAM_SPECS}
 PAPER_NAMES: dict[str, str] = {s.name: s.paper_name for s in PARAM_SPECS}
