@@ -41,7 +41,8 @@ from .errors import CpasError, DataError, SolveError  # noqa: E402
 from .flight import Flight, load_flight  # noqa: E402
 from .model.dynamics import State  # noqa: E402
 from .model.effects import LIBRARY as EFFECT_LIBRARY  # noqa: E402
-from .model.effects import Effects  # noqa: E402
+from .model.effects import SPECS as EFFECT_SPECS  # noqa: E402
+from .model.effects import EffectField, Effects, EffectSpec  # noqa: E402
 from .model.simulate import (  # noqa: E402
     FRAME_S,
     STATUS,
@@ -65,6 +66,9 @@ __all__ = [
     "CpasError",
     "DataError",
     "EFFECT_LIBRARY",
+    "EFFECT_SPECS",
+    "EffectField",
+    "EffectSpec",
     "Effects",
     "Flight",
     "Params",

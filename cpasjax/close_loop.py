@@ -21,13 +21,18 @@ Pieces:
   fitted jointly with the base, ridge priors ``w_k ~ N(0, SPLINE_PRIOR_LBF_FT^2)`` and
   ``N(0, FORCE_PRIOR_LBF^2)``; its effective dof is trace((A + R)^-1 A) over the spline columns.
   A second compiled function (:data:`K_DISC` tangents) serves it.
-* **Model selection** (:func:`close_loop`): BIC = chi^2 + k ln N (chi^2 = sum (w e)^2 with the
-  joint fit weights, N = number of residuals with w > 0) of baseline, each refitted top candidate
-  and the discrepancy. The best library effect is named when it lowers the BIC by more than
-  BIC_MARGIN *and* is adequate: the discrepancy fitted on top of it (nested) does not lower the
-  BIC by more than BIC_MARGIN again (a library effect that only mimics an outside one leaves that
-  one's time signature in the residual). "unattributed" when the discrepancy (alone or on top of
-  the best library effect) is supported but no library effect is adequate; "none" otherwise.
+* **Model selection** (:func:`close_loop`, :func:`_decide`): every library candidate is refitted
+  to the LM's convergence criteria (from the Gauss-Newton projection and, where the cost is flat
+  at zero, from non-zero starts). BIC = chi^2_eff + k ln N_eff under the residuals' own noise
+  model (:class:`NoiseModel`: per-channel integrated autocorrelation of what the discrepancy
+  leaves, the estimator of the honest sigmas), not with every residual counted as independent.
+  The best library effect is named when it lowers that BIC by more than BIC_MARGIN, is
+  physically significant (amplitude >= SIGNIFICANCE_SIGMA honest sigmas from zero, and removes
+  >= MIN_EXCESS_SHARE of the pitch-rate error in excess of the sensor noise) *and* is adequate:
+  the discrepancy fitted on top of it (nested, started from the better of its two parts) does
+  not lower the BIC by more than BIC_MARGIN again. "unattributed" when the discrepancy (alone or
+  on top of the best library effect) is supported and significant but no library effect is
+  adequate; "none" otherwise.
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ from .model.effects import (
     EFFECT_PARAMS,
     LIBRARY,
     N_SPLINE,
+    SPECS,
     Effects,
     spline_centers_s,
     spline_support_s,
@@ -66,7 +72,11 @@ __all__ = [
     "EffectFit",
     "EFFECT_SCALES",
     "FORCE_PRIOR_LBF",
+    "MIN_EXCESS_SHARE",
+    "NoiseModel",
+    "SIGNIFICANCE_SIGMA",
     "SPLINE_PRIOR_LBF_FT",
+    "amplitude_significance",
     "analyse",
     "bind_target",
     "close_loop",
@@ -76,22 +86,17 @@ __all__ = [
     "fit_with_effect",
     "lm",
     "make_ext_problem",
+    "noise_model",
     "synthetic_with_effect",
 ]
 
-#: Effect coordinates (field, component or None), physical scale of one unit of the coordinate.
+#: Effect coordinates (field, component or None), physical scale of one unit of the coordinate:
+#: the library's fields (model.effects.SPECS), then the spline discrepancy's weights.
 _COORDS: list[tuple[str, int | None, float]] = [
-    ("tipoff_moment_lbf_ft", None, 2.0e4),
-    ("tipoff_center_s", None, 0.1),
-    ("tipoff_width_s", None, 0.1),
-    ("chute_axial_force_lbf", None, 1.0e3),
-    ("chute_axial_center_s", None, 0.2),
-    ("chute_downdraft_lbf", None, 5.0e2),
-    ("line_offset_in", 0, 3.0),
-    ("line_offset_in", 1, 3.0),
-    ("cg_offset_in", 0, 1.0),
-    ("cg_offset_in", 1, 1.0),
-    ("rate_gyro_bias_dps", None, 0.2),
+    (f.name, None if f.size == 1 else k, f.scale)
+    for spec in SPECS.values()
+    for f in spec.fields
+    for k in range(f.size)
 ] + [("moment_spline_lbf_ft", k, 1.0e4) for k in range(N_SPLINE)]
 _COORDS += [("force_spline_lbf", k, 1.0e3) for k in range(N_SPLINE)]
 # outside the library, never fitted: lets synthetic flights carry an undeclared gust
@@ -120,15 +125,15 @@ point relative to the CG it is the same order as the moment prior's 3e4 lbf ft /
 #: switches it on.
 EVIDENCE_EFFECT = {"standard": "tipoff_moment", "backstop_reposition": "tipoff_moment"}
 BIC_MARGIN = 10.0
+SIGNIFICANCE_SIGMA = 3.0
+"""A named effect's amplitude must lie this many honest (output-error) sigmas from zero
+(Mahalanobis norm over its amplitude components)."""
+MIN_EXCESS_SHARE = 0.3
+"""... and remove at least this share of the pitch-rate error in excess of the sensor noise,
+sqrt(rms_q^2 - sigma_q^2)."""
 TIPOFF_HALF_WINDOW_S = (0.2, 0.3)
 """Tip-off window: ramp clear - 0.2 s to ramp clear + 0.3 s."""
-CATEGORY = {
-    "tipoff_moment": "moment",
-    "chute_axial_force": "force",
-    "chute_downdraft": "force",
-    "line_of_action_offset": "force (line geometry)",
-    "cg_offset": "mass property",
-    "rate_gyro_bias": "sensor",
+CATEGORY = {n: e.category for n, e in SPECS.items()} | {
     "spline_discrepancy": "moment and normal force (generic)",
     "bet_time_offset": "timing (diagnostic)",
 }
@@ -152,19 +157,19 @@ def effect_indices(name: str) -> list[int]:
 
 
 def amplitude_indices(name: str) -> list[int]:
-    """Indices of the coordinates entering linearly (the non-time fields)."""
-    return [i for i in effect_indices(name) if not _COORDS[i - N_BASE][0].endswith("_s")]
+    """Indices of the coordinates that size the effect (zero = off; EffectField.amplitude)."""
+    out = []
+    for f in SPECS[name].fields:
+        if f.amplitude:
+            out += [_coord_index(f.name, None if f.size == 1 else k) for k in range(f.size)]
+    return out
 
 
 SPLINE_IDX = [_coord_index("moment_spline_lbf_ft", k) for k in range(N_SPLINE)]
 FORCE_IDX = [_coord_index("force_spline_lbf", k) for k in range(N_SPLINE)]
 DISC_IDX = SPLINE_IDX + FORCE_IDX
-_BOUNDS = np.full((N_EFF, 2), [-np.inf, np.inf])
-for _name, (_fields, _units, _bnds, _desc) in EFFECT_PARAMS.items():
-    for _f, _b in zip(_fields, _bnds, strict=True):
-        for _j, (_ff, _c, _s) in enumerate(_COORDS):
-            if _ff == _f:
-                _BOUNDS[_j] = _b
+_FIELD_BOUNDS = {f.name: f.bounds for e in SPECS.values() for f in e.fields}
+_BOUNDS = np.array([_FIELD_BOUNDS.get(f, (-np.inf, np.inf)) for f, _, _ in _COORDS], dtype=float)
 
 
 def _default_eff_values() -> np.ndarray:
@@ -211,8 +216,10 @@ def trace_count() -> int:
 
 
 def make_ext_problem(target: fit.Target, options: fit.FitOptions | None = None) -> fit.Problem:
-    """fit.Problem of the target (the shared simulator of its configuration)."""
-    return fit.make_problem(target, options or fit.FitOptions(line="massless", verbose=False))
+    """fit.Problem of the target (the shared simulator of its configuration; default line:
+    :func:`cpasjax.fit.default_line`)."""
+    line = fit.default_line(target.configuration)
+    return fit.make_problem(target, options or fit.FitOptions(line=line, verbose=False))
 
 
 def bind_target(problem: fit.Problem, target: fit.Target) -> fit.Problem:
@@ -629,13 +636,22 @@ def project_candidates(
 
 @dataclass(frozen=True)
 class CloseLoopOptions:
-    line: str = "massless"
-    max_iter: int = 15
-    """LM iterations per refit (baseline stages, candidates, discrepancy)."""
+    line: str = "auto"
+    """Extraction-line model: "auto" (:func:`cpasjax.fit.default_line`: the declared lumped-mass
+    lines), "lumped" or "massless" (the paper's simple model: cheaper, biased)."""
+    max_iter: int = 25
+    """LM iterations per refit (baseline stages, candidates, discrepancy): a cap, not the
+    stopping rule (``strict``)."""
     baseline_stages: bool = True
     """Baseline: fit.DEFAULT_STAGES weights/free sets (True) or one joint stage (False)."""
-    n_candidates: int = 3
-    """How many top-ranked library candidates are refitted (nonlinear LM)."""
+    n_candidates: int | None = None
+    """How many library candidates, in the projection's order, are refitted (None: every one;
+    the projection only orders them)."""
+    strict: bool = True
+    """Candidate, discrepancy and nested refits run to the LM's convergence criteria (scaled
+    gradient and Gauss-Newton step; :mod:`cpasjax.inference.lm`), not to the first small gain."""
+    significance_sigma: float = SIGNIFICANCE_SIGMA
+    min_excess_share: float = MIN_EXCESS_SHARE
     bic_margin: float = BIC_MARGIN
     spline_prior_lbf_ft: float = SPLINE_PRIOR_LBF_FT
     force_prior_lbf: float = FORCE_PRIOR_LBF
@@ -650,6 +666,9 @@ class CloseLoopOptions:
     the sigmas (the CLI's ``fit --effect`` turns it on)."""
     verbose: bool = True
     log: Callable[[str], None] | None = None
+
+    def line_for(self, configuration: str) -> str:
+        return fit.default_line(configuration) if self.line == "auto" else self.line
 
     def say(self, msg: str) -> None:
         if self.verbose:
@@ -674,6 +693,41 @@ class Fitted:
     criteria: dict = field(default_factory=dict)
     """Convergence criteria at the end point (scaled_gradient, gn_step_sigma), when an LM run
     made this fit."""
+    converged: bool | None = None
+    """The LM's verdict (scaled gradient and Gauss-Newton step within tolerance); None: no LM."""
+    chi2_eff: float | None = None
+    """chi^2 / tau under the selection's :class:`NoiseModel` (None: not yet scored)."""
+    bic_white: float | None = None
+    """chi^2 + k ln N, every residual counted as independent (for comparison only)."""
+    significance: dict = field(default_factory=dict)
+    """Library effects: amplitude, honest sigma, z (Mahalanobis, honest) and the share of the
+    excess pitch-rate error removed."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return json_safe(
+            {
+                "name": self.name,
+                "rms": self.rms,
+                "q_rms_dps": self.rms.get("q_dps"),
+                "bic": self.bic,
+                "bic_white": self.bic_white,
+                "chi2": self.chi2,
+                "chi2_eff": self.chi2_eff,
+                "k": self.k,
+                "parameters": self.parameters,
+                "significance": self.significance,
+                "converged": self.converged,
+                "criteria": self.criteria,
+                "message": self.message,
+            }
+        )
+
+
+def _score(f: Fitted, noise: NoiseModel, w: np.ndarray) -> Fitted:
+    """``f`` with its BIC under ``noise`` (and the white one beside it)."""
+    c, b = noise.bic(f.ev, w, f.k)
+    n = int(np.sum(w > 0))
+    return dataclasses.replace(f, chi2_eff=c, bic=b, bic_white=f.chi2 + f.k * math.log(n))
 
 
 @dataclass
@@ -695,6 +749,9 @@ class CloseLoopResult:
     wall_s: float = 0.0
     start_search: fit.StartSearch | None = None
     """The baseline's start search (None: a start was given or the search is off)."""
+    noise: NoiseModel | None = None
+    """The noise model every BIC of the selection uses."""
+    line: str = "lumped"
 
     def to_dict(self) -> dict[str, Any]:
         def fd(f: Fitted) -> dict[str, Any]:
@@ -708,18 +765,13 @@ class CloseLoopResult:
             "flight": self.test_id,
             "baseline": fd(self.baseline) | {"bic": self.baseline.bic, "chi2": self.baseline.chi2},
             "candidates": [
-                {
-                    "name": c.name,
-                    "rms": c.rms,
-                    "bic": c.bic,
-                    "chi2": c.chi2,
-                    "k": c.k,
-                    "parameters": c.parameters,
-                }
+                c.to_dict()
                 for c in self.candidates
                 + [self.discrepancy]
                 + ([self.nested] if self.nested is not None else [])
             ],
+            "noise_model": None if self.noise is None else self.noise.to_dict(),
+            "line": self.line,
             "identified_effect": self.identified_effect,
             "augmented": fd(self.augmented) | {"name": self.augmented.name},
             "n_residuals": self.n_residuals,
@@ -735,6 +787,100 @@ class CloseLoopResult:
 def _chi2(ev, w):
     r = w * ev.e
     return float(r @ r)
+
+
+# ---------------------------------------------------------------------------------------------
+# Statistics that do not count correlated residuals as independent
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Effective sample size of the weighted residual, per channel (issue 14).
+
+    The same estimator as the honest uncertainties (:func:`cpasjax.uncertainty.
+    autocorrelation_lag`): per channel the autocovariance of ``w e`` at the most flexible fit
+    (the spline discrepancy: what is left once the structure is explained), truncated at its
+    lag L with Bartlett weights; the integrated autocorrelation time
+    ``tau = 1 + 2 sum_k (1 - k/(L+1)) rho(k)`` (>= 1, frames) says how many residuals carry one
+    independent one. Every model is scored with the same noise model: chi^2_eff = sum over
+    channels chi^2_c / tau_c (+ events), N_eff = sum N_c / tau_c (+ events), and
+    BIC = chi^2_eff + k ln N_eff. White residuals give tau = 1: the plain BIC."""
+
+    tau: dict[str, float]
+    n_used: dict[str, int]
+    source: str
+    factor: np.ndarray = field(repr=False)
+    """1 / tau of each residual entry (0 where unused)."""
+
+    @property
+    def n_eff(self) -> float:
+        return float(sum(n / self.tau.get(c, 1.0) for c, n in self.n_used.items()))
+
+    def chi2(self, ev, w) -> float:
+        r = np.nan_to_num(w * ev.e, nan=0.0)
+        return float(np.sum(self.factor * r * r))
+
+    def bic(self, ev, w, k: float) -> tuple[float, float]:
+        """(chi^2_eff, BIC) of a fit with ``k`` effective parameters."""
+        c = self.chi2(ev, w)
+        return c, c + k * math.log(max(self.n_eff, 2.0))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "tau_frames": self.tau,
+            "n_used": self.n_used,
+            "n_eff": self.n_eff,
+            "source": self.source,
+            "method": "integrated residual autocorrelation per channel (Bartlett window, the "
+            "honest-sigma estimator); BIC = chi2/tau + k ln N_eff",
+        }
+
+
+def white_noise_model(w: np.ndarray, n_rows: int) -> NoiseModel:
+    used = w > 0
+    n = {name: int(used[a:b].sum()) for a, b, name in fit.residual_blocks(n_rows)}
+    return NoiseModel({c: 1.0 for c in n}, n, "white", used.astype(float))
+
+
+def noise_model(ev, w: np.ndarray, source: str) -> NoiseModel:
+    """:class:`NoiseModel` from the residual of the fit ``ev``."""
+    used = w > 0
+    r = np.nan_to_num(w * ev.e, nan=0.0)
+    factor = used.astype(float)
+    tau, n_used = {}, {}
+    for a, b, name in fit.residual_blocks(r.size):
+        ub = used[a:b]
+        n_used[name] = int(ub.sum())
+        t = 1.0
+        if name != "events" and ub.sum() >= 3:
+            acov, lag = uncertainty.autocorrelation_lag(np.where(ub, r[a:b], 0.0), ub)
+            if lag > 0 and acov[0] > 0:
+                rho = acov[1:] / acov[0]
+                k = np.arange(1, lag + 1)
+                t = max(1.0, 1.0 + 2.0 * float(np.sum((1.0 - k / (lag + 1.0)) * rho)))
+        tau[name] = t
+        factor[a:b] = np.where(ub, 1.0 / t, 0.0)
+    return NoiseModel(tau, n_used, source, factor)
+
+
+def q_noise_dps(target: fit.Target) -> float:
+    """Sensor-noise sd of the pitch-rate channel (meta.json), deg/s."""
+    iq = fit.CHANNELS.index("q_dps")
+    s = np.asarray(target.sigma[iq], dtype=float)
+    m = np.asarray(target.present[iq]) & np.isfinite(s)
+    return float(np.median(s[m])) if m.any() else float("nan")
+
+
+def excess_share(rms_before: dict, rms_after: dict, sigma_q: float) -> float:
+    """Share of the pitch-rate error in excess of the sensor noise that a model removes:
+    1 - e_after / e_before, e = sqrt(max(rms_q^2 - sigma_q^2, 0)) (0 when nothing is in excess)."""
+
+    def ex(r):
+        return math.sqrt(max(r["q_dps"] ** 2 - sigma_q**2, 0.0))
+
+    e0 = ex(rms_before)
+    return 0.0 if e0 <= 0 else 1.0 - ex(rms_after) / e0
 
 
 def _base_values(target, v):
@@ -783,21 +929,84 @@ def spline_shape(v: np.ndarray) -> dict[str, Any]:
     }
 
 
+FLAT_STEP = 0.05
+"""A projected amplitude step below this (coordinate units, i.e. a twentieth of the effect's
+scale) counts as a cost flat at zero: the refit then also starts from +-FLAT_START."""
+FLAT_START = 0.5
+
+
 def _refit_with(
     problem, target, v_base, step, name, w, chi2_0, lnN, max_iter, lm_say, strict=False
 ):
     """LM over the base + ``name``'s coordinates from the projected start ``v_base + step``
-    (restarting at the baseline when that start is worse); returns (Fitted, evaluations, cols)."""
-    vc = v_base.copy()
-    vc[amplitude_indices(name)] += step
-    vc = _clip_effects(vc)
+    (restarting at the baseline when that start is worse); where the projection is flat at zero
+    (an effect whose first-order signature vanishes there, e.g. a displaced line of action)
+    also from non-zero amplitudes +-FLAT_START; the cheapest end point. Returns (Fitted,
+    evaluations, cols)."""
+    amp = amplitude_indices(name)
     cols = list(range(N_BASE)) + effect_indices(name)
-    rc = lm(problem, vc, cols, w, max_iter=max_iter, name=name, say=lm_say, strict=strict)
+
+    def run(vs, label):
+        return lm(
+            problem,
+            _clip_effects(vs),
+            cols,
+            w,
+            max_iter=max_iter,
+            name=label,
+            say=lm_say,
+            strict=strict,
+        )
+
+    vc = v_base.copy()
+    vc[amp] += step
+    rc = run(vc, name)
     n_eval = rc.evaluations
     if _chi2(rc.ev, w) > chi2_0:  # the projected start was worse: restart at the baseline
-        rc = lm(problem, v_base, cols, w, max_iter=max_iter, name=name, say=lm_say, strict=strict)
+        rc = run(v_base, name)
         n_eval += rc.evaluations
+    if float(np.max(np.abs(step), initial=0.0)) < FLAT_STEP:
+        for sign in (1.0, -1.0):
+            vs = v_base.copy()
+            vs[amp] += sign * FLAT_START
+            r2 = run(vs, f"{name} (start {sign * FLAT_START:+g})")
+            n_eval += r2.evaluations
+            if int(r2.ev.status) == 0 and r2.ev.finite() and r2.cost < rc.cost:
+                rc = r2
     return _effect_fitted(name, rc, target, w, lnN), n_eval, cols
+
+
+def amplitude_significance(
+    f: Fitted, target: fit.Target, w: np.ndarray, name: str, rms_ref: dict, sigma_q: float
+) -> dict[str, Any]:
+    """Is the fitted library effect ``name`` physically there? Its amplitude in honest sigmas
+    (output-error covariance of the joint fit; the Mahalanobis norm over the amplitude
+    components) and the share of the excess pitch-rate error it removes (:func:`excess_share`
+    against ``rms_ref``)."""
+    cols = list(range(N_BASE)) + effect_indices(name)
+    amp = amplitude_indices(name)
+    out: dict[str, Any] = {"excess_q_share": excess_share(rms_ref, f.rms, sigma_q)}
+    if f.ev.jac is None or f.ev.jac.shape[1] != len(cols) or not f.ev.finite():
+        return out | {"z": float("nan")}
+    unc = effect_covariance(f.ev, w, f.v, cols, target.bounds)
+    pos = [cols.index(i) for i in amp]
+    C = unc["cov"][np.ix_(pos, pos)]
+    a = f.v[amp] * _SCALE[np.asarray(amp) - N_BASE]
+    z = float(np.sqrt(max(float(a @ np.linalg.pinv(C) @ a), 0.0)))
+    names = [unc["names"][j] for j in pos]
+    return out | {
+        "z": z,
+        "amplitude": {k: float(x) for k, x in zip(names, a, strict=True)},
+        "sigma": {k: unc["sigma"][k] for k in names},
+        "sigma_white": {k: unc["sigma_white"][k] for k in names},
+        "sigma_all": unc["sigma"],
+    }
+
+
+def is_significant(sig: dict[str, Any]) -> bool:
+    """Several honest sigmas from zero and a stated share of the excess pitch-rate error."""
+    z = sig.get("z", float("nan"))
+    return bool(z >= SIGNIFICANCE_SIGMA and sig["excess_q_share"] >= MIN_EXCESS_SHARE)
 
 
 def _effect_fitted(name: str, rc: LMResult, target, w, lnN) -> Fitted:
@@ -816,6 +1025,7 @@ def _effect_fitted(name: str, rc: LMResult, target, w, lnN) -> Fitted:
         _base_values(target, rc.v),
         rc.message,
         rc.criteria,
+        converged=bool(rc.converged),
     )
 
 
@@ -854,16 +1064,43 @@ def chi2_gain(target: fit.Target, w: np.ndarray, ev_ref, ev_new) -> dict[str, An
 
 
 def _fit_discrepancy(
-    problem, target, v0, effect, w, lnN, opt, lm_say, chi2_ref, rms_ref, start=None, ev_ref=None
+    problem,
+    target,
+    v0,
+    effect,
+    w,
+    lnN,
+    opt,
+    lm_say,
+    chi2_ref,
+    rms_ref,
+    start=None,
+    ev_ref=None,
+    alt=None,
 ) -> tuple[Fitted, dict[str, Any]]:
     """Ridge-regularised spline moment + normal force fitted jointly with the base (and with the
     library ``effect``'s coordinates when given: the nested adequacy test) from ``v0``; the
-    spline dof counted as trace((A + R)^-1 A) over the spline columns."""
+    spline dof counted as trace((A + R)^-1 A) over the spline columns. ``alt``: (v, objective)
+    of another feasible start (the discrepancy alone, for the nested fit): taken when its
+    objective chi^2 + ridge is below ``chi2_ref`` (the nested fit starts from the better of its
+    parts, so it never ends worse than either)."""
     lib = effect_indices(effect) if effect else []
     cols = list(range(N_BASE)) + lib + DISC_IDX
     n0 = N_BASE + len(lib)
     prior = disc_prior(opt.spline_prior_lbf_ft, opt.force_prior_lbf)
-    kw = dict(max_iter=opt.max_iter, ridge_idx=DISC_IDX, prior=prior, name="discrepancy")
+    kw = dict(
+        max_iter=opt.max_iter,
+        ridge_idx=DISC_IDX,
+        prior=prior,
+        name="discrepancy",
+        strict=opt.strict,
+    )
+    started_from = "given"
+    if alt is not None and alt[1] < chi2_ref:
+        v_alt = np.asarray(alt[0], dtype=float).copy()
+        times = [i for i in lib if i not in amplitude_indices(effect)]
+        v_alt[times] = v0[times]  # the library effect's times; its amplitude stays at zero
+        v0, started_from = v_alt, "discrepancy"
     if start is not None:  # GN step from the evaluation at v0 along cols
         v_gn = _ridge_gn_start(v0, cols, start, w, prior)
         rd = lm(problem, v_gn, cols, w, say=lm_say, **kw)
@@ -882,6 +1119,8 @@ def _fit_discrepancy(
     k = n0 + edf_spline
     chi2_d = _chi2(ev_d, w)
     shape = spline_shape(rd.v)
+    shape["objective"] = 2.0 * rd.cost
+    shape["started_from"] = started_from
     shape["effective_dof"] = edf_spline
     shape["prior_sd_lbf_ft"] = opt.spline_prior_lbf_ft
     shape["force_prior_sd_lbf"] = opt.force_prior_lbf
@@ -914,15 +1153,10 @@ def _fit_discrepancy(
         params,
         _base_values(target, rd.v),
         rd.message,
+        rd.criteria,
+        converged=bool(rd.converged),
     )
     return fitted, shape
-
-
-def _continue_fit(problem, target, f: Fitted, w, lnN, max_iter, lm_say) -> Fitted:
-    """LM continued from a library candidate's fit (same coordinates); the better of the two."""
-    cols = list(range(N_BASE)) + effect_indices(f.name)
-    rc = lm(problem, f.v, cols, w, max_iter=max_iter, name=f.name, say=lm_say)
-    return f if not _chi2(rc.ev, w) < f.chi2 else _effect_fitted(f.name, rc, target, w, lnN)
 
 
 def close_loop(
@@ -932,8 +1166,9 @@ def close_loop(
     options: CloseLoopOptions | None = None,
     problem: fit.Problem | None = None,
 ) -> CloseLoopResult:
-    """Baseline fit, residual analysis and projection, discrepancy, candidate refits, BIC
-    selection and the augmented model of a flight (or a fit.Target)."""
+    """Baseline fit, residual analysis and projection, discrepancy, every library candidate
+    refitted, selection under the residuals' own noise model (:class:`NoiseModel`) with
+    physical significance, and the augmented model of a flight (or a fit.Target)."""
     t0 = time.perf_counter()
     opt = options or CloseLoopOptions()
     say = opt.say
@@ -943,18 +1178,22 @@ def close_loop(
         else fit.target_from_flight(flight_or_target)
     )
     if problem is None:
-        problem = make_ext_problem(target, fit.FitOptions(line=opt.line, verbose=False))
+        problem = make_ext_problem(
+            target, fit.FitOptions(line=opt.line_for(target.configuration), verbose=False)
+        )
     else:  # reuse its simulator (and compiled function) with this target's data
         problem = bind_target(problem, target)
+    line = problem.simulator.static_options.line
     w = fit.stage_weights(target, "joint")
     N = int(np.sum(w > 0))
     lnN = math.log(N)
+    sigma_q = q_noise_dps(target)
     v, search = _start_v(problem, target, start, w, opt.start_search, say)
     lm_say = say if opt.verbose else None
 
     # 1. baseline
-    say(f"[close-loop {target.test_id}] stage 1/5: baseline fit (9 parameters)")
-    v, cur, res, _ = _baseline_fit(problem, target, v, opt, lm_say)
+    say(f"[close-loop {target.test_id}] stage 1/5: baseline fit (9 parameters, {line} line)")
+    v, cur, res, _ = _baseline_fit(problem, target, v, opt, lm_say, strict=opt.strict)
     v_base = v.copy()
     chi2_0 = _chi2(cur, w)
     baseline = Fitted(
@@ -968,6 +1207,8 @@ def close_loop(
         {},
         _base_values(target, v_base),
         res.message,
+        res.criteria,
+        converged=bool(res.converged),
     )
     say(f"  baseline chi2 {chi2_0:.1f} (N {N}), rms " + _fmt_rms(baseline.rms))
 
@@ -982,7 +1223,7 @@ def close_loop(
             f"({proj[n]['fraction']:.1%})"
         )
 
-    # 3. discrepancy
+    # 3. discrepancy, and the noise model from what it leaves
     say("stage 3/5: ridge-regularised spline pitch moment + normal force (joint with the base)")
     ev_s = proj["spline_discrepancy"].pop("_ev")
     disc, shape = _fit_discrepancy(
@@ -999,39 +1240,120 @@ def close_loop(
         start=ev_s,
         ev_ref=baseline.ev,
     )
+    noise = noise_model(disc.ev, w, "spline_discrepancy residual")
+    baseline, disc = _score(baseline, noise, w), _score(disc, noise, w)
+    disc.significance = {"excess_q_share": excess_share(baseline.rms, disc.rms, sigma_q)}
+    say(
+        "  noise model: tau "
+        + ", ".join(f"{c} {t:.2f}" for c, t in noise.tau.items())
+        + f" frames; N_eff {noise.n_eff:.0f} of {N}"
+    )
     say(f"  discrepancy chi2 {disc.chi2:.1f} (edf {disc.k:.2f}), " + _fmt_shape(shape))
     say("  rms " + _fmt_rms(disc.rms))
 
-    # 4. candidates
-    say(f"stage 4/5: nonlinear refits of the top {opt.n_candidates} candidates")
+    # 4. candidates: every library effect (the projection only orders them)
+    n_c = len(ranked) if opt.n_candidates is None else opt.n_candidates
+    say(f"stage 4/5: nonlinear refits of {n_c} library candidates")
     cands: list[Fitted] = []
-    for n in ranked[: opt.n_candidates]:
+    for n in ranked[:n_c]:
         f, _, _ = _refit_with(
-            problem, target, v_base, proj[n]["_step"], n, w, chi2_0, lnN, opt.max_iter, lm_say
+            problem,
+            target,
+            v_base,
+            proj[n]["_step"],
+            n,
+            w,
+            chi2_0,
+            lnN,
+            opt.max_iter,
+            lm_say,
+            strict=opt.strict,
         )
-        chi2_c = f.chi2
+        f = _score(f, noise, w)
+        f.significance = amplitude_significance(f, target, w, n, baseline.rms, sigma_q)
         cands.append(f)
         say(
-            f"  {n}: chi2 {chi2_c:.1f}, BIC {f.bic:.1f} (baseline {baseline.bic:.1f}), "
+            f"  {n}: BIC {f.bic:.1f} (baseline {baseline.bic:.1f}), z {f.significance['z']:.1f}, "
+            f"excess q share {f.significance['excess_q_share']:.0%}, q rms {f.rms['q_dps']:.3f}, "
+            f"{'converged' if f.converged else 'NOT converged'}; "
             + ", ".join(f"{a}={b}" for a, b in f.parameters.items())
         )
+    return _select(
+        target,
+        problem,
+        opt,
+        w,
+        lnN,
+        noise,
+        sigma_q,
+        baseline,
+        disc,
+        shape,
+        cands,
+        lm_say,
+        dict(
+            projection=proj,
+            analysis=analysis,
+            start_search=search,
+            line=line,
+            t0=t0,
+        ),
+    )
 
-    # 5. selection
-    say("stage 5/5: model selection (BIC), adequacy of the best library effect")
-    best = min(cands, key=lambda c: c.bic) if cands else None
-    d_disc = chi2_0 - disc.chi2
-    disc_ok = baseline.bic - disc.bic > opt.bic_margin
-    lib_ok = best is not None and baseline.bic - best.bic > opt.bic_margin
-    frac = (chi2_0 - best.chi2) / d_disc if (best is not None and d_disc > 0) else 0.0
+
+def _decide(
+    baseline: Fitted,
+    disc: Fitted,
+    best: Fitted | None,
+    nested: Fitted | None,
+    opt: CloseLoopOptions,
+) -> str:
+    """The verdict as a pure function of the scored fits: "library" (``best`` is named),
+    "unattributed" (structure is there, no library effect explains it) or "none".
+
+    A library effect is named when it lowers the BIC by more than the margin, is physically
+    significant (:func:`is_significant`), and is adequate: the discrepancy fitted on top of it
+    (``nested``) does not lower the BIC by more than the margin again. The discrepancy alone
+    counts as structure when it lowers the BIC by more than the margin and removes the stated
+    share of the excess pitch-rate error."""
+    lib_ok = (
+        best is not None
+        and baseline.bic - best.bic > opt.bic_margin
+        and best.significance.get("z", 0.0) >= opt.significance_sigma
+        and best.significance.get("excess_q_share", 0.0) >= opt.min_excess_share
+    )
+    disc_ok = (
+        baseline.bic - disc.bic > opt.bic_margin
+        and disc.significance.get("excess_q_share", 0.0) >= opt.min_excess_share
+    )
+    if lib_ok and nested is not None and best.bic - nested.bic <= opt.bic_margin:
+        return "library"
+    if disc_ok or lib_ok:
+        return "unattributed"
+    return "none"
+
+
+def _select(
+    target, problem, opt, w, lnN, noise, sigma_q, baseline, disc, shape, cands, lm_say, extra
+) -> CloseLoopResult:
+    say = opt.say
+    say("stage 5/5: model selection (BIC under the noise model), significance, adequacy")
+    signif = [
+        c
+        for c in cands
+        if baseline.bic - c.bic > opt.bic_margin
+        and c.significance.get("z", 0.0) >= opt.significance_sigma
+        and c.significance.get("excess_q_share", 0.0) >= opt.min_excess_share
+    ]
+    best_any = min(cands, key=lambda c: c.bic) if cands else None
+    best = min(signif, key=lambda c: c.bic) if signif else best_any
+    d_disc = baseline.chi2 - disc.chi2
+    frac = (baseline.chi2 - best.chi2) / d_disc if (best is not None and d_disc > 0) else 0.0
     nested, nested_shape = None, None
-    if lib_ok:
-        # the nested fit gets max_iter more iterations: give the library fit the same, so that a
-        # library fit stopped short of its minimum does not count as structure left behind
-        best = _continue_fit(problem, target, best, w, lnN, opt.max_iter, lm_say)
-        cands = [best if c.name == best.name else c for c in cands]
-        frac = (chi2_0 - best.chi2) / d_disc if d_disc > 0 else 0.0
+    if signif:
         # nested test: does the discrepancy still find supported structure once the best library
-        # effect is in? (a library effect that mimics an outside one leaves its time signature)
+        # effect is in? (a library effect that mimics an outside one leaves its time signature).
+        # It starts from the better of its two parts.
         nested, nested_shape = _fit_discrepancy(
             problem,
             target,
@@ -1044,36 +1366,52 @@ def close_loop(
             best.chi2,
             best.rms,
             ev_ref=best.ev,
+            alt=(disc.v, shape["objective"]),
         )
+        nested = _score(nested, noise, w)
+        nested.significance = {
+            "excess_q_share": excess_share(baseline.rms, nested.rms, sigma_q),
+            "excess_q_share_over_library": excess_share(best.rms, nested.rms, sigma_q),
+        }
         say(
-            f"  {nested.name}: chi2 {nested.chi2:.1f} (edf {nested.k:.2f}), BIC {nested.bic:.1f} "
-            f"vs {best.name} {best.bic:.1f}; " + _fmt_shape(nested_shape)
+            f"  {nested.name} (started from {nested_shape['started_from']}): chi2 "
+            f"{nested.chi2:.1f} (edf {nested.k:.2f}), BIC {nested.bic:.1f} vs {best.name} "
+            f"{best.bic:.1f}; " + _fmt_shape(nested_shape)
         )
-    adequate = nested is not None and best.bic - nested.bic <= opt.bic_margin
-    if lib_ok and adequate:
+    verdict = _decide(baseline, disc, best if signif else None, nested, opt)
+    if verdict == "library":
         ident = {
             "name": best.name,
             "parameters": best.parameters,
             "description": EFFECT_PARAMS[best.name][3],
             "category": CATEGORY[best.name],
             "delta_bic": baseline.bic - best.bic,
+            "significance": best.significance,
             "fraction_of_discrepancy": frac,
             "nested_discrepancy_delta_bic": best.bic - nested.bic,
         }
         aug = best
-    elif disc_ok or lib_ok:
-        aug = min([m for m in (disc, nested) if m is not None], key=lambda m: m.bic)
+    elif verdict == "unattributed":
+        pool = [m for m in (disc, nested) if m is not None]
+        aug = min(pool, key=lambda m: m.bic)
         sh = shape if aug is disc else nested_shape
+        why = ""
+        if signif:
+            why = (
+                f" ({best.name} takes {frac:.0%} of the discrepancy's chi2 reduction but leaves "
+                f"structure the spline still fits: BIC -{best.bic - nested.bic:.0f})"
+            )
+        elif best_any is not None and baseline.bic - best_any.bic > opt.bic_margin:
+            why = (
+                f" ({best_any.name} lowers the BIC but is not significant: "
+                f"z {best_any.significance.get('z', float('nan')):.1f}, excess q share "
+                f"{best_any.significance.get('excess_q_share', 0.0):.0%})"
+            )
         ident = {
             "name": "unattributed",
             "parameters": aug.parameters,
             "description": "no library effect explains the residual"
-            + (
-                f" ({best.name} takes {frac:.0%} of the discrepancy's chi2 reduction but leaves "
-                f"structure the spline still fits: BIC -{best.bic - nested.bic:.0f})"
-                if lib_ok
-                else ""
-            )
+            + why
             + "; generic spline "
             + _fmt_shape(sh),
             "category": CATEGORY["spline_discrepancy"],
@@ -1088,8 +1426,8 @@ def close_loop(
         ident = {
             "name": "none",
             "parameters": {},
-            "description": "no effect lowers the BIC by more than the margin: the declared "
-            "model suffices",
+            "description": "no effect is both supported (BIC under the residuals' noise model) "
+            "and physically significant: the declared model suffices",
             "category": None,
             "delta_bic": 0.0,
         }
@@ -1097,7 +1435,7 @@ def close_loop(
     say(f"  identified effect: {ident['name']}; augmented rms " + _fmt_rms(aug.rms))
     return CloseLoopResult(
         test_id=target.test_id,
-        n_residuals=N,
+        n_residuals=int(np.sum(w > 0)),
         baseline=baseline,
         candidates=cands,
         discrepancy=disc,
@@ -1105,12 +1443,14 @@ def close_loop(
         nested_shape=nested_shape,
         identified_effect=json_safe(ident),
         augmented=aug,
-        projection=proj,
-        analysis=analysis,
+        projection=extra["projection"],
+        analysis=extra["analysis"],
         discrepancy_shape=shape,
         target=target,
-        wall_s=time.perf_counter() - t0,
-        start_search=search,
+        wall_s=time.perf_counter() - extra["t0"],
+        start_search=extra["start_search"],
+        noise=noise,
+        line=extra["line"],
     )
 
 
@@ -1371,10 +1711,11 @@ def fit_with_effect(
         else fit.target_from_flight(flight_or_target)
     )
     problem = (
-        make_ext_problem(target, fit.FitOptions(line=opt.line, verbose=False))
+        make_ext_problem(target, fit.FitOptions(line=opt.line_for(target.configuration)))
         if problem is None
         else bind_target(problem, target)
     )
+    line = problem.simulator.static_options.line
     w = fit.stage_weights(target, "joint")
     lnN = math.log(int(np.sum(w > 0)))
     v, search = _start_v(problem, target, start, w, opt.start_search, opt.say)
@@ -1439,7 +1780,7 @@ def fit_with_effect(
     unc = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
     mf = None
     if opt.model_form and int(fitted.ev.status) == 0 and fitted.ev.finite():
-        forms = fit.model_forms_for(opt.line)
+        forms = fit.model_forms_for(line)
         opt.say("model-form terms: " + ", ".join(f.name for f in forms))
         _, dxs = _coord_names_scales(fitted.v, cols, target.bounds)
         mf = fit.model_form_terms(
@@ -1479,7 +1820,7 @@ def fit_with_effect(
             "sigma_output_error": unc.get("sigma_output_error"),
             "model_form": None if mf is None else mf["terms"],
         },
-        line=opt.line,
+        line=line,
         frames=frames,
         start_search=search,
     )

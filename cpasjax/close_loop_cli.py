@@ -52,9 +52,11 @@ def add_close_loop_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     parser.add_argument(
         "--line",
-        choices=("massless", "lumped"),
-        default="massless",
-        help="extraction-line model (default: massless)",
+        choices=("auto", "massless", "lumped"),
+        default="auto",
+        help="extraction-line model (default auto: the declared lumped-mass lines; massless is "
+        "the paper's simple model: cheaper, but biased by many sigmas on synthetic flights made "
+        "with the declared model, README 'Coverage')",
     )
     parser.add_argument(
         "--params",
@@ -64,16 +66,17 @@ def add_close_loop_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-iter",
         type=ascii_int(0, 10_000),
-        default=15,
+        default=25,
         metavar="N",
-        help="LM iterations per refit (15)",
+        help="LM iteration cap per refit (25; each refit stops at its convergence criteria)",
     )
     parser.add_argument(
         "--candidates",
         type=ascii_int(1, 16),
-        default=3,
+        default=None,
         metavar="N",
-        help="top-ranked library candidates refitted (3; 1-16)",
+        help="refit only the N library candidates the projection ranks first (default: every "
+        "library effect)",
     )
     parser.add_argument(
         "--stride",
@@ -187,7 +190,12 @@ def _f(v, d=4):
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.{d}g}"
 
 
+def _yn(x) -> str:
+    return "" if x is None else ("yes" if x else "no")
+
+
 def report_markdown(result, files, *, line: str) -> str:
+    from . import close_loop as cl
     from .close_loop import _fmt_shape
 
     b, a = result.baseline, result.augmented
@@ -195,7 +203,17 @@ def report_markdown(result, files, *, line: str) -> str:
     L = [
         f"# Close the loop: {result.test_id}",
         "",
-        f"Line model: {line}. N = {result.n_residuals} weighted residuals; BIC = chi^2 + k ln N.",
+        f"Line model: {line}. N = {result.n_residuals} weighted residuals"
+        + (
+            ""
+            if result.noise is None
+            else f", N_eff = {result.noise.n_eff:.0f} under the residuals' noise model (tau "
+            + ", ".join(f"{c} {t:.2f}" for c, t in result.noise.tau.items() if c != "events")
+            + " frames)"
+        )
+        + "; BIC = chi^2/tau + k ln N_eff. A named effect also needs its amplitude >= "
+        f"{cl.SIGNIFICANCE_SIGMA:g} honest sigmas from zero and >= {cl.MIN_EXCESS_SHARE:.0%} of "
+        "the excess pitch-rate error removed.",
         "",
     ]
     L += ["## Identified effect", "", f"**{ie['name']}** — {ie['description']}", ""]
@@ -233,15 +251,21 @@ def report_markdown(result, files, *, line: str) -> str:
         "",
         "Refits (nonlinear LM, base + effect parameters):",
         "",
-        "| model | chi^2 | k | BIC | q rms | pitch rms |",
-        "|---|---|---|---|---|---|",
-        f"| baseline | {b.chi2:.1f} | {b.k} | {b.bic:.1f} | {_f(b.rms['q_dps'])} | "
-        f"{_f(b.rms['pitch_deg'])} |",
+        "| model | chi^2 | k | BIC | BIC (white) | z (honest) | excess q removed | q rms | "
+        "pitch rms | converged |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        f"| baseline | {b.chi2:.1f} | {b.k} | {b.bic:.1f} | {_f(b.bic_white, 6)} | | | "
+        f"{_f(b.rms['q_dps'])} | {_f(b.rms['pitch_deg'])} | {_yn(b.converged)} |",
     ]
-    for c in result.candidates + [result.discrepancy]:
+    fits = result.candidates + [result.discrepancy]
+    fits += [result.nested] if result.nested is not None else []
+    for c in fits:
+        sg = c.significance
+        z = _f(sg.get("z"), 3) if "z" in sg else ""
+        ex = f"{sg['excess_q_share']:.0%}" if "excess_q_share" in sg else ""
         L.append(
-            f"| {c.name} | {c.chi2:.1f} | {c.k:.2f} | {c.bic:.1f} | {_f(c.rms['q_dps'])} | "
-            f"{_f(c.rms['pitch_deg'])} |"
+            f"| {c.name} | {c.chi2:.1f} | {c.k:.2f} | {c.bic:.1f} | {_f(c.bic_white, 6)} | {z} | "
+            f"{ex} | {_f(c.rms['q_dps'])} | {_f(c.rms['pitch_deg'])} | {_yn(c.converged)} |"
         )
     an = result.analysis
     L += ["", "Where the residual concentrates (share of each channel's weighted chi^2):", ""]
@@ -308,14 +332,15 @@ def run_close_loop(args: argparse.Namespace) -> int:
     opt = cl.CloseLoopOptions(
         line=args.line, max_iter=args.max_iter, n_candidates=args.candidates, verbose=not args.quiet
     )
-    print(f"close-loop {target.test_id}: {args.line} line, {target.n_frames} frames", flush=True)
+    line = opt.line_for(target.configuration)
+    print(f"close-loop {target.test_id}: {line} line, {target.n_frames} frames", flush=True)
     res = cl.close_loop(target, start=start, options=opt)
     out.mkdir(parents=True, exist_ok=True)
     print("writing report.json", flush=True)
     write_json(out / "report.json", report_dict(res))
     print("writing plots and report.md", flush=True)
     files = make_plots(res, out)
-    write_text(out / "report.md", report_markdown(res, files, line=args.line))
+    write_text(out / "report.md", report_markdown(res, files, line=res.line))
     print(
         f"identified effect: {res.identified_effect['name']}; wrote {out}/report.json, "
         f"report.md ({res.wall_s:.0f} s)",

@@ -7,8 +7,8 @@ Writes fits/results/close_loop.md and .csv (rebuilt after every flight, atomical
 flight's report.json present, so runs over different --flights in parallel combine): per flight
 the pitch and pitch-rate RMS before and after, the effect found and its fitted size, plus each
 flight's report.json and report.md (with plots) under fits/results/close_loop/<flight>/.
-``--line auto`` (default): the fit's default line model per configuration (massless on standard
-flights, lumped on backstop-reposition ones); ``--start fits`` (default): the baseline starts at the
+``--line auto`` (default): the fit's default line model (the declared lumped lines on every
+configuration); every library effect is refitted unless ``--candidates N``; ``--start fits`` (default): the baseline starts at the
 declared-model reconstruction in fits/results/<flight>.json (nominal where there is none).
 """
 
@@ -122,8 +122,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--flights", default=",".join(FLIGHTS))
     ap.add_argument("--stride", type=int, default=2)
-    ap.add_argument("--max-iter", type=int, default=10)
-    ap.add_argument("--candidates", type=int, default=3)
+    ap.add_argument("--max-iter", type=int, default=25)
+    ap.add_argument("--candidates", type=int, default=None, help="default: every library effect")
     ap.add_argument("--line", choices=("auto", "massless", "lumped"), default="auto")
     ap.add_argument("--start", choices=("fits", "nominal"), default="fits")
     ap.add_argument("--tables-only", action="store_true", help="rebuild the tables only")

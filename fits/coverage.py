@@ -32,12 +32,11 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 import cpasjax as cj
 from cpasjax import close_loop as CL
-from cpasjax import fit
+from cpasjax import fit, synthetic
 from cpasjax.atomic import atomic_write_text
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -57,12 +56,8 @@ AERO_JITTER = {"cmq_wake": 1.0, "cmq": 1.0, "wake_distance_in": 150.0, "kcm_ptv"
 INFLATION_RANGES = {"n_fill": (3.5, 6.0), "expopen": (0.9, 1.6), "ck": (1.1, 1.4)}
 CDS_FACTOR = (0.85, 1.15)
 T_INFLATION_HALF_S = 0.05
-TRUTH_MODEL = {
-    "line_nodes_factor": 2,
-    "contact_stiffness_factor": 0.5,
-    "contact_damping_factor": 2.0,
-}
-TRUTH_TOL = {"rtol": 1e-9, "atol": 1e-9, "deck_rtol": 1e-10}
+TRUTH_MODEL = synthetic.FINER_MODEL
+TRUTH_TOL = synthetic.FINER_TOLERANCES
 
 
 def draw_truth(rng, nominal: cj.Params) -> tuple[cj.Params, str]:
@@ -80,30 +75,9 @@ def draw_truth(rng, nominal: cj.Params) -> tuple[cj.Params, str]:
     return nominal.replace(**d), src
 
 
-class TruthModel:
+def make_truth_model() -> synthetic.FinerModel:
     """The finer model (one compiled simulator per configuration)."""
-
-    def __init__(self):
-        self.system = cj.variant_system(**TRUTH_MODEL)
-        self._sims = {}
-
-    def simulate(self, target: fit.Target, truth: cj.Params):
-        cfg = target.configuration
-        if cfg not in self._sims:
-            opts = cj.sim_options("lumped", max_steps=400_000, **TRUTH_TOL)
-            self._sims[cfg] = cj.Simulator(self.system, cfg, opts)
-        sol = jax.block_until_ready(self._sims[cfg](truth, target.conditions, target.t_s))
-        channels = np.stack([np.asarray(sol.channels[c], dtype=float) for c in fit.CHANNELS])
-        events = np.array([float(sol.events[k]) for k in fit.EVENTS])
-        return sol, fit.Evaluation(
-            e=None,
-            jac=None,
-            channels=channels,
-            valid=np.asarray(sol.valid),
-            events=events,
-            status=int(sol.status),
-            steps=int(sol.steps),
-        )
+    return synthetic.FinerModel(TRUTH_MODEL, TRUTH_TOL)
 
 
 def case_plan(n: int, configurations: list[str]) -> list[tuple[str, int]]:
@@ -363,7 +337,7 @@ def main(argv=None) -> int:
     configs = [c.strip() for c in args.configurations.split(",") if c.strip()]
     plan = case_plan(args.n, configs)
     if not args.summary_only:
-        truth_model = TruthModel()
+        truth_model = make_truth_model()
         templates = {
             TEMPLATES[k]: cj.load_flight(ROOT / "flights" / TEMPLATES[k]) for k in set(plan)
         }

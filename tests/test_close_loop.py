@@ -14,6 +14,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import cpasjax as cj
@@ -32,7 +33,17 @@ TRUTH = {
     "wake_distance_in": 1100.0,
     "kcm_ptv": 0.95,
 }
-OPT = cl.CloseLoopOptions(max_iter=4, baseline_stages=False, n_candidates=2, verbose=False)
+#: The fast tier: massless line (a same-model synthetic flight), two candidates, 4 LM iterations
+#: that stop at the first small gain; the finer-model table with the defaults is
+#: tests/test_close_loop_unseen.py (extended).
+OPT = cl.CloseLoopOptions(
+    line="massless",
+    max_iter=4,
+    baseline_stages=False,
+    n_candidates=2,
+    strict=False,
+    verbose=False,
+)
 OPT_EXTENDED = dataclasses.replace(OPT, max_iter=8)
 #: Undeclared library effects of the synthetic flights (Effects field -> value).
 #: Sizes as found in the shipped flights (CDT39's tip-off moment ~3.4e4 lbf ft), large enough that
@@ -50,7 +61,7 @@ LIBRARY_CASES = {
 @pytest.fixture(scope="module")
 def base():
     target = fit.target_from_flight(cj.load_flight(FLIGHTS / "CDT39"), stride=2)
-    problem = cl.make_ext_problem(target)
+    problem = cl.make_ext_problem(target, fit.FitOptions(line="massless", verbose=False))
     truth = target.nominal.replace(**TRUTH)
     return target, problem, truth
 
@@ -143,7 +154,8 @@ def test_cli_parser_and_report(base, tmp_path):
     p = argparse.ArgumentParser()
     close_loop_cli.add_close_loop_parser(p)
     args = p.parse_args([str(FLIGHTS / "CDT39"), "--out", str(tmp_path), "--line", "massless"])
-    assert args.line == "massless" and args.out == str(tmp_path) and args.candidates == 3
+    assert args.line == "massless" and args.out == str(tmp_path) and args.candidates is None
+    assert p.parse_args([str(FLIGHTS / "CDT39"), "--out", str(tmp_path)]).line == "auto"
     res = _run(base, "tipoff_moment", LIBRARY_CASES["tipoff_moment"], seed=1)
     close_loop_cli.write_json(tmp_path / "report.json", res.to_dict())
     files = close_loop_cli.make_plots(res, tmp_path)
@@ -178,3 +190,100 @@ def test_fit_with_effect_recovers_the_tipoff_moment(base):
     assert d["rms"]["q_dps"] <= 0.5 * d["declared_model"]["rms"]["q_dps"]
     assert d["bic"] < d["declared_model"]["bic"]
     assert set(d["correlation"]["names"]) >= {"tipoff_moment_lbf_ft", "tipoff_center_s"}
+
+
+def _residual_layout(n_t: int, rng, rho: float) -> np.ndarray:
+    """A residual vector in fit's layout (channels x n_t frames, then the events) whose channel
+    blocks are AR(1) with coefficient rho and unit variance."""
+    blocks = []
+    for _ in fit.CHANNELS:
+        x = np.zeros(n_t)
+        eps = rng.standard_normal(n_t) * np.sqrt(1.0 - rho * rho)
+        x[0] = rng.standard_normal()
+        for i in range(1, n_t):
+            x[i] = rho * x[i - 1] + eps[i]
+        blocks.append(x)
+    return np.concatenate(blocks + [rng.standard_normal(len(fit.EVENTS))])
+
+
+def test_noise_model_counts_correlated_residuals_once():
+    """White residuals: tau ~ 1 (the plain BIC); AR(1) with rho 0.8: tau near the integrated
+    autocorrelation time (1 + rho) / (1 - rho) = 9 (the Bartlett window shortens it), N_eff
+    ~ N / tau, and the BIC is chi2 / tau + k ln N_eff."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(7)
+    n_t = 4000
+    for rho, lo, hi in ((0.0, 1.0, 1.15), (0.8, 5.0, 11.0)):
+        e = _residual_layout(n_t, rng, rho)
+        w = np.ones_like(e)
+        nm = cl.noise_model(SimpleNamespace(e=e), w, "test")
+        taus = [nm.tau[c] for c in fit.CHANNELS]
+        assert all(lo <= t <= hi for t in taus), (rho, taus)
+        assert nm.tau["events"] == 1.0
+        n_exp = sum(n_t / nm.tau[c] for c in fit.CHANNELS) + len(fit.EVENTS)
+        assert nm.n_eff == pytest.approx(n_exp)
+        chi2, bic = nm.bic(SimpleNamespace(e=e), w, 9)
+        i0 = 0
+        exp = 0.0
+        for c in fit.CHANNELS:
+            exp += float(e[i0 : i0 + n_t] @ e[i0 : i0 + n_t]) / nm.tau[c]
+            i0 += n_t
+        exp += float(e[i0:] @ e[i0:])
+        assert chi2 == pytest.approx(exp)
+        assert bic == pytest.approx(exp + 9 * np.log(n_exp))
+    white = cl.white_noise_model(w, e.size)
+    assert white.n_eff == e.size and white.chi2(SimpleNamespace(e=e), w) == pytest.approx(e @ e)
+
+
+def test_excess_share_and_decision_rules():
+    """The verdict is a pure function of the scored fits: a library effect needs the BIC margin,
+    z >= 3 honest sigmas, >= 30 % of the excess pitch-rate error, and adequacy."""
+    from types import SimpleNamespace as F
+
+    s = 0.3
+    assert cl.excess_share({"q_dps": 0.5}, {"q_dps": 0.3}, s) == pytest.approx(1.0)
+    assert cl.excess_share({"q_dps": 0.5}, {"q_dps": np.sqrt(0.3**2 + 0.2**2)}, s) == (
+        pytest.approx(0.5)
+    )
+    assert cl.excess_share({"q_dps": 0.29}, {"q_dps": 0.2}, s) == 0.0  # nothing in excess
+    opt = cl.CloseLoopOptions()
+    base = F(bic=1000.0, significance={})
+    disc = F(bic=900.0, significance={"excess_q_share": 0.8})
+    good = F(bic=950.0, significance={"z": 8.0, "excess_q_share": 0.7})
+    nested_flat = F(bic=945.0)
+    nested_more = F(bic=900.0)
+    assert cl._decide(base, disc, good, nested_flat, opt) == "library"
+    assert cl._decide(base, disc, good, nested_more, opt) == "unattributed"
+    assert cl._decide(base, disc, None, None, opt) == "unattributed"
+    weak = F(bic=950.0, significance={"z": 2.0, "excess_q_share": 0.7})
+    assert cl._decide(base, disc, weak, nested_flat, opt) == "unattributed"
+    flat_disc = F(bic=995.0, significance={"excess_q_share": 0.8})
+    assert cl._decide(base, flat_disc, None, None, opt) == "none"
+    small = F(bic=900.0, significance={"excess_q_share": 0.1})
+    assert cl._decide(base, small, None, None, opt) == "none"
+
+
+def test_rate_gyro_lag_delays_the_measured_rate(base):
+    """rate_gyro_lag: q_meas(t) = q(t - tau) on the output grid, the other channels untouched;
+    its Jacobian column matches central differences (same compiled function)."""
+    target, problem, truth = base
+    v0 = cl.initial_v(fit.to_unconstrained(fit.params_to_vector(truth), target.bounds))
+    i = cl.effect_indices("rate_gyro_lag")[0]
+    tau = 0.047
+    v1 = v0.copy()
+    v1[i] = tau / cl.EFFECT_SCALES["rate_gyro_lag_s"]
+    e0, e1 = cl.evaluate_ext(problem, v0, ()), cl.evaluate_ext(problem, v1, [i])
+    iq = fit.CHANNELS.index("q_dps")
+    t, ok = target.t_s, e0.valid
+    expect = np.interp(t - tau, t[ok], e0.channels[iq][ok])
+    m = ok & (t - tau >= t[ok][0])
+    np.testing.assert_allclose(e1.channels[iq][m], expect[m], atol=1e-9)
+    others = [j for j in range(len(fit.CHANNELS)) if j != iq]
+    np.testing.assert_allclose(e1.channels[others][:, ok], e0.channels[others][:, ok], atol=1e-12)
+    h = 1e-4
+    vp, vm = v1.copy(), v1.copy()
+    vp[i] += h
+    vm[i] -= h
+    fd = (cl.evaluate_ext(problem, vp, ()).e - cl.evaluate_ext(problem, vm, ()).e) / (2 * h)
+    np.testing.assert_allclose(e1.jac[:, 0], fd, rtol=1e-5, atol=1e-6)

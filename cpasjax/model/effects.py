@@ -9,13 +9,17 @@ Library (names used everywhere, CLI/JSON/API):
   M(t) = M0 exp(-((t - tc)/w)^2 / 2) [lbf ft, nose-up +], deck and free mated phases; M0, tc and
   w are fitted (the duration is not known a priori).
 - ``chute_axial_force``: extra force along the chute's drag direction after ramp clear,
-  F(t) = F0 exp(-((t - tc)/w)^2 / 2) [lbf] (paper Sec. VI.D, Fig. 24 "post ramp clear").
+  F(t) = F0 exp(-((t - tc)/w)^2 / 2) [lbf] (paper Sec. VI.D, Fig. 24 "post ramp clear"); F0, tc
+  and w are fitted.
 - ``chute_downdraft``: vertical force on the chute Cp before ramp clear, +z (down) [lbf]
   (paper Sec. VI.D "pre ramp clear").
 - ``line_of_action_offset``: the extraction-line attach point on the vehicle displaced by
   (dx, dz) [in, body frame] (paper Sec. II.C: the line of action varies from test to test).
 - ``cg_offset``: mated CG error (dx, dz) [in, body frame] applied as a CPSS CG shift.
 - ``rate_gyro_bias``: constant bias of the measured pitch rate [deg/s] (a sensor effect).
+- ``rate_gyro_lag``: the measured pitch rate lags the true one by tau [s]: q_meas(t) = q(t - tau),
+  linear interpolation on the output grid (a sensor effect: filter or time-tag latency of the
+  rate gyro; the attitude and the accelerometers are not delayed).
 Outside the library (synthetic tests only): ``gust_vz_fps`` (a vertical gust pulse).
 Generic discrepancy (``discrepancy`` in close-loop): ``moment_spline``: pitch moment on the body,
 sum_k w_k B_k(t) over cubic B-splines on uniform knots [lbf ft]; ``force_spline``: normal force on
@@ -24,6 +28,7 @@ the body at its CG, body z (+ down), same basis [lbf]; both regularised when fit
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import equinox as eqx
@@ -67,6 +72,7 @@ class Effects(eqx.Module):
     line_offset_in: Any = eqx.field(default_factory=lambda: jnp.zeros(2))
     cg_offset_in: Any = eqx.field(default_factory=lambda: jnp.zeros(2))
     rate_gyro_bias_dps: Any = 0.0
+    rate_gyro_lag_s: Any = 0.0
     moment_spline_lbf_ft: Any = eqx.field(default_factory=lambda: jnp.zeros(N_SPLINE))
     force_spline_lbf: Any = eqx.field(default_factory=lambda: jnp.zeros(N_SPLINE))
     # Outside the library (never a close-the-loop candidate; used to make synthetic flights with
@@ -111,6 +117,11 @@ class Effects(eqx.Module):
         w = self.gust_vz_fps * _bump(t, self.gust_center_s, self.gust_width_s)
         return jnp.stack([jnp.zeros_like(w), w])
 
+    def measured_q_dps(self, t_s, q_dps):
+        """Rate-gyro model on the output grid ``t_s`` (sorted): bias plus time lag."""
+        q_lag = jnp.interp(t_s - self.rate_gyro_lag_s, t_s, q_dps)
+        return q_lag + self.rate_gyro_bias_dps
+
     def attach_offset_ft(self):
         return jnp.asarray(self.line_offset_in) / 12.0
 
@@ -118,44 +129,96 @@ class Effects(eqx.Module):
         return jnp.asarray(self.cg_offset_in) / 12.0
 
 
+@dataclass(frozen=True)
+class EffectField:
+    """One fitted field of a library effect: the :class:`Effects` attribute, its unit, bounds,
+    the physical size of one fit coordinate (``scale``), its number of components and whether
+    it sizes the effect (``amplitude``: zero = off; the other fields shape it in time)."""
+
+    name: str
+    unit: str
+    bounds: tuple[float, float]
+    scale: float
+    size: int = 1
+    amplitude: bool = True
+
+
+@dataclass(frozen=True)
+class EffectSpec:
+    """A library effect: its fitted fields, category and description. Adding an effect = one
+    EffectSpec in :data:`SPECS` + its hook in :class:`Effects` (a term of a force, moment or
+    measurement method)."""
+
+    name: str
+    fields: tuple[EffectField, ...]
+    category: str
+    description: str
+
+
+SPECS: dict[str, EffectSpec] = {
+    e.name: e
+    for e in (
+        EffectSpec(
+            "tipoff_moment",
+            (
+                EffectField("tipoff_moment_lbf_ft", "lbf ft", (-4.0e5, 4.0e5), 2.0e4),
+                EffectField("tipoff_center_s", "s (t-RC)", (-0.6, 0.6), 0.1, amplitude=False),
+                EffectField("tipoff_width_s", "s", (0.05, 0.6), 0.1, amplitude=False),
+            ),
+            "moment",
+            "pitch moment on the mated vehicle during tip-off and just after ramp clear",
+        ),
+        EffectSpec(
+            "chute_axial_force",
+            (
+                EffectField("chute_axial_force_lbf", "lbf", (-1.5e4, 1.5e4), 1.0e3),
+                EffectField("chute_axial_center_s", "s (t-RC)", (0.2, 3.0), 0.2, amplitude=False),
+                EffectField("chute_axial_width_s", "s", (0.08, 1.2), 0.2, amplitude=False),
+            ),
+            "force",
+            "time-varying axial force on the extraction chute Cp after ramp clear",
+        ),
+        EffectSpec(
+            "chute_downdraft",
+            (EffectField("chute_downdraft_lbf", "lbf", (-5.0e3, 1.0e4), 5.0e2),),
+            "force",
+            "vertical force on the chute Cp before ramp clear",
+        ),
+        EffectSpec(
+            "line_of_action_offset",
+            (EffectField("line_offset_in", "in", (-30.0, 30.0), 3.0, size=2),),
+            "force (line geometry)",
+            "extraction-line attach point displaced (dx, dz) in the body frame",
+        ),
+        EffectSpec(
+            "cg_offset",
+            (EffectField("cg_offset_in", "in", (-10.0, 10.0), 1.0, size=2),),
+            "mass property",
+            "mated CG displaced (dx, dz) in the body frame (mass-property error)",
+        ),
+        EffectSpec(
+            "rate_gyro_bias",
+            (EffectField("rate_gyro_bias_dps", "deg/s", (-5.0, 5.0), 0.2),),
+            "sensor",
+            "constant bias of the measured pitch rate (sensor)",
+        ),
+        EffectSpec(
+            "rate_gyro_lag",
+            (EffectField("rate_gyro_lag_s", "s", (-0.05, 0.25), 0.02),),
+            "sensor",
+            "time lag of the measured pitch rate behind the true rate (sensor)",
+        ),
+    )
+}
+#: name -> (fields, units, bounds, description), derived from :data:`SPECS`.
 EFFECT_PARAMS = {
-    # name -> (fields fitted, units, bounds, description)
-    "tipoff_moment": (
-        ("tipoff_moment_lbf_ft", "tipoff_center_s", "tipoff_width_s"),
-        ("lbf ft", "s (t-RC)", "s"),
-        ((-4.0e5, 4.0e5), (-0.6, 0.6), (0.05, 0.6)),
-        "pitch moment on the mated vehicle during tip-off and just after ramp clear",
-    ),
-    "chute_axial_force": (
-        ("chute_axial_force_lbf", "chute_axial_center_s"),
-        ("lbf", "s (t-RC)"),
-        ((-1.5e4, 1.5e4), (0.2, 3.0)),
-        "time-varying axial force on the extraction chute Cp after ramp clear",
-    ),
-    "chute_downdraft": (
-        ("chute_downdraft_lbf",),
-        ("lbf",),
-        ((-5.0e3, 1.0e4),),
-        "vertical force on the chute Cp before ramp clear",
-    ),
-    "line_of_action_offset": (
-        ("line_offset_in",),
-        ("in",),
-        ((-30.0, 30.0),),
-        "extraction-line attach point displaced (dx, dz) in the body frame",
-    ),
-    "cg_offset": (
-        ("cg_offset_in",),
-        ("in",),
-        ((-10.0, 10.0),),
-        "mated CG displaced (dx, dz) in the body frame (mass-property error)",
-    ),
-    "rate_gyro_bias": (
-        ("rate_gyro_bias_dps",),
-        ("deg/s",),
-        ((-5.0, 5.0),),
-        "constant bias of the measured pitch rate (sensor)",
-    ),
+    n: (
+        tuple(f.name for f in e.fields),
+        tuple(f.unit for f in e.fields),
+        tuple(f.bounds for f in e.fields),
+        e.description,
+    )
+    for n, e in SPECS.items()
 }
 LIBRARY = tuple(EFFECT_PARAMS)
 

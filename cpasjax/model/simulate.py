@@ -708,8 +708,9 @@ class Simulator(eqx.Module):
             **peak,
         }
         ch["alpha_capsule_deg"] = alpha_cap
-        if effects is not None:  # sensor effect: measured rate = true rate + bias
-            ch["q_dps"] = ch["q_dps"] + effects.rate_gyro_bias_dps
+        if effects is not None:  # sensor effects: measured rate = lagged true rate + bias
+            q_ok = jnp.where(valid, ch["q_dps"], 0.0)
+            ch["q_dps"] = jnp.where(valid, effects.measured_q_dps(ts, q_ok), ch["q_dps"])
         return Solution(
             t_s=ts,
             valid=valid,

@@ -15,7 +15,9 @@ from cpasjax import close_loop as cl
 from cpasjax import fit
 
 target = fit.target_from_flight("../flights/CDT39", stride=2)
-opts = cl.CloseLoopOptions(line="massless", max_iter=6, n_candidates=2, verbose=False)
+opts = cl.CloseLoopOptions(
+    line="massless", max_iter=6, n_candidates=2, strict=False, verbose=False
+)
 res = cl.close_loop(target, options=opts)
 print("identified:", res.identified_effect)
 print("baseline RMS:", {k: round(v, 3) for k, v in res.baseline.rms.items()})
