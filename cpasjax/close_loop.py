@@ -777,11 +777,18 @@ class CloseLoopResult:
             "n_residuals": self.n_residuals,
             "projection": proj,
             "analysis": json_safe(self.analysis),
-            "discrepancy_shape": self.discrepancy_shape,
-            "nested_shape": self.nested_shape,
+            "discrepancy_shape": _public(self.discrepancy_shape),
+            "nested_shape": _public(self.nested_shape),
             "wall_s": self.wall_s,
             "start_search": None if self.start_search is None else self.start_search.to_dict(),
         }
+
+
+def _public(d):
+    """``d`` without its private (underscore) entries, recursively (work arrays)."""
+    if isinstance(d, dict):
+        return {k: _public(v) for k, v in d.items() if not str(k).startswith("_")}
+    return d
 
 
 def _chi2(ev, w):
@@ -1060,7 +1067,44 @@ def chi2_gain(target: fit.Target, w: np.ndarray, ev_ref, ev_new) -> dict[str, An
     for name, (a, b) in segments(target).items():
         m = (t >= a) & (t < b)
         share[name] = float(np.sum(g[m]) / tot) if tot > 0 else 0.0
-    return {"peak_time_s": float(t[int(np.argmax(gs))]), "total": tot, "segment_share": share}
+    return {
+        "peak_time_s": float(t[int(np.argmax(gs))]),
+        "total": tot,
+        "segment_share": share,
+        "_t": t,
+        "_gain": g,
+    }
+
+
+PROFILE_SHARE = 0.5
+"""A time-localised library effect whose nested spline finds more structure is reported as
+"profile differs from the library form" when at least this share of the nested spline's chi^2
+gain lies inside the effect's own active window (:func:`active_window_s`)."""
+
+
+def active_window_s(name: str, values: dict[str, Any], target: fit.Target):
+    """Time window (s, t-RC) where a time-localised library effect acts: a pulse's centre +-3
+    widths, the downdraft's deck phase (first motion to ramp clear); None for the effects that
+    are not localised in time (offsets, sensor terms)."""
+    if name == "tipoff_moment":
+        c, w = values["tipoff_center_s"], values["tipoff_width_s"]
+        return c - 3.0 * w, c + 3.0 * w
+    if name == "chute_axial_force":
+        c, w = values["chute_axial_center_s"], values["chute_axial_width_s"]
+        return c - 3.0 * w, c + 3.0 * w
+    if name == "chute_downdraft":
+        pt = target.phase_times_s
+        return float(pt["first_motion_s"]), float(pt["ramp_clear_s"])
+    return None
+
+
+def window_share(gain: dict[str, Any], window) -> float:
+    """Share of a :func:`chi2_gain`'s total inside ``window`` (0 without one)."""
+    if window is None or gain["total"] <= 0:
+        return 0.0
+    t, g = gain["_t"], gain["_gain"]
+    m = (t >= window[0]) & (t <= window[1])
+    return float(np.sum(g[m]) / gain["total"])
 
 
 def _fit_discrepancy(
@@ -1307,9 +1351,13 @@ def _decide(
     best: Fitted | None,
     nested: Fitted | None,
     opt: CloseLoopOptions,
+    profile_share: float = 0.0,
 ) -> str:
     """The verdict as a pure function of the scored fits: "library" (``best`` is named),
-    "unattributed" (structure is there, no library effect explains it) or "none".
+    "library_profile" (``best`` is named, but its time profile differs from the library form:
+    the nested spline finds supported structure, >= PROFILE_SHARE of its gain, ``profile_share``,
+    inside the effect's own active window), "unattributed" (structure is there, no library
+    effect explains it) or "none".
 
     A library effect is named when it lowers the BIC by more than the margin, is physically
     significant (:func:`is_significant`), and is adequate: the discrepancy fitted on top of it
@@ -1328,6 +1376,8 @@ def _decide(
     )
     if lib_ok and nested is not None and best.bic - nested.bic <= opt.bic_margin:
         return "library"
+    if lib_ok and nested is not None and profile_share >= PROFILE_SHARE:
+        return "library_profile"
     if disc_ok or lib_ok:
         return "unattributed"
     return "none"
@@ -1378,8 +1428,32 @@ def _select(
             f"{nested.chi2:.1f} (edf {nested.k:.2f}), BIC {nested.bic:.1f} vs {best.name} "
             f"{best.bic:.1f}; " + _fmt_shape(nested_shape)
         )
-    verdict = _decide(baseline, disc, best if signif else None, nested, opt)
-    if verdict == "library":
+    prof = 0.0
+    if nested is not None:
+        win = active_window_s(best.name, best.parameters, target)
+        prof = window_share(nested_shape["chi2_gain"], win)
+        nested_shape["active_window_s"] = win
+        nested_shape["gain_share_in_active_window"] = prof
+    verdict = _decide(baseline, disc, best if signif else None, nested, opt, prof)
+    if verdict == "library_profile":
+        ident = {
+            "name": best.name,
+            "profile": "differs from the library form",
+            "parameters": best.parameters,
+            "description": EFFECT_PARAMS[best.name][3]
+            + f"; its time profile differs from the library form: the spline on top of it "
+            f"lowers the BIC by {best.bic - nested.bic:.0f} with {prof:.0%} of its gain inside "
+            f"the effect's window; recovered profile = library form + spline "
+            + _fmt_shape(nested_shape),
+            "category": CATEGORY[best.name],
+            "delta_bic": baseline.bic - nested.bic,
+            "significance": best.significance,
+            "fraction_of_discrepancy": frac,
+            "nested_discrepancy_delta_bic": best.bic - nested.bic,
+            "augmented_model": nested.name,
+        }
+        aug = nested
+    elif verdict == "library":
         ident = {
             "name": best.name,
             "parameters": best.parameters,

@@ -175,6 +175,14 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
         ):
             ax.plot(sh["t_s"], np.asarray(sh[key]) / scale, col, label=label)
             ax.plot(sh["knot_centers_s"], np.asarray(sh[wkey]) / scale, col + "o", ms=3)
+    ie = result.identified_effect
+    if ie.get("profile") and ie["name"] == "tipoff_moment" and result.nested is not None:
+        # the recovered profile: the library Gaussian of the nested fit + its spline moment
+        sh, p = result.nested_shape, result.nested.parameters
+        t = np.asarray(sh["t_s"])
+        z = (t - p["tipoff_center_s"]) / p["tipoff_width_s"]
+        m = p["tipoff_moment_lbf_ft"] * np.exp(-0.5 * z * z) + np.asarray(sh["moment_lbf_ft"])
+        axs[0].plot(t, m / 1e3, "k", lw=1.4, label="recovered tip-off moment (library + spline)")
     for ax in axs:
         ax.axhline(0, color="k", lw=0.5)
         marks(ax)
@@ -216,7 +224,8 @@ def report_markdown(result, files, *, line: str) -> str:
         "the excess pitch-rate error removed.",
         "",
     ]
-    L += ["## Identified effect", "", f"**{ie['name']}** — {ie['description']}", ""]
+    title = ie["name"] + (f" (profile {ie['profile']})" if ie.get("profile") else "")
+    L += ["## Identified effect", "", f"**{title}** — {ie['description']}", ""]
     if ie.get("parameters"):
         L += [
             f"- {k}: {v if not isinstance(v, float) else _f(v)}"
@@ -292,8 +301,14 @@ def report_markdown(result, files, *, line: str) -> str:
         best = n.name.split("+")[0]
         bic_best = next(c.bic for c in result.candidates if c.name == best)
         # the verdict close_loop took (with its options' margin), not a re-derivation here
-        ok = result.identified_effect["name"] == best
+        ie_ = result.identified_effect
+        ok = ie_["name"] == best and "profile" not in ie_
         verdict = "adequate" if ok else "not adequate: structure remains"
+        if "profile" in ie_:
+            verdict += (
+                f" inside its own window ({result.nested_shape['gain_share_in_active_window']:.0%}"
+                " of the spline's gain): its profile differs from the library form"
+            )
         L += [
             f"Adequacy of {best}: the discrepancy fitted on top of it gives BIC {n.bic:.1f} "
             f"against {bic_best:.1f} ({verdict}); "

@@ -287,3 +287,28 @@ def test_rate_gyro_lag_delays_the_measured_rate(base):
     vm[i] -= h
     fd = (cl.evaluate_ext(problem, vp, ()).e - cl.evaluate_ext(problem, vm, ()).e) / (2 * h)
     np.testing.assert_allclose(e1.jac[:, 0], fd, rtol=1e-5, atol=1e-6)
+
+
+def test_profile_verdict_and_active_windows():
+    """A significant library effect whose nested spline still finds structure is "X, profile
+    differs" when most of that structure lies in X's own window; elsewhere "unattributed"."""
+    from types import SimpleNamespace as F
+
+    opt = cl.CloseLoopOptions()
+    base = F(bic=1000.0, significance={})
+    disc = F(bic=900.0, significance={"excess_q_share": 0.8})
+    good = F(bic=950.0, significance={"z": 8.0, "excess_q_share": 0.7})
+    nested = F(bic=900.0)
+    assert cl._decide(base, disc, good, nested, opt, 0.8) == "library_profile"
+    assert cl._decide(base, disc, good, nested, opt, 0.2) == "unattributed"
+    tg = F(phase_times_s={"first_motion_s": -1.2, "ramp_clear_s": 0.0})
+    pulse = {"tipoff_center_s": -0.05, "tipoff_width_s": 0.1}
+    assert cl.active_window_s("tipoff_moment", pulse, tg) == pytest.approx((-0.35, 0.25))
+    assert cl.active_window_s("chute_downdraft", {}, tg) == (-1.2, 0.0)
+    assert cl.active_window_s("cg_offset", {}, tg) is None
+    t = np.linspace(-1.0, 2.0, 301)
+    g = np.where(np.abs(t) < 0.2, 1.0, 0.0)
+    gain = {"total": float(g.sum()), "_t": t, "_gain": g}
+    assert cl.window_share(gain, (-0.35, 0.25)) == pytest.approx(1.0)
+    assert cl.window_share(gain, (1.0, 2.0)) == 0.0
+    assert cl.window_share(gain, None) == 0.0
