@@ -650,6 +650,10 @@ class CloseLoopOptions:
     strict: bool = True
     """Candidate, discrepancy and nested refits run to the LM's convergence criteria (scaled
     gradient and Gauss-Newton step; :mod:`cpasjax.inference.lm`), not to the first small gain."""
+    refit_ftol: float = 1e-6
+    """Strict refits: a step gaining less than this x cost counts as a stall (three in a row
+    end the refit, not converged). 1e-4 stopped a synthetic tip-off refit 21 Gauss-Newton sigmas
+    short of its minimum (its amplitude and width run along a curved valley)."""
     significance_sigma: float = SIGNIFICANCE_SIGMA
     min_excess_share: float = MIN_EXCESS_SHARE
     bic_margin: float = BIC_MARGIN
@@ -943,7 +947,18 @@ FLAT_START = 0.5
 
 
 def _refit_with(
-    problem, target, v_base, step, name, w, chi2_0, lnN, max_iter, lm_say, strict=False
+    problem,
+    target,
+    v_base,
+    step,
+    name,
+    w,
+    chi2_0,
+    lnN,
+    max_iter,
+    lm_say,
+    strict=False,
+    ftol=1e-4,
 ):
     """LM over the base + ``name``'s coordinates from the projected start ``v_base + step``
     (restarting at the baseline when that start is worse); where the projection is flat at zero
@@ -963,6 +978,7 @@ def _refit_with(
             name=label,
             say=lm_say,
             strict=strict,
+            ftol=ftol,
         )
 
     vc = v_base.copy()
@@ -1138,6 +1154,7 @@ def _fit_discrepancy(
         prior=prior,
         name="discrepancy",
         strict=opt.strict,
+        ftol=opt.refit_ftol if opt.strict else 1e-4,
     )
     started_from = "given"
     if alt is not None and alt[1] < chi2_ref:
@@ -1312,6 +1329,7 @@ def close_loop(
             opt.max_iter,
             lm_say,
             strict=opt.strict,
+            ftol=opt.refit_ftol if opt.strict else 1e-4,
         )
         f = _score(f, noise, w)
         f.significance = amplitude_significance(f, target, w, n, baseline.rms, sigma_q)
