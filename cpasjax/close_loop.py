@@ -29,7 +29,7 @@ Pieces:
   The best library effect is named when it lowers that BIC by more than BIC_MARGIN, is
   physically significant (amplitude >= SIGNIFICANCE_SIGMA honest sigmas from zero, and removes
   >= MIN_EXCESS_SHARE of the pitch-rate error in excess of the sensor noise) *and* is adequate:
-  the discrepancy fitted on top of it (nested, started from the better of its two parts) does
+  the discrepancy fitted on top of it (nested, fitted from both of its parts, the better kept) does
   not lower the BIC by more than BIC_MARGIN again. "unattributed" when the discrepancy (alone or
   on top of the best library effect) is supported and significant but no library effect is
   adequate; "none" otherwise.
@@ -1141,9 +1141,9 @@ def _fit_discrepancy(
     """Ridge-regularised spline moment + normal force fitted jointly with the base (and with the
     library ``effect``'s coordinates when given: the nested adequacy test) from ``v0``; the
     spline dof counted as trace((A + R)^-1 A) over the spline columns. ``alt``: (v, objective)
-    of another feasible start (the discrepancy alone, for the nested fit): taken when its
-    objective chi^2 + ridge is below ``chi2_ref`` (the nested fit starts from the better of its
-    parts, so it never ends worse than either)."""
+    of another feasible start (the discrepancy alone, for the nested fit): the fit is run from
+    both and the end point with the lower objective chi^2 + ridge kept, so the nested fit ends
+    no worse than either of its parts."""
     lib = effect_indices(effect) if effect else []
     cols = list(range(N_BASE)) + lib + DISC_IDX
     n0 = N_BASE + len(lib)
@@ -1157,11 +1157,6 @@ def _fit_discrepancy(
         ftol=opt.refit_ftol if opt.strict else 1e-4,
     )
     started_from = "given"
-    if alt is not None and alt[1] < chi2_ref:
-        v_alt = np.asarray(alt[0], dtype=float).copy()
-        times = [i for i in lib if i not in amplitude_indices(effect)]
-        v_alt[times] = v0[times]  # the library effect's times; its amplitude stays at zero
-        v0, started_from = v_alt, "discrepancy"
     if start is not None:  # GN step from the evaluation at v0 along cols
         v_gn = _ridge_gn_start(v0, cols, start, w, prior)
         rd = lm(problem, v_gn, cols, w, say=lm_say, **kw)
@@ -1169,6 +1164,15 @@ def _fit_discrepancy(
             rd = lm(problem, v0, cols, w, say=lm_say, start=start, **kw)
     else:
         rd = lm(problem, v0, cols, w, say=lm_say, **kw)
+    if alt is not None:
+        # also from the other part (the discrepancy alone, library amplitude zero): the end
+        # point with the lower objective, so the nested fit ends no worse than either part
+        v_alt = np.asarray(alt[0], dtype=float).copy()
+        times = [i for i in lib if i not in amplitude_indices(effect)]
+        v_alt[times] = v0[times]  # the library effect's times; its amplitude stays at zero
+        r2 = lm(problem, v_alt, cols, w, say=lm_say, **kw)
+        if int(r2.ev.status) == 0 and r2.ev.finite() and r2.cost < rd.cost:
+            rd, started_from = r2, "discrepancy"
     ev_d = rd.ev if rd.ev.jac.shape[1] == len(cols) else evaluate_ext(problem, rd.v, cols)
     Jw = w[:, None] * ev_d.jac
     A = Jw.T @ Jw
@@ -1421,7 +1425,7 @@ def _select(
     if signif:
         # nested test: does the discrepancy still find supported structure once the best library
         # effect is in? (a library effect that mimics an outside one leaves its time signature).
-        # It starts from the better of its two parts.
+        # It is fitted from both of its parts and the better end point kept.
         nested, nested_shape = _fit_discrepancy(
             problem,
             target,
