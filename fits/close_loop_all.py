@@ -8,8 +8,9 @@ flight's report.json present, so runs over different --flights in parallel combi
 the pitch and pitch-rate RMS before and after, the effect found and its fitted size, plus each
 flight's report.json and report.md (with plots) under fits/results/close_loop/<flight>/.
 ``--line auto`` (default): the fit's default line model (the declared lumped lines on every
-configuration); every library effect is refitted unless ``--candidates N``; ``--start fits`` (default): the baseline starts at the
-declared-model reconstruction in fits/results/<flight>.json (nominal where there is none).
+configuration); every library effect is refitted unless ``--candidates N``; ``--start fits``
+(default): the baseline starts at the declared-model reconstruction in
+fits/results/<flight>.json (nominal where there is none).
 """
 
 from __future__ import annotations
