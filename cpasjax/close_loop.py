@@ -1026,10 +1026,16 @@ def amplitude_significance(
     }
 
 
-def is_significant(sig: dict[str, Any]) -> bool:
-    """Several honest sigmas from zero and a stated share of the excess pitch-rate error."""
-    z = sig.get("z", float("nan"))
-    return bool(z >= SIGNIFICANCE_SIGMA and sig["excess_q_share"] >= MIN_EXCESS_SHARE)
+def is_supported(baseline: Fitted, f: Fitted, opt: CloseLoopOptions) -> bool:
+    """A library fit that may be named: it lowers the BIC by more than the margin, its amplitude
+    is ``opt.significance_sigma`` honest sigmas from zero, and it removes ``opt.min_excess_share``
+    of the excess pitch-rate error."""
+    sig = f.significance
+    return bool(
+        baseline.bic - f.bic > opt.bic_margin
+        and sig.get("z", 0.0) >= opt.significance_sigma
+        and sig.get("excess_q_share", 0.0) >= opt.min_excess_share
+    )
 
 
 def _effect_fitted(name: str, rc: LMResult, target, w, lnN) -> Fitted:
@@ -1382,16 +1388,11 @@ def _decide(
     effect explains it) or "none".
 
     A library effect is named when it lowers the BIC by more than the margin, is physically
-    significant (:func:`is_significant`), and is adequate: the discrepancy fitted on top of it
+    significant (:func:`is_supported`), and is adequate: the discrepancy fitted on top of it
     (``nested``) does not lower the BIC by more than the margin again. The discrepancy alone
     counts as structure when it lowers the BIC by more than the margin and removes the stated
     share of the excess pitch-rate error."""
-    lib_ok = (
-        best is not None
-        and baseline.bic - best.bic > opt.bic_margin
-        and best.significance.get("z", 0.0) >= opt.significance_sigma
-        and best.significance.get("excess_q_share", 0.0) >= opt.min_excess_share
-    )
+    lib_ok = best is not None and is_supported(baseline, best, opt)
     disc_ok = (
         baseline.bic - disc.bic > opt.bic_margin
         and disc.significance.get("excess_q_share", 0.0) >= opt.min_excess_share
@@ -1410,13 +1411,7 @@ def _select(
 ) -> CloseLoopResult:
     say = opt.say
     say("stage 5/5: model selection (BIC under the noise model), significance, adequacy")
-    signif = [
-        c
-        for c in cands
-        if baseline.bic - c.bic > opt.bic_margin
-        and c.significance.get("z", 0.0) >= opt.significance_sigma
-        and c.significance.get("excess_q_share", 0.0) >= opt.min_excess_share
-    ]
+    signif = [c for c in cands if is_supported(baseline, c, opt)]
     best_any = min(cands, key=lambda c: c.bic) if cands else None
     best = min(signif, key=lambda c: c.bic) if signif else best_any
     d_disc = baseline.chi2 - disc.chi2

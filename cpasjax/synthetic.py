@@ -19,8 +19,16 @@ import numpy as np
 from . import api, fit
 from .config import Params
 from .model.effects import Effects
+from .params import TABLE2_KEYS
 
-__all__ = ["FINER_MODEL", "FINER_TOLERANCES", "UNSEEN_CASES", "FinerModel", "UnseenCase"]
+__all__ = [
+    "FINER_MODEL",
+    "FINER_TOLERANCES",
+    "UNSEEN_CASES",
+    "FinerModel",
+    "UnseenCase",
+    "table2_truth",
+]
 
 FINER_MODEL = {
     "line_nodes_factor": 2,
@@ -29,6 +37,14 @@ FINER_MODEL = {
 }
 """How the truth model differs from the declared one (:func:`cpasjax.variant_system`)."""
 FINER_TOLERANCES = {"rtol": 1e-9, "atol": 1e-9, "deck_rtol": 1e-10}
+
+
+def table2_truth(flight) -> Params:
+    """A flight's nominal parameters with its own Table 2 aero row (the truth of the unseen-flight
+    table)."""
+    row = api.reference()["tests"][flight.test_id]
+    nom = api.nominal_params_for(flight)
+    return nom.replace(**{k: float(row[key]) for k, key in TABLE2_KEYS.items() if key in row})
 
 
 class FinerModel:

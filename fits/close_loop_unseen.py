@@ -34,13 +34,6 @@ ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "fits" / "results" / "close_loop_unseen"
 
 
-def truth_for(flight) -> cj.Params:
-    """The template's nominal parameters with its own Table 2 aero row."""
-    row = cj.reference()["tests"][flight.test_id]
-    nom = cj.nominal_params_for(flight)
-    return nom.replace(**{k: float(row[key]) for k, key in cj.TABLE2_KEYS.items() if key in row})
-
-
 def run_case(name, case, template, truth, finer, problem, seed) -> dict:
     t0 = time.perf_counter()
     syn = finer.flight(template, truth, case.effects_pytree(), seed=seed, test_id=f"unseen-{name}")
@@ -147,7 +140,7 @@ def main(argv=None) -> int:
     if not a.summary_only:
         flight = cj.load_flight(ROOT / "flights" / a.template)
         template = fit.target_from_flight(flight, stride=a.stride)
-        truth = truth_for(flight)
+        truth = synthetic.table2_truth(flight)
         finer = synthetic.FinerModel()
         problem = cl.make_ext_problem(template)
         for i, n in enumerate(names):

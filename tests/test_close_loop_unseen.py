@@ -29,10 +29,7 @@ FLIGHTS = Path(__file__).parent.parent / "flights"
 def setting():
     flight = cj.load_flight(FLIGHTS / "CDT39")
     template = fit.target_from_flight(flight, stride=2)
-    row = cj.reference()["tests"]["CDT39"]
-    truth = cj.nominal_params_for(flight).replace(
-        **{k: float(row[key]) for k, key in cj.TABLE2_KEYS.items() if key in row}
-    )
+    truth = synthetic.table2_truth(flight)
     return template, truth, synthetic.FinerModel(), cl.make_ext_problem(template)
 
 
