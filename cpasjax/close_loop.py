@@ -730,8 +730,8 @@ class Fitted:
 def _score(f: Fitted, noise: NoiseModel, w: np.ndarray) -> Fitted:
     """``f`` with its BIC under ``noise`` (and the white one beside it)."""
     c, b = noise.bic(f.ev, w, f.k)
-    n = int(np.sum(w > 0))
-    return dataclasses.replace(f, chi2_eff=c, bic=b, bic_white=f.chi2 + f.k * math.log(n))
+    _, b_white = white_noise_model(w, f.ev.e.size).bic(f.ev, w, f.k)
+    return dataclasses.replace(f, chi2_eff=c, bic=b, bic_white=b_white)
 
 
 @dataclass
