@@ -1,7 +1,8 @@
 """Reader and validator of one flight folder: ``meta.json``, ``bet.csv`` and optional ``loads.csv``.
 
 This is the I/O edge of cpasjax: everything here is plain numpy (float64) and Python, not JAX. The
-format is described in BET_FORMAT.md (docs). Times are seconds from ramp clear (t-RC).
+format is described in docs/flight_format.md (JSON Schema: docs/meta.schema.json). Times are
+seconds from ramp clear (t-RC).
 
 Every problem found raises :class:`cpasjax.errors.DataError` naming the file, the field or column,
 the 1-based line number in the file where it applies (header = line 1) and what was expected. Only
@@ -14,6 +15,7 @@ Missing values (empty CSV fields) are carried as NaN in ``Channels.values`` toge
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -259,6 +261,9 @@ class Channels:
     """Column name -> bool array, True where a value is present."""
     rate_hz: float = BET_RATE_HZ
     """Nominal sample rate, Hz."""
+    extra: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """Columns beyond the format's, by name, in file order: float64 (NaN where empty) when
+    every cell is a number, else the text. Kept for the analyst, ignored by the model."""
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -409,7 +414,9 @@ def _read_text(file: Path) -> str:
             file, None, f"not UTF-8 text (byte {e.start})", "UTF-8 encoded text", row=line
         ) from e
     if not text.strip():
-        raise DataError(file, None, "file is empty", f"the {file.name} content of BET_FORMAT.md")
+        raise DataError(
+            file, None, "file is empty", f"the {file.name} content of docs/flight_format.md"
+        )
     return text
 
 
@@ -653,7 +660,7 @@ def _parse_table1(t: _Obj) -> Table1:
 
 
 def _parse_events(ev: _Obj) -> dict[str, float]:
-    """Event times (s t-RC): known names, ramp clear = 0, and the order of BET_FORMAT.md."""
+    """Event times (s t-RC): known names, ramp clear = 0, and the order of docs/flight_format.md."""
     f = ev.file
     known = REQUIRED_EVENTS + OPTIONAL_EVENTS
     for name in ev.raw:
@@ -829,54 +836,59 @@ def _describe(column: str) -> str:
     return f"'{column}' ({_QUANTITY_WORDS.get(q, q)} in {_UNIT_WORDS.get(u, u)})"
 
 
-def _check_header(file: Path, header: list[str], columns: tuple[str, ...]) -> None:
-    """DataError naming the first missing, extra, misordered or wrongly-united column."""
-    expected_header = ",".join(columns)
-    for pos, want in enumerate(columns):
+def _check_header(file: Path, header: list[str], columns: tuple[str, ...]) -> list[int]:
+    """Position in ``header`` of every required column (read by name, in any order; other
+    columns are extra: kept, ignored by the model). DataError naming the first missing,
+    repeated, unnamed or wrongly-united column."""
+    required = ",".join(columns)
+    expected_all = f"the columns {required} (any order; extra columns are kept)"
+    seen: dict[str, int] = {}
+    for pos, name in enumerate(header):
         n = pos + 1
-        if pos >= len(header):
+        if name == "":
+            raise DataError(
+                file, f"column {n}", f"column {n} has no name", "a name for every column", row=1
+            )
+        if name in seen:
             raise DataError(
                 file,
-                want,
-                f"missing column {n} (header has {len(header)} columns)",
-                f"{_describe(want)} at column {n}; header {expected_header}",
+                name,
+                f"column {n} repeats '{name}' (column {seen[name] + 1})",
+                "each column name once",
                 row=1,
             )
-        got = header[pos]
-        if got == want:
+        seen[name] = pos
+    positions = []
+    for want in columns:
+        if want in seen:
+            positions.append(seen[want])
             continue
-        if got.lower() == want.lower():
-            problem = f"column {n} is '{got}': names are case-sensitive"
-        elif _quantity_of(got) == _quantity_of(want) and got != _quantity_of(want):
-            problem = (
-                f"column {n} is '{got}': wrong unit '{_unit_of(got)}' for "
-                f"{_QUANTITY_WORDS.get(_quantity_of(want), want)}"
+        for pos, got in enumerate(header):
+            n = pos + 1
+            if got in columns:
+                continue
+            if got.lower() == want.lower():
+                problem = f"column {n} is '{got}': names are case-sensitive"
+            elif _quantity_of(got) == _quantity_of(want) and got != _quantity_of(want):
+                problem = (
+                    f"column {n} is '{got}': wrong unit '{_unit_of(got)}' for "
+                    f"{_QUANTITY_WORDS.get(_quantity_of(want), want)}"
+                )
+            elif got == _quantity_of(want):
+                problem = f"column {n} is '{got}': missing unit suffix"
+            else:
+                continue
+            raise DataError(
+                file, want, problem, f"{_describe(want)} as '{want}'; {expected_all}", row=1
             )
-        elif got == _quantity_of(want):
-            problem = f"column {n} is '{got}': missing unit suffix"
-        elif got in columns:
-            where = columns.index(got) + 1
-            problem = f"column {n} is '{got}', which belongs at column {where} (misordered columns)"
-        elif want not in header:
-            problem = f"missing column '{want}' (column {n} is '{got}')"
-        else:
-            problem = f"unexpected column '{got}' at column {n}"
         raise DataError(
             file,
             want,
-            problem,
-            f"{_describe(want)} at column {n}; header {expected_header}",
+            f"missing column '{want}' (header {short(','.join(header), 120)})",
+            f"{_describe(want)}; {expected_all}",
             row=1,
         )
-    if len(header) > len(columns):
-        n = len(columns) + 1
-        raise DataError(
-            file,
-            header[len(columns)] or f"column {n}",
-            f"extra column {n} '{header[len(columns)]}' after '{columns[-1]}'",
-            f"exactly {len(columns)} columns; header {expected_header}",
-            row=1,
-        )
+    return positions
 
 
 class _Span:
@@ -952,8 +964,11 @@ def _read_csv(
     if not file.is_file():
         raise DataError(file, None, "is not a regular file", f"a {file.name} file")
     reader = csv.reader(_lines(file, MAX_LINE_BYTES))
-    ncol = len(columns)
+    ncol = len(columns)  # fields per row: len(header), once the header is read
     header_text = ",".join(columns)
+    pos: list[int] = list(range(ncol))  # position of each required column in a row
+    extra_pos: list[int] = []  # positions of the extra columns
+    extra_rows: list[list[str]] = []
     dt = 1.0 / rate_hz
     ranges = [COLUMN_RANGES.get(c) for c in columns]
     rows: list[list[float]] = []
@@ -1017,8 +1032,11 @@ def _read_csv(
                     f"header {header_text}",
                     row=1,
                 )
-            _check_header(file, row, columns)
+            pos = _check_header(file, row, columns)
+            extra_pos = [i for i in range(len(row)) if i not in set(pos)]
             header = row
+            ncol = len(row)
+            header_text = ",".join(row)
             continue
         if blank_from is not None:
             raise DataError(
@@ -1036,9 +1054,9 @@ def _read_csv(
                 f"{ncol} comma-separated fields ({header_text})",
                 row=line,
             )
-        values = [math.nan] * ncol
+        values = [math.nan] * len(columns)
         # time cell
-        cell = row[0]
+        cell = row[pos[0]]
         t = _cell_value(cell) if cell else None
         if t is None or not math.isfinite(t):
             _raise_gap(gap)
@@ -1074,7 +1092,7 @@ def _read_csv(
             raise DataError(
                 file,
                 columns[0],
-                f"time {t:.6f} s is off the {rate_hz:g} Hz grid",
+                f"time {t:.6f} s is off the {rate_hz:g} Hz grid" + _rate_hint(rows, t, rate_hz),
                 f"time_s = k x {dt:g} s (within {TIME_GRID_TOL_S:g} s)",
                 row=line,
             )
@@ -1093,14 +1111,15 @@ def _read_csv(
                 gap = DataError(
                     file,
                     columns[0],
-                    f"time jumps from {t_prev:g} s to {t:g} s: {_frames(step - 1)} missing",
+                    f"time jumps from {t_prev:g} s to {t:g} s: {_frames(step - 1)} missing"
+                    + _rate_hint(rows, t, rate_hz),
                     f"one row every {dt:g} s (missing values are empty fields, not missing rows)",
                     row=line,
                 )
         values[0] = t
         # data cells
-        for j in range(1, ncol):
-            cell = row[j]
+        for j in range(1, len(columns)):
+            cell = row[pos[j]]
             if cell == "":
                 continue
             x = _cell_value(cell)
@@ -1125,7 +1144,7 @@ def _read_csv(
                         break
                     if nxt is None or len(nxt[1]) != ncol:
                         break
-                    v = _cell_value(nxt[1][j]) if nxt[1][j] else 0.0
+                    v = _cell_value(nxt[1][pos[j]]) if nxt[1][pos[j]] else 0.0
                     if v is None or math.isfinite(v):
                         break
                     count, last = count + 1, nxt[0]
@@ -1149,24 +1168,51 @@ def _read_csv(
                 )
             values[j] = x
         rows.append(values)
+        extra_rows.append([row[i] for i in extra_pos])
         lines.append(line)
         k_prev = k
 
     _raise_gap(gap)
     if header is None:
-        raise DataError(file, None, "file is empty", f"the {file.name} content of BET_FORMAT.md")
+        raise DataError(
+            file, None, "file is empty", f"the {file.name} content of docs/flight_format.md"
+        )
     if not rows:
         raise DataError(
             file, None, "no data rows after the header", f"one row per frame at {rate_hz:g} Hz"
         )
     span.last(rows[-1][0], lines[-1])
-    data = np.asarray(rows, dtype=np.float64).reshape(len(rows), ncol)
+    data = np.asarray(rows, dtype=np.float64).reshape(len(rows), len(columns))
     line_arr = np.asarray(lines, dtype=np.int64)
     values = {c: _ro(data[:, j].copy()) for j, c in enumerate(columns) if j}
     mask = {c: _ro(np.isfinite(v)) for c, v in values.items()}
+    extra = {header[i]: _extra_column([r[k] for r in extra_rows]) for k, i in enumerate(extra_pos)}
     return Channels(
-        time_s=_ro(data[:, 0].copy()), values=values, mask=mask, rate_hz=rate_hz
+        time_s=_ro(data[:, 0].copy()), values=values, mask=mask, rate_hz=rate_hz, extra=extra
     ), line_arr
+
+
+def _rate_hint(rows: list, t: float, rate_hz: float) -> str:
+    """At the second frame: the sample rate the file seems to have, and what to do about it."""
+    if len(rows) != 1:
+        return ""
+    dt = t - rows[0][0]
+    if dt <= 0:
+        return ""
+    return (
+        f" (frames {dt:g} s apart from the start: the file looks sampled at {1.0 / dt:.4g} Hz; "
+        f"this file must be sampled at {rate_hz:g} Hz: resample it onto k x {1.0 / rate_hz:g} s, "
+        "docs/flight_format.md)"
+    )
+
+
+def _extra_column(cells: list[str]) -> np.ndarray:
+    """An extra column's cells: float64 (NaN where empty) when every cell is a number or empty,
+    else the text as written (object array). Read-only; never checked against a range."""
+    vals = [math.nan if c == "" else _cell_value(c) for c in cells]
+    if all(v is not None for v in vals):
+        return _ro(np.asarray(vals, dtype=np.float64))
+    return _ro(np.asarray(cells, dtype=object))
 
 
 def _bad_cell(cell: str) -> str:

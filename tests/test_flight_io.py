@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -267,7 +268,12 @@ def test_header_missing_column(tmp_path: Path) -> None:
 
     edit_csv(folder, drop)
     assert_message(
-        error_of(folder), "bet.csv: line_load_lbf", "missing column 10", EXPECTED_HEADER, row=1
+        error_of(folder),
+        "bet.csv: line_load_lbf",
+        "missing column 'line_load_lbf'",
+        EXPECTED_HEADER,
+        "any order",
+        row=1,
     )
 
 
@@ -280,52 +286,64 @@ def test_header_missing_middle_column(tmp_path: Path) -> None:
 
     edit_csv(folder, drop)
     assert_message(
-        error_of(folder),
-        "bet.csv: ax_g",
-        "column 4 is 'az_g'",
-        "'ax_g'",
-        "at column 4",
-        EXPECTED_HEADER,
-        row=1,
+        error_of(folder), "bet.csv: ax_g", "missing column 'ax_g'", EXPECTED_HEADER, row=1
     )
 
 
-def test_header_extra_column(tmp_path: Path) -> None:
+def test_header_extra_columns_are_kept_and_ignored(tmp_path: Path) -> None:
+    """Columns beyond the format's are read by name and kept (numbers as float, text as text);
+    the model's channels are those of the same file without them."""
     folder = copy_flight(tmp_path)
 
     def add(rows: Rows) -> None:
-        rows[0].append("temp_degf")
-        for r in rows[1:]:
-            r.append("1")
+        rows[0][1:1] = ["temp_degf"]
+        rows[0].append("operator_note")
+        for k, r in enumerate(rows[1:]):
+            r[1:1] = ["" if k == 3 else f"{20 + k * 0.5:g}"]
+            r.append("ok" if k % 2 else "")
 
     edit_csv(folder, add)
-    assert_message(
-        error_of(folder),
-        "bet.csv: temp_degf",
-        "extra column 11",
-        "exactly 10 columns",
-        EXPECTED_HEADER,
-        row=1,
-    )
+    fl = load_flight(folder)
+    ref = load_flight(FLIGHTS / "CDT39")
+    assert fl.bet.columns == ref.bet.columns
+    for c in ref.bet.columns:
+        assert np.array_equal(fl.bet.values[c], ref.bet.values[c], equal_nan=True), c
+    assert list(fl.bet.extra) == ["temp_degf", "operator_note"]
+    t = fl.bet.extra["temp_degf"]
+    assert t.dtype == np.float64 and t[0] == 20.0 and math.isnan(t[3]) and t[4] == 22.0
+    assert list(fl.bet.extra["operator_note"][:3]) == ["", "ok", ""]
+    assert not t.flags.writeable
 
 
-def test_header_misordered(tmp_path: Path) -> None:
+def test_header_any_column_order(tmp_path: Path) -> None:
     folder = copy_flight(tmp_path)
 
-    def swap(rows: Rows) -> None:
+    def shuffle(rows: Rows) -> None:
         for r in rows:
-            r[5], r[6] = r[6], r[5]
+            r[:] = r[::-1]  # time_s last
 
-    edit_csv(folder, swap)
+    edit_csv(folder, shuffle)
+    fl, ref = load_flight(folder), load_flight(FLIGHTS / "CDT39")
+    assert np.array_equal(fl.bet.time_s, ref.bet.time_s)
+    for c in ref.bet.columns:
+        assert np.array_equal(fl.bet.values[c], ref.bet.values[c], equal_nan=True), c
+    assert not fl.bet.extra
+
+
+def test_header_repeated_or_unnamed_column(tmp_path: Path) -> None:
+    folder = copy_flight(tmp_path)
+    edit_csv(folder, lambda rows: [r.append(r[2]) for r in rows])  # q_dps twice
+    assert_message(error_of(folder), "bet.csv: q_dps", "column 11 repeats 'q_dps'", row=1)
+    folder = copy_flight(tmp_path / "b")
+    edit_csv(folder, lambda rows: [r.append("" if i == 0 else "1") for i, r in enumerate(rows)])
+    assert_message(error_of(folder), "bet.csv: column 11", "column 11 has no name", row=1)
+
+
+def test_other_sample_rate_refused_clearly(tmp_path: Path) -> None:
+    folder = copy_flight(tmp_path)
+    edit_csv(folder, lambda rows: rows.__delitem__(slice(2, None, 2)))  # every 2nd frame: 50 Hz
     assert_message(
-        error_of(folder),
-        "bet.csv: vx_fps",
-        "column 6 is 'vz_fps'",
-        "belongs at column 7",
-        "misordered",
-        "'vx_fps'",
-        EXPECTED_HEADER,
-        row=1,
+        error_of(folder), "bet.csv: time_s", "looks sampled at 50 Hz", "sampled at 100 Hz", row=3
     )
 
 
@@ -348,7 +366,6 @@ def test_header_wrong_unit(tmp_path: Path, wrong: str, right: str, pos: int) -> 
         f"column {pos} is '{wrong}'",
         "wrong unit",
         f"'{right}'",
-        f"at column {pos}",
         EXPECTED_HEADER,
         row=1,
     )
