@@ -11,6 +11,7 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 _cache.enable_compilation_cache()
 
+from . import provenance  # noqa: E402  (the module: provenance.provenance(), flight_inputs())
 from .api import (  # noqa: E402
     as_flight,
     conditions_from_flight,
@@ -52,6 +53,7 @@ from .model.simulate import (  # noqa: E402
     handover_class,
 )
 from .params import PARAM_SPECS, TABLE2_KEYS, ParamSpec  # noqa: E402
+from .results import FitRecord, MonteCarloRun, load_fit, load_montecarlo  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = [
@@ -70,7 +72,9 @@ __all__ = [
     "EffectField",
     "EffectSpec",
     "Effects",
+    "FitRecord",
     "Flight",
+    "MonteCarloRun",
     "Params",
     "SimOptions",
     "Simulator",
@@ -85,7 +89,9 @@ __all__ = [
     "disable_compilation_cache",
     "enable_compilation_cache",
     "handover_class",
+    "load_fit",
     "load_flight",
+    "load_montecarlo",
     "load_reference",
     "make_conditions",
     "make_simulator",
@@ -93,6 +99,7 @@ __all__ = [
     "nominal_params",
     "nominal_params_for",
     "pad_grid",
+    "provenance",
     "reference",
     "sim_options",
     "simulate",

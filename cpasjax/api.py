@@ -97,7 +97,33 @@ def make_simulator(configuration: str = "standard", options: SimOptions | None =
     return Simulator(system(), configuration, options or SimOptions())
 
 
-def sim_options(line: str = "lumped", **kw) -> SimOptions:
+LINE_MODELS = ("auto", "lumped", "massless")
+"""The ``--line`` choices of every command: auto = :func:`default_line`."""
+
+
+def default_line(configuration: str | None = None) -> str:
+    """The line model of ``--line auto`` (every command, and the Python API's "auto"): the
+    declared lumped-mass lines on every configuration.
+
+    The massless single-link line (``--line massless``, the paper's simple model) is 2-3x
+    cheaper to fit on standard flights but biased: on synthetic flights made with the declared
+    model it lands many of its own sigmas from the truth (Mated_cmq -14 %, D +6 %, KCm_ptv -2 %;
+    README "Coverage"), and on backstop_reposition flights its forward sensitivities are
+    unstable (they grow like exp(16 t) after the confluence release on CDT310, at any
+    tolerance)."""
+    return "lumped"
+
+
+def resolve_line(line: str, configuration: str | None = None) -> str:
+    """``line`` with "auto" replaced by :func:`default_line` (ValueError for an unknown one)."""
+    if line not in LINE_MODELS:
+        raise ValueError(f"line model {line!r}: expected one of {', '.join(LINE_MODELS)}")
+    return default_line(configuration) if line == "auto" else line
+
+
+def sim_options(line: str = "auto", **kw) -> SimOptions:
+    """Simulator options for a line model ("auto": :func:`default_line`)."""
+    line = resolve_line(line)
     kw.setdefault("max_steps", 65536 if line == "lumped" else 16384)
     return SimOptions(line=line, **kw)
 
@@ -123,17 +149,20 @@ def simulate(
     flight: Flight | str | Path,
     params: Params | None = None,
     *,
-    line: str = "lumped",
+    line: str = "auto",
     options: SimOptions | None = None,
     loads: bool = False,
     effects: Effects | None = None,
 ) -> Solution:
     """Simulate a flight's conditions on its BET time base (and loads.csv base if ``loads``);
-    ``effects``: model effects beyond the declared model switched on (default none)."""
+    ``line``: "auto" (:func:`default_line`), "lumped" or "massless"; ``effects``: model effects
+    beyond the declared model switched on (default none)."""
     fl = as_flight(flight)
     cond = conditions_from_flight(fl)
     params = nominal_params_for(fl) if params is None else params
-    sim = make_simulator(fl.configuration, options or sim_options(line))
+    sim = make_simulator(
+        fl.configuration, options or sim_options(resolve_line(line, fl.configuration))
+    )
     ts, n = pad_grid(fl.bet.time_s, 1024)
     loads_ts, n_loads = (None, None)
     if loads and fl.loads is not None:

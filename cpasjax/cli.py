@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -59,6 +60,8 @@ class Subcommand:
     """Runs the subcommand; returns the exit status."""
     exit_one: str = "not used"
     """What exit status 1 means for this subcommand (the ``--help`` epilog)."""
+    example: str = ""
+    """One example command line (the ``--help`` epilog)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -184,6 +187,39 @@ def format_summary(flight: Flight) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
+# example
+# ---------------------------------------------------------------------------------------------
+
+
+def _add_example_parser(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``cpasjax example``."""
+    parser.add_argument(
+        "flight", nargs="?", metavar="FLIGHT", help="a shipped flight (CDT39, ...; --list)"
+    )
+    parser.add_argument("dest", nargs="?", metavar="DIR", help="new folder to copy it into")
+    parser.add_argument("--list", action="store_true", help="list the shipped flights")
+
+
+def _cmd_example(args: argparse.Namespace) -> int:
+    from cpasjax.examples import copy_example, example_flights, example_path
+
+    def run() -> int:
+        if args.list or args.flight is None:
+            for name in example_flights():
+                print(f"{name:8s} {example_path(name)}")
+            return EXIT_OK
+        if args.dest is None:
+            raise DataError("DIR", None, "missing", "a new folder: cpasjax example FLIGHT DIR")
+        dest = copy_example(args.flight, args.dest)
+        print(
+            f"copied {args.flight} to {dest} (cpasjax check {dest}; cpasjax fit {dest} --out ...)"
+        )
+        return EXIT_OK
+
+    return run_guarded(run, getattr(args, "debug", False))
+
+
+# ---------------------------------------------------------------------------------------------
 # Registration and entry point
 # ---------------------------------------------------------------------------------------------
 
@@ -194,6 +230,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         help="validate flight folder(s) and print a summary",
         add_parser=_add_check_parser,
         run=_cmd_check,
+        example="cpasjax check flights/CDT39 flights/CDT310",
     ),
     Subcommand(
         name="simulate",
@@ -201,6 +238,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         add_parser=lambda p: _lazy("sim_cli", "add_simulate_parser")(p),
         run=lambda a: _lazy("sim_cli", "cmd_simulate")(a),
         exit_one="the simulation did not complete (solver status)",
+        example="cpasjax simulate flights/CDT39 --out out/sim --params out/CDT39/fit.json",
     ),
     Subcommand(
         name="fit",
@@ -208,6 +246,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         add_parser=lambda p: _lazy("fit_cli", "add_fit_arguments")(p),
         run=lambda a: _lazy("fit_cli", "cmd_fit")(a),
         exit_one="the fit finished without converging (outputs written)",
+        example="cpasjax fit flights/CDT39 --out out/CDT39 --t-range=-3,6",
     ),
     Subcommand(
         name="close-loop",
@@ -215,6 +254,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         add_parser=lambda p: _lazy("close_loop_cli", "add_close_loop_parser")(p),
         run=lambda a: _lazy("close_loop_cli", "cmd_close_loop")(a),
         exit_one="not used",
+        example="cpasjax close-loop flights/CDT39 --out out/CDT39-loop",
     ),
     Subcommand(
         name="montecarlo",
@@ -222,6 +262,14 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         add_parser=lambda p: _lazy("mc_cli", "add_montecarlo_parser")(p),
         run=lambda a: _lazy("mc_cli", "cmd_montecarlo")(a),
         exit_one="some chunks failed (completed chunks kept: rerun to resume)",
+        example="cpasjax montecarlo flights/CDT39 --n 1000 --out out/mc",
+    ),
+    Subcommand(
+        name="example",
+        help="copy a shipped flight folder out of the package (or --list them)",
+        add_parser=_add_example_parser,
+        run=_cmd_example,
+        example="cpasjax example CDT39 my_flight",
     ),
     Subcommand(
         name="window-tune",
@@ -229,6 +277,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         add_parser=lambda p: _lazy("mc_cli", "add_window_tune_parser")(p),
         run=lambda a: _lazy("mc_cli", "cmd_window_tune")(a),
         exit_one="not used",
+        example="cpasjax window-tune flights/CDT39 --n 64 --out out/tune",
     ),
 )
 
@@ -274,7 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
             cmd.name,
             help=cmd.help,
             description=cmd.help,
-            epilog=EXIT_TEXT.format(one=cmd.exit_one),
+            epilog=textwrap.fill(EXIT_TEXT.format(one=cmd.exit_one), 88)
+            + (f"\n\nexample:\n  {cmd.example}" if cmd.example else ""),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         cmd.add_parser(p)
         p.add_argument(
@@ -285,6 +336,17 @@ def build_parser() -> argparse.ArgumentParser:
         )
         p.add_argument(
             "--no-cache", action="store_true", default=argparse.SUPPRESS, help=_NO_CACHE_HELP
+        )
+        if not any("--quiet" in a.option_strings for a in p._actions):
+            p.add_argument(
+                "-q", "--quiet", action="store_true", help="no progress on stderr (results only)"
+            )
+        p.add_argument(
+            "-v",
+            "--verbose",
+            action="count",
+            default=0,
+            help="more progress on stderr (every Levenberg-Marquardt iteration)",
         )
         p.set_defaults(run=cmd.run)
     return parser
@@ -297,6 +359,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help, --version, usage errors
         return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
+    from cpasjax import log
+
+    log.configure(-1 if getattr(args, "quiet", False) else int(getattr(args, "verbose", 0)))
     if getattr(args, "no_cache", False):
         from cpasjax.cache import disable_compilation_cache
 

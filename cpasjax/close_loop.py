@@ -49,7 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import fit, inference, uncertainty
+from . import api, fit, inference, uncertainty
 from .atomic import json_safe
 from .config import PARAM_NAMES, Params
 from .errors import DataError
@@ -663,16 +663,26 @@ class CloseLoopOptions:
     """Without a given start: start from the lowest-cost Table 2 aero row
     (:func:`cpasjax.fit.search_start`)."""
     frame_search: int = 2
-    """fit_with_effect: the command-frame search after the joint fit (:func:`fit.frame_search`;
-    0: off)."""
+    """The command-frame search (:func:`fit.frame_search`, up to this many frames each way; 0:
+    off) after the baseline fit, after the refits of the ``frame_search_candidates`` best
+    library candidates, and after fit_with_effect's joint fit. The cost is piecewise smooth in
+    the parameters (the command sits on a 100 Hz frame), so a refit started in the baseline's
+    frame stalls at the frame boundary when the effect moves the command (a synthetic tip-off
+    flight: "no decrease at lambda 3e8", 21 Gauss-Newton sigmas short)."""
+    frame_search_candidates: int = 2
+    """How many library candidates (the lowest BICs among those that beat the baseline by the
+    margin) get the command-frame search."""
     model_form: bool = False
     """fit_with_effect: add the model-form covariance (:func:`cpasjax.fit.model_form_terms`) to
     the sigmas (the CLI's ``fit --effect`` turns it on)."""
     verbose: bool = True
     log: Callable[[str], None] | None = None
+    """Where progress goes (default print; the CLI: the ``cpasjax`` logger on stderr)."""
+    log_detail: Callable[[str], None] | None = None
+    """Where per-iteration lines go (default ``log``; the CLI: the logger's debug level, ``-v``)."""
 
     def line_for(self, configuration: str) -> str:
-        return fit.default_line(configuration) if self.line == "auto" else self.line
+        return api.resolve_line(self.line, configuration)
 
     def say(self, msg: str) -> None:
         if self.verbose:
@@ -680,6 +690,10 @@ class CloseLoopOptions:
                 print(msg, flush=True)
             else:
                 self.log(msg)
+
+    def say_detail(self, msg: str) -> None:
+        if self.verbose:
+            (self.log_detail or self.say)(msg)
 
 
 @dataclass
@@ -706,6 +720,8 @@ class Fitted:
     significance: dict = field(default_factory=dict)
     """Library effects: amplitude, honest sigma, z (Mahalanobis, honest) and the share of the
     excess pitch-rate error removed."""
+    frame_search: dict | None = None
+    """The command-frame search's outcome (:class:`cpasjax.fit.FrameSearch`; None: not run)."""
 
     def to_dict(self) -> dict[str, Any]:
         return json_safe(
@@ -723,6 +739,7 @@ class Fitted:
                 "converged": self.converged,
                 "criteria": self.criteria,
                 "message": self.message,
+                "command_frame_search": self.frame_search,
             }
         )
 
@@ -999,6 +1016,48 @@ def _refit_with(
     return _effect_fitted(name, rc, target, w, lnN), n_eval, cols
 
 
+def _frame_searched(
+    problem, f: Fitted, cols, w, make_fitted, opt, lm_say, max_iter, label, ftol=None
+):
+    """``f`` after the command-frame search (:func:`fit.frame_search`): neighbouring frames
+    refitted with the command held, a consistent (or observed) cheaper one taken. Returns
+    (Fitted, search, evaluations)."""
+    n_eval = 0
+    if not opt.frame_search or int(f.ev.status) != 0 or not f.ev.finite():
+        return f, None, 0
+    observed_s = fit.observed_command_s(problem)
+
+    def refit(transform, f_from):
+        nonlocal n_eval
+        rc = lm(
+            transform(problem),
+            f_from.v,
+            cols,
+            w,
+            max_iter=max_iter,
+            name=f"{label} held frame",
+            say=lm_say,
+            strict=opt.strict,
+            ftol=ftol or (opt.refit_ftol if opt.strict else 1e-4),
+        )
+        n_eval += rc.evaluations
+        f_new = make_fitted(rc)
+        return f_new, f_new.ev, 0.5 * f_new.chi2, f_new.message
+
+    opt.say(f"  {label}: command-frame search (up to {opt.frame_search} frames each way)")
+    f_new, _, _, frames = fit.frame_search(
+        refit,
+        f,
+        f.ev,
+        0.5 * f.chi2,
+        max_frames=opt.frame_search,
+        say=opt.say,
+        observed_s=observed_s,
+    )
+    f_new.frame_search = frames.to_dict()
+    return f_new, frames, n_eval
+
+
 def amplitude_significance(
     f: Fitted, target: fit.Target, w: np.ndarray, name: str, rms_ref: dict, sigma_q: float
 ) -> dict[str, Any]:
@@ -1260,27 +1319,41 @@ def close_loop(
     lnN = math.log(N)
     sigma_q = q_noise_dps(target)
     v, search = _start_v(problem, target, start, w, opt.start_search, say)
-    lm_say = say if opt.verbose else None
+    lm_say = opt.say_detail if opt.verbose else None
 
     # 1. baseline
     say(f"[close-loop {target.test_id}] stage 1/5: baseline fit (9 parameters, {line} line)")
     v, cur, res, _ = _baseline_fit(problem, target, v, opt, lm_say, strict=opt.strict)
-    v_base = v.copy()
-    chi2_0 = _chi2(cur, w)
-    baseline = Fitted(
+
+    def baseline_fitted(rc) -> Fitted:
+        c2 = _chi2(rc.ev, w)
+        return Fitted(
+            "baseline",
+            rc.v.copy(),
+            rc.ev,
+            c2,
+            N_BASE,
+            c2 + N_BASE * lnN,
+            rms(target, rc.ev),
+            {},
+            _base_values(target, rc.v),
+            rc.message,
+            rc.criteria,
+            converged=bool(rc.converged),
+        )
+
+    baseline, _, _ = _frame_searched(
+        problem,
+        baseline_fitted(res),
+        list(range(N_BASE)),
+        w,
+        baseline_fitted,
+        opt,
+        lm_say,
+        opt.max_iter,
         "baseline",
-        v_base,
-        cur,
-        chi2_0,
-        N_BASE,
-        chi2_0 + N_BASE * lnN,
-        rms(target, cur),
-        {},
-        _base_values(target, v_base),
-        res.message,
-        res.criteria,
-        converged=bool(res.converged),
     )
+    v_base, chi2_0 = baseline.v.copy(), baseline.chi2
     say(f"  baseline chi2 {chi2_0:.1f} (N {N}), rms " + _fmt_rms(baseline.rms))
 
     # 2. analysis + projection
@@ -1350,6 +1423,32 @@ def close_loop(
             f"{'converged' if f.converged else 'NOT converged'}; "
             + ", ".join(f"{a}={b}" for a, b in f.parameters.items())
         )
+    contenders = sorted(
+        (c for c in cands if baseline.bic - c.bic > opt.bic_margin), key=lambda c: c.bic
+    )[: opt.frame_search_candidates]
+    for c in contenders:
+        i = cands.index(c)
+        cols = list(range(N_BASE)) + effect_indices(c.name)
+        f, _, _ = _frame_searched(
+            problem,
+            c,
+            cols,
+            w,
+            lambda rc, n=c.name: _effect_fitted(n, rc, target, w, lnN),
+            opt,
+            lm_say,
+            opt.max_iter,
+            c.name,
+        )
+        if f is not c:
+            f = _score(f, noise, w)
+            f.significance = amplitude_significance(f, target, w, c.name, baseline.rms, sigma_q)
+            cands[i] = f
+            say(
+                f"  {c.name} after the frame search: BIC {f.bic:.1f}, z "
+                f"{f.significance['z']:.1f}, excess q share "
+                f"{f.significance['excess_q_share']:.0%}, q rms {f.rms['q_dps']:.3f}"
+            )
     return _select(
         target,
         problem,
@@ -1810,7 +1909,7 @@ def fit_with_effect(
     w = fit.stage_weights(target, "joint")
     lnN = math.log(int(np.sum(w > 0)))
     v, search = _start_v(problem, target, start, w, opt.start_search, opt.say)
-    lm_say = opt.say if opt.verbose else None
+    lm_say = opt.say_detail if opt.verbose else None
     opt.say(f"[fit {target.test_id} + {effect}] 1/3: declared-model staged fit")
     v_base, ev0, res0, n_eval = _baseline_fit(problem, target, v, opt, lm_say, strict=True)
     chi2_0 = _chi2(ev0, w)
@@ -1843,30 +1942,20 @@ def fit_with_effect(
         strict=True,
     )
     n_eval += n_fit
-    frames = None
-    if opt.frame_search and int(fitted.ev.status) == 0 and fitted.ev.finite():
-
-        def refit(transform, f_from):
-            nonlocal n_eval
-            rc = lm(
-                transform(problem),
-                f_from.v,
-                cols,
-                w,
-                max_iter=2 * opt.max_iter,
-                name=f"{effect} held frame",
-                say=lm_say,
-                strict=True,
-            )
-            n_eval += rc.evaluations
-            f_new = _effect_fitted(effect, rc, target, w, lnN)
-            return f_new, f_new.ev, 0.5 * f_new.chi2, f_new.message
-
-        opt.say(f"command-frame search (up to {opt.frame_search} frames each way)")
-        f_new, _, _, frames = fit.frame_search(
-            refit, fitted, fitted.ev, 0.5 * fitted.chi2, max_frames=opt.frame_search, say=opt.say
-        )
-        fitted = f_new  # a consistent held frame: the declared logic's trajectory too
+    # a consistent held frame is the declared logic's trajectory too
+    fitted, frames, n_fs = _frame_searched(
+        problem,
+        fitted,
+        cols,
+        w,
+        lambda rc: _effect_fitted(effect, rc, target, w, lnN),
+        dataclasses.replace(opt, strict=True),
+        lm_say,
+        2 * opt.max_iter,
+        effect,
+        ftol=1e-4,
+    )
+    n_eval += n_fs
     n_eval += 2
     unc = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
     mf = None

@@ -38,12 +38,6 @@ CLOSE_LOOP_HELP = (
     "find the effect the model lacks from a flight's fit residual, add it, and report the error "
     "before and after"
 )
-_EVENT_SHORT = {
-    "first_motion_s": "FM",
-    "ramp_clear_s": "RC",
-    "separation_command_s": "cmd",
-    "physical_separation_s": "sep",
-}
 
 
 def add_close_loop_parser(parser: argparse.ArgumentParser) -> None:
@@ -78,14 +72,10 @@ def add_close_loop_parser(parser: argparse.ArgumentParser) -> None:
         help="refit only the N library candidates the projection ranks first (default: every "
         "library effect)",
     )
-    parser.add_argument(
-        "--stride",
-        type=ascii_int(1, 100),
-        default=1,
-        metavar="K",
-        help="fit every K-th BET frame (1; 1-100)",
-    )
-    parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    from .fit_cli import add_data_selection_arguments
+
+    add_data_selection_arguments(parser)
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
 
 
 def _error(message: str) -> None:
@@ -118,15 +108,19 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
     t = tg.t_s[:n]
     files = []
 
-    def marks(ax):
-        for k, s in _EVENT_SHORT.items():
-            j = fit.EVENTS.index(k)
-            if tg.event_present[j]:
-                ax.axvline(tg.event_obs_s[j], color="0.6", lw=0.7, ls=":")
-                ax.text(tg.event_obs_s[j], ax.get_ylim()[1], s, fontsize=7, va="top")
+    from .fit_cli import mark_events
+
+    first = {}
+
+    def marks(ax):  # event lines; their names above the first axes of each figure
+        fig = ax.figure
+        mark_events(ax, tg, label=fig not in first)
+        first[fig] = True
 
     def save(fig, name, title):
         path = out / name
+        fig.axes[0].set_title(f"{tg.test_id}: {title}", pad=24, fontsize=10)
+        fig.tight_layout()
         atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
         plt.close(fig)
         files.append((name, title))
@@ -147,7 +141,7 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
         ax.set_ylabel(_LABELS[c])
         ax.legend(fontsize=7)
         marks(ax)
-    axs[-1].set_xlabel("t - ramp clear, s")
+    axs[-1].set_xlabel("t - ramp clear, s (dashed: observed events)")
     save(fig, "pitch_before_after.png", "pitch and pitch rate, before / after")
 
     chans = [c for c in fit.CHANNELS if tg.present[fit.CHANNELS.index(c)].any()]
@@ -158,7 +152,8 @@ def make_plots(result, out: Path) -> list[tuple[str, str]]:
         for f, col in ((result.baseline, "C0"), (result.augmented, "C3")):
             ax.plot(t[m], (f.ev.channels[i, :n] - tg.values[i, :n])[m], col, lw=0.8, label=f.name)
         ax.axhline(0, color="k", lw=0.5)
-        ax.set_ylabel(_LABELS[c].split(",")[0] + " res.", fontsize=8)
+        q, _, unit = _LABELS[c].partition(", ")
+        ax.set_ylabel(f"{q} (sim - data)\n{unit}", fontsize=8)
         marks(ax)
     np.atleast_1d(axs)[0].legend(fontsize=7)
     np.atleast_1d(axs)[-1].set_xlabel("t - ramp clear, s")
@@ -324,7 +319,6 @@ def run_close_loop(args: argparse.Namespace) -> int:
     import cpasjax as cj
 
     from . import close_loop as cl
-    from . import fit
     from .errors import DataError
 
     out = Path(args.out)
@@ -332,7 +326,9 @@ def run_close_loop(args: argparse.Namespace) -> int:
         check_out_dir(out)
         flight = cj.load_flight(args.flight_dir)
         check_flight_model(flight)
-        target = fit.target_from_flight(flight, stride=max(int(args.stride), 1))
+        from .fit_cli import target_of
+
+        target = target_of(args, flight)
         start = None
         if getattr(args, "params", None):
             from .fit_cli import read_start_params
@@ -344,16 +340,28 @@ def run_close_loop(args: argparse.Namespace) -> int:
     except OSError as e:
         _error(os_error_text(e))
         return EXIT_BAD_INPUT
+    from . import log
+
     opt = cl.CloseLoopOptions(
-        line=args.line, max_iter=args.max_iter, n_candidates=args.candidates, verbose=not args.quiet
+        line=args.line,
+        max_iter=args.max_iter,
+        n_candidates=args.candidates,
+        verbose=not args.quiet,
+        log=log.info,
+        log_detail=log.debug,
     )
     line = opt.line_for(target.configuration)
-    print(f"close-loop {target.test_id}: {line} line, {target.n_frames} frames", flush=True)
+    log.info(
+        f"close-loop {target.test_id}: {line} line, {target.n_frames} frames (the first fit "
+        "compiles the simulator and its forward-mode Jacobian: 30-60 s, cached afterwards)"
+    )
     res = cl.close_loop(target, start=start, options=opt)
     out.mkdir(parents=True, exist_ok=True)
-    print("writing report.json", flush=True)
-    write_json(out / "report.json", report_dict(res))
-    print("writing plots and report.md", flush=True)
+    log.info("writing report.json")
+    from .fit_cli import fit_provenance
+
+    write_json(out / "report.json", report_dict(res) | {"provenance": fit_provenance(args)})
+    log.info("writing plots and report.md")
     files = make_plots(res, out)
     write_text(out / "report.md", report_markdown(res, files, line=res.line))
     print(

@@ -204,15 +204,9 @@ class Bounds(eqx.Module):
 
 
 def default_line(configuration: str) -> str:
-    """Line model the fit uses by default: the declared lumped-mass lines on every configuration.
-
-    The massless single-link line (``--line massless``, the paper's simple model) is 2-3x
-    cheaper to fit on standard flights but biased: on synthetic flights made with the declared
-    model it lands many of its own sigmas from the truth (measured by the issue that made this
-    the default: Mated_cmq -14 %, D +6 %, KCm_ptv -2 %; see README "Coverage"), and on
-    backstop_reposition flights its forward sensitivities are unstable (they grow like exp(16 t)
-    after the confluence release on CDT310, at any tolerance)."""
-    return "lumped"
+    """Line model the fit uses by default (:func:`cpasjax.api.default_line`, the one rule of
+    every command's ``--line auto``: the declared lumped-mass lines)."""
+    return api.default_line(configuration)
 
 
 def default_bounds(bag_strip_s: float) -> Bounds:
@@ -299,23 +293,52 @@ def target_from_flight(
     flight: Flight | str,
     *,
     stride: int = 1,
+    t_range_s: tuple[float, float] | None = None,
     window_end_margin_s: float = 0.2,
     line_load_floor_lbf: float = 100.0,
     event_sigma_s: float = 0.01,
 ) -> Target:
-    """The fit target of a flight folder: BET channels, meta.json sigmas, observed events."""
+    """The fit target of a flight folder: BET channels, meta.json sigmas, observed events.
+
+    ``stride``: every stride-th BET frame; ``t_range_s`` (A, B): only frames with A <= t <= B
+    (s, t-RC; the observed event times stay in the target, the simulation still starts at
+    first motion). A BET of more than :data:`N_FRAMES_PAD` frames needs one of them."""
     fl = api.as_flight(flight)
     bet = fl.bet
-    t = np.asarray(bet.time_s, dtype=float)[::stride]
+    if int(stride) < 1:
+        raise DataError("--stride", None, f"is {stride}", "an integer >= 1")
+    t_all = np.asarray(bet.time_s, dtype=float)
+    keep = np.zeros(t_all.size, dtype=bool)
+    keep[:: int(stride)] = True
+    if t_range_s is not None:
+        a, b = (float(x) for x in t_range_s)
+        if not (math.isfinite(a) and math.isfinite(b) and a < b):
+            raise DataError("--t-range", None, f"is {a:g},{b:g}", "A,B with A < B (s, t-RC)")
+        keep &= (t_all >= a - 1e-9) & (t_all <= b + 1e-9)
+    sel = np.flatnonzero(keep)
+    t = t_all[sel]
     n = t.size
+    if n < 2:
+        raise DataError(
+            str(fl.path / "bet.csv"),
+            "time_s",
+            f"{n} frame{'' if n == 1 else 's'} selected (stride {stride}, t-range {t_range_s})",
+            "at least 2 frames: a wider --t-range or a smaller --stride",
+        )
     if n > N_FRAMES_PAD:
         raise DataError(
-            str(fl.path / "bet.csv"), "time_s", f"{n} frames", f"at most {N_FRAMES_PAD} frames"
+            str(fl.path / "bet.csv"),
+            "time_s",
+            f"{n} frames selected (stride {stride})",
+            f"at most {N_FRAMES_PAD} frames: fit every K-th frame (--stride K, "
+            f"K >= {-(-t_all.size // N_FRAMES_PAD)}) or a time window (--t-range=A,B)",
         )
     dt = (t[1] - t[0]) if n > 1 else 0.01
     t_pad = np.concatenate([t, t[-1] + dt * np.arange(1, N_FRAMES_PAD - n + 1)])
     ev = fl.events
     t_hi = ev["end_of_data_s"] - window_end_margin_s
+    if t_range_s is not None:
+        t_hi = min(t_hi, float(t_range_s[1]))
     window = (float(t[0]), float(t_hi))
     in_win = np.zeros(N_FRAMES_PAD, dtype=bool)
     in_win[:n] = t <= t_hi + 1e-9
@@ -324,8 +347,8 @@ def target_from_flight(
     sigma = np.ones((C, N_FRAMES_PAD))
     present = np.zeros((C, N_FRAMES_PAD), dtype=bool)
     for i, name in enumerate(CHANNELS):
-        v = np.asarray(bet.values[name], dtype=float)[::stride]
-        m = np.asarray(bet.mask[name], dtype=bool)[::stride]
+        v = np.asarray(bet.values[name], dtype=float)[sel]
+        m = np.asarray(bet.mask[name], dtype=bool)[sel]
         if name == "line_load_lbf":
             if not fl.line_load_instrumented:
                 continue
@@ -649,6 +672,9 @@ class FitOptions:
     modelling choices the data cannot fix, propagated into the parameters) to ``sigma``."""
     verbose: bool = True
     log: Callable[[str], None] | None = None
+    """Where progress goes (default print; the CLI: the ``cpasjax`` logger on stderr)."""
+    log_detail: Callable[[str], None] | None = None
+    """Where per-iteration lines go (default ``log``; the CLI: the logger's debug level, ``-v``)."""
 
     def sim_options(self):
         tol = {k: v for k, v in (("rtol", self.rtol), ("atol", self.atol)) if v is not None}
@@ -663,6 +689,10 @@ class FitOptions:
     def say(self, msg: str) -> None:
         if self.verbose:
             (self.log or print)(msg)
+
+    def say_detail(self, msg: str) -> None:
+        if self.verbose:
+            (self.log_detail or self.log or print)(msg)
 
     def tolerances(self, ftol: float | None = None) -> inference.Tolerances:
         return inference.Tolerances(
@@ -768,7 +798,7 @@ def levenberg_marquardt(
         strict=strict,
         start=start,
         name=name,
-        say=options.say if options.verbose else None,
+        say=options.say_detail if options.verbose else None,
     )
     sr = StageResult(
         name,
@@ -1355,37 +1385,82 @@ class FrameSearch:
     frame: int | None
     """The command frame of the result (frames after ramp clear)."""
     history: list[dict]
-    """Every frame tried (the fit's own first): frame, cost, consistent, accepted, message."""
+    """Every frame tried (the fit's own first): frame, cost, consistent, observed (the observed
+    avionics command's frame), accepted, message."""
 
     def to_dict(self) -> dict:
         return {"frame": self.frame, "tried": self.history}
 
 
-def frame_search(refit, state, ev: Evaluation, cost: float, *, max_frames: int = 2, say=None):
+def observed_command_frame(ev: Evaluation, observed_command_s: float | None) -> int | None:
+    """The avionics frame of the observed separation command (s t-RC) counted from the
+    simulated ramp clear of ``ev`` (None where either is unknown)."""
+    if observed_command_s is None or ev.events is None or not np.isfinite(observed_command_s):
+        return None
+    rc = float(np.asarray(ev.events)[EVENTS.index("ramp_clear_s")])
+    return int(round((float(observed_command_s) - rc) / FRAME_S)) if np.isfinite(rc) else None
+
+
+def observed_command_s(target) -> float | None:
+    """The observed separation command time (s t-RC; None where not observed) of a Target or
+    Problem (anything with ``event_obs_s`` / ``event_present``)."""
+    j = EVENTS.index("separation_command_s")
+    return float(target.event_obs_s[j]) if bool(target.event_present[j]) else None
+
+
+def frame_search(
+    refit,
+    state,
+    ev: Evaluation,
+    cost: float,
+    *,
+    max_frames: int = 2,
+    say=None,
+    observed_s: float | None = None,
+):
     """Discrete search over the separation command frame around a converged fit.
 
     The command is the first 100 Hz frame at or after window entry, so the cost is piecewise
     smooth in the parameters and a gradient fit stays in the frame it started in. From the fit
     at frame n, ``refit`` refits with the command held at n - 1 and at n + 1, then on in the
     better one's direction while the cost falls (up to ``max_frames`` frames away). A
-    held-frame fit is taken only when it is consistent (its
-    window entry falls in the frame before the held one, so the logic commands that frame too:
-    a point of the declared model) and cheaper. ``refit(transform, state) -> (state, ev, cost,
-    message)``, ``transform(problem)`` holding the frame. Returns (state, ev, cost, FrameSearch).
+    held-frame fit is taken only when it is cheaper and either consistent (its window entry
+    falls in the frame before the held one, so the logic commands that frame too: a point of
+    the declared model) or the frame of the observed avionics command (``observed_s``, s t-RC:
+    the data say the avionics commanded there; a model that fits the flight better with the
+    observed command than with its own logic's is reported, the entry frame beside it). The
+    second case is what a finer truth gives: on a synthetic tip-off flight from the finer model
+    the fitting model's logic, at its best fit, commands another frame than the truth's.
+    ``refit(transform, state) -> (state, ev, cost, message)``, ``transform(problem)`` holding
+    the frame. Returns (state, ev, cost, FrameSearch).
     """
     if ev.frames is None or max_frames <= 0 or not np.all(np.isfinite(np.asarray(ev.frames))):
         return state, ev, cost, FrameSearch(None, [])
     n0 = int(round(float(np.asarray(ev.frames)[0])))
-    hist = [{"frame": n0, "cost": cost, "consistent": frame_consistent(ev), "message": "the fit"}]
+    n_obs = observed_command_frame(ev, observed_s)
+    hist = [
+        {
+            "frame": n0,
+            "cost": cost,
+            "consistent": frame_consistent(ev),
+            "observed": n_obs == n0,
+            "message": "the fit",
+        }
+    ]
     best = (state, ev, cost, n0)
 
     def attempt(n, from_state):
         st, e, c, msg = refit(lambda p: with_command_frame(p, n), from_state)
-        ok = int(e.status) == 0 and frame_consistent(e)
-        hist.append({"frame": n, "cost": c, "consistent": ok, "message": msg})
+        ran = int(e.status) == 0
+        consistent = ran and frame_consistent(e)
+        observed = ran and observed_command_frame(e, observed_s) == n
+        hist.append(
+            {"frame": n, "cost": c, "consistent": consistent, "observed": observed, "message": msg}
+        )
         if say:
-            say(f"  command frame {n}: cost {c:.6e}, {'consistent' if ok else 'inconsistent'}")
-        return (st, e, c, n) if ok else None
+            what = "consistent" if consistent else "inconsistent"
+            say(f"  command frame {n}: cost {c:.6e}, {what}{', observed' if observed else ''}")
+        return (st, e, c, n) if (consistent or observed) else None
 
     # both neighbours first, then on in the better one's direction while the cost falls
     tried = [r for r in (attempt(n0 - 1, state), attempt(n0 + 1, state)) if r is not None]
@@ -1398,6 +1473,12 @@ def frame_search(refit, state, ev: Evaluation, cost: float, *, max_frames: int =
             if r is None or r[2] >= best[2]:
                 break
             best = r
+    # the observed command's frame, when within reach and not tried on the way
+    if n_obs is not None and 0 < abs(n_obs - n0) <= max_frames:
+        if n_obs not in {h["frame"] for h in hist}:
+            r = attempt(n_obs, state)
+            if r is not None and r[2] < best[2]:
+                best = r
     for h in hist:
         h["accepted"] = h["frame"] == best[3]
     return best[0], best[1], best[2], FrameSearch(best[3], hist)
@@ -1509,7 +1590,13 @@ def fit(
 
         opt.say(f"command-frame search (up to {opt.frame_search} frames each way)")
         (u_new, sr), ev_new, _, frames = frame_search(
-            refit, (u, stages[-1]), cur, _cost(cur.e, w), max_frames=opt.frame_search, say=opt.say
+            refit,
+            (u, stages[-1]),
+            cur,
+            _cost(cur.e, w),
+            max_frames=opt.frame_search,
+            say=opt.say,
+            observed_s=observed_command_s(target),
         )
         if ev_new is not cur:
             sr = dataclasses.replace(sr, name=f"{last_stage.name} (command frame {frames.frame})")

@@ -106,7 +106,65 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         "earlier / later and keep a consistent cheaper one (the cost is piecewise smooth in the "
         "100 Hz command frame; README 'Convergence'); 0 = off (default 2)",
     )
-    parser.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    add_data_selection_arguments(parser)
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+
+
+def parse_t_range(text: str) -> tuple[float, float]:
+    """``--t-range A,B`` (s, t-RC) as (A, B), A < B (argparse type)."""
+    parts = [x.strip() for x in str(text).split(",")]
+    try:
+        a, b = (float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{short(text)}: expected A,B (two numbers of seconds, t-RC, A < B)"
+        ) from None
+    if not (math.isfinite(a) and math.isfinite(b) and a < b):
+        raise argparse.ArgumentTypeError(f"{short(text)}: expected A,B with finite A < B")
+    return a, b
+
+
+def add_data_selection_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--stride`` and ``--t-range`` (fit and close-loop)."""
+    parser.add_argument(
+        "--stride",
+        type=ascii_int(1, 1000),
+        default=1,
+        metavar="K",
+        help="fit every K-th BET frame (default 1: every frame; a BET of more than 768 "
+        "frames needs K >= frames / 768 or --t-range)",
+    )
+    parser.add_argument(
+        "--t-range",
+        type=parse_t_range,
+        default=None,
+        metavar="A,B",
+        help="fit only the BET frames with A <= t <= B (s, t-RC; a negative A needs the = form: "
+        "--t-range=-3,6); the observed event times stay in the fit and the simulation still "
+        "starts at first motion",
+    )
+
+
+def target_of(args: argparse.Namespace, flight):
+    """The fit target of ``flight`` under ``--stride`` / ``--t-range``."""
+    from cpasjax import fit as F
+
+    return F.target_from_flight(
+        flight,
+        stride=int(getattr(args, "stride", 1) or 1),
+        t_range_s=getattr(args, "t_range", None),
+    )
+
+
+def data_selection(args: argparse.Namespace, target) -> dict:
+    """fit.json's record of the frames fitted."""
+    return {
+        "stride": int(getattr(args, "stride", 1) or 1),
+        "t_range_s": list(args.t_range) if getattr(args, "t_range", None) else None,
+        "frames": int(target.n_frames),
+        "first_frame_s": float(target.t_s[0]),
+        "last_frame_s": float(target.t_s[target.n_frames - 1]),
+    }
 
 
 def add_fit_parser(subparsers) -> argparse.ArgumentParser:
@@ -147,6 +205,17 @@ def read_start_params(path: str, base, bag_strip_s: float | None = None):
 
     strip = float(base.t_inflation_s) if bag_strip_s is None else bag_strip_s
     return read_params_file(path, base, strip, with_effect=False)[0]
+
+
+def fit_provenance(args: argparse.Namespace) -> dict:
+    """The provenance block of a command's output JSON: the flight folder's files and the
+    ``--params`` file hashed (:func:`cpasjax.provenance.provenance`)."""
+    from cpasjax.provenance import flight_inputs, provenance
+
+    inputs = flight_inputs(args.flight_dir)
+    if getattr(args, "params", None):
+        inputs["params"] = str(args.params)
+    return provenance(inputs)
 
 
 def parse_free(text: str | None):
@@ -194,6 +263,33 @@ def _savefig(fig, path: Path) -> None:
     atomic_savefig(fig, path, close=False)
 
 
+def mark_events(ax, target, label: bool = False) -> None:
+    """Dashed lines at the observed events of ``target``; with ``label`` their short names
+    above the axes, staggered on two rows where neighbours are closer than 4 % of the axis."""
+    from cpasjax import fit as F
+
+    t0, t1 = float(target.t_s[0]), float(target.t_s[target.n_frames - 1])
+    last, row = -np.inf, 0
+    for j, k in enumerate(F.EVENTS):
+        if not target.event_present[j]:
+            continue
+        te = float(target.event_obs_s[j])
+        ax.axvline(te, color="green", lw=0.6, ls="--", alpha=0.8)
+        if label:
+            row = 1 - row if te - last < 0.04 * (t1 - t0) else 0
+            last = te
+            ax.annotate(
+                _EVENT_SHORT[k],
+                (te, 1.0 + 0.09 * row),
+                xycoords=("data", "axes fraction"),
+                fontsize=7,
+                ha="center",
+                va="bottom",
+                color="green",
+                annotation_clip=False,
+            )
+
+
 def make_plots(
     result, out: Path, start_label: str = "start", fit_label: str = "fit"
 ) -> list[tuple[str, str]]:
@@ -215,8 +311,16 @@ def make_plots(
     chans = ["pitch_deg", "q_dps", "ax_g", "az_g"]
     if tg.line_load_instrumented:
         chans.append("line_load_lbf")
-    fig, axes = plt.subplots(len(chans), 1, figsize=(9, 2.2 * len(chans)), sharex=True)
-    for ax, c in zip(axes, chans, strict=True):
+    # an overlay per channel with its residual (model - BET, channel units) in a panel under it
+    fig, axes = plt.subplots(
+        2 * len(chans),
+        1,
+        figsize=(9, 2.9 * len(chans)),
+        sharex=True,
+        gridspec_kw={"height_ratios": [2.2, 1.0] * len(chans)},
+    )
+    for k, c in enumerate(chans):
+        ax, rax = axes[2 * k], axes[2 * k + 1]
         i = F.CHANNELS.index(c)
         m = tg.present[i, :n]
         ax.plot(t[m], tg.values[i, :n][m], ".", ms=2, color="0.3", label="BET")
@@ -226,10 +330,20 @@ def make_plots(
             )
         ax.plot(t, fin.channels[i, :n], "-", lw=1.3, color="tab:red", label=fit_label)
         ax.set_ylabel(_LABELS[c])
-        ax.grid(alpha=0.3)
+        for ev, cl in ((st, "tab:blue"), (fin, "tab:red")):
+            if ev is None:
+                continue
+            rm = m & ev.valid[:n]
+            rax.plot(t[rm], (ev.channels[i, :n] - tg.values[i, :n])[rm], "-", lw=0.7, color=cl)
+        rax.axhline(0.0, color="0.5", lw=0.5)
+        rax.set_ylabel("model - BET", fontsize=7)
+        rax.tick_params(labelsize=7)
+        for a in (ax, rax):
+            a.grid(alpha=0.3)
+            mark_events(a, tg, label=(k == 0 and a is ax))
     axes[0].legend(loc="best", fontsize=8)
-    axes[0].set_title(f"{tg.test_id}: BET vs {fit_label} vs {start_label}")
-    axes[-1].set_xlabel("t - RC, s")
+    axes[0].set_title(f"{tg.test_id}: BET vs {fit_label} vs {start_label}", pad=24)
+    axes[-1].set_xlabel("t - RC, s (dashed: observed events)")
     fig.tight_layout()
     _savefig(fig, out / "timeseries.png")
     plt.close(fig)
@@ -287,21 +401,10 @@ def make_plots(
         ax.plot(t[m], np.where(used[m], r[m], np.nan), "-", lw=0.8, color="tab:red")
         ax.plot(t[m & ~used], r[m & ~used], ".", ms=2, color="0.6")
         ax.axhline(0.0, color="0.5", lw=0.5)
-        for j, k in enumerate(F.EVENTS):
-            if tg.event_present[j]:
-                ax.axvline(tg.event_obs_s[j], color="green", lw=0.6, ls="--")
-                if c == fit_chans[0]:
-                    ax.annotate(
-                        _EVENT_SHORT[k],
-                        (tg.event_obs_s[j], 1.0),
-                        xycoords=("data", "axes fraction"),
-                        fontsize=7,
-                        ha="center",
-                        va="bottom",
-                        color="green",
-                    )
+        mark_events(ax, tg, label=c == fit_chans[0])
         ax.set_ylabel(c + "\n(fit-BET)/sigma", fontsize=8)
         ax.grid(alpha=0.3)
+    axes[0].set_title(f"{tg.test_id}: standardized residuals of the fit", pad=24)
     axes[-1].set_xlabel("t - RC, s (dashed: observed events; grey: frames with zero weight)")
     fig.tight_layout()
     _savefig(fig, out / "residuals.png")
@@ -567,12 +670,14 @@ def run_fit(args: argparse.Namespace) -> int:
     """The work of ``cpasjax fit`` (errors propagate)."""
     import cpasjax as cj
     from cpasjax import fit as F
+    from cpasjax import log
     from cpasjax.inputs import check_flight_model, check_out_dir
     from cpasjax.model.effects import EFFECT_PARAMS
 
     check_out_dir(args.out)
     flight = cj.load_flight(args.flight_dir)
     check_flight_model(flight)
+    target = target_of(args, flight)
     start = None
     if args.params:
         start = read_start_params(
@@ -581,7 +686,7 @@ def run_fit(args: argparse.Namespace) -> int:
     free = parse_free(args.free)
     if args.max_iter < 0:
         raise cj.DataError("--max-iter", None, f"is {args.max_iter}", "an integer >= 0")
-    line = F.default_line(flight.configuration) if args.line == "auto" else args.line
+    line = cj.api.resolve_line(args.line, flight.configuration)
     effect = args.effect
     if effect == "auto":
         from cpasjax.close_loop import EVIDENCE_EFFECT
@@ -603,25 +708,27 @@ def run_fit(args: argparse.Namespace) -> int:
         args.effect = effect
         if free is not None:
             raise cj.DataError("--free", None, "cannot be combined with --effect", "one of them")
-        return run_effect_fit(args, flight, start, line)
+        return run_effect_fit(args, target, start, line)
     opt = F.FitOptions(
         line=line,
         max_iter=args.max_iter,
         verbose=not args.quiet,
+        log=log.info,
+        log_detail=log.debug,
         model_form=not getattr(args, "no_model_form", False),
         frame_search=getattr(args, "frame_search", 2),
     )
     multi = None
     if starts > 1:
         multi = F.multistart(
-            flight, starts, seed=getattr(args, "seed", 0), start=start, free=free, options=opt
+            target, starts, seed=getattr(args, "seed", 0), start=start, free=free, options=opt
         )
         result = multi.results[multi.best]
     else:
-        result = F.fit(flight, start=start, free=free, options=opt)
+        result = F.fit(target, start=start, free=free, options=opt)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = result.to_dict() | {"line": line}
+    doc = result.to_dict() | {"line": line, "data_selection": data_selection(args, target)}
     if multi is not None:
         doc["multistart"] = multi.to_dict()
     profile = None
@@ -629,6 +736,7 @@ def run_fit(args: argparse.Namespace) -> int:
         opt.say("cost profile along the worst-determined direction")
         profile = F.cost_profile(result, options=opt)
         doc["identifiability"]["profile"] = profile
+    doc["provenance"] = fit_provenance(args)
     atomic_write_json(out / "fit.json", doc)
     files = make_plots(result, out)
     if profile is not None:
@@ -707,7 +815,9 @@ def effect_table2_text(res, doc: dict, line: str) -> str:
     return "\n".join(rows)
 
 
-def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
+def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
+    from cpasjax import log
+
     """``cpasjax fit --effect NAME``: the declared-model fit, then the nine parameters and the
     effect's fields jointly; fit.json gains "effect" and "declared_model"."""
     from types import SimpleNamespace
@@ -719,18 +829,21 @@ def run_effect_fit(args: argparse.Namespace, flight, start, line: str) -> int:
         line=line,
         max_iter=args.max_iter,
         verbose=not args.quiet,
+        log=log.info,
+        log_detail=log.debug,
         model_form=not getattr(args, "no_model_form", False),
         frame_search=getattr(args, "frame_search", 2),
     )
-    res = CL.fit_with_effect(flight, args.effect, start=start, options=opt)
+    res = CL.fit_with_effect(target, args.effect, start=start, options=opt)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = res.to_dict() | {"line": line}
+    doc = res.to_dict() | {"line": line, "data_selection": data_selection(args, target)}
     profile = None
     if int(res.fitted.ev.status) == 0 and doc.get("identifiability"):
         opt.say("cost profile along the worst-determined direction")
         profile = CL.effect_cost_profile(res)
         doc["identifiability"]["profile"] = profile
+    doc["provenance"] = fit_provenance(args)
     atomic_write_json(out / "fit.json", doc)
     files = make_plots(
         SimpleNamespace(target=res.target, final_eval=res.fitted.ev, start_eval=res.baseline.ev),

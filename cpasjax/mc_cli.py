@@ -70,9 +70,10 @@ def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_defaul
     )
     p.add_argument(
         "--line",
-        choices=("lumped", "massless"),
+        choices=("auto", "lumped", "massless"),
         default=line_default,
-        help=f"extraction-line model (default {line_default})",
+        help="extraction-line model (default auto = the declared lumped-mass lines, as every "
+        "command; massless is the paper's simple model: cheaper, biased, README 'Coverage')",
     )
     p.add_argument(
         "--batch",
@@ -116,7 +117,7 @@ def add_montecarlo_parser(p: argparse.ArgumentParser) -> None:
     """Arguments of ``cpasjax montecarlo``."""
     from .montecarlo import DEFAULT_LANES
 
-    _common(p, n_default=100, line_default="lumped", lanes_default=DEFAULT_LANES)
+    _common(p, n_default=100, line_default="auto", lanes_default=DEFAULT_LANES)
     p.add_argument(
         "--max-steps",
         type=_cap(MAX_SOLVER_STEPS),
@@ -128,11 +129,14 @@ def add_montecarlo_parser(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
+    from . import log
     from . import montecarlo as mc
 
     opts = None
     if args.max_steps is not None:
-        opts = mc.mc_options(args.line, max_steps=args.max_steps)
+        from .api import resolve_line
+
+        opts = mc.mc_options(resolve_line(args.line), max_steps=args.max_steps)
     try:
         summary = mc.run_montecarlo(
             args.flight_dir,
@@ -148,6 +152,8 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
             backend=args.backend,
             options=opts,
             plots=not args.no_plots,
+            progress=log.info,
+            progress_bar=True,
         )
     except mc.ChunksFailed as e:
         print(f"error: {e}", file=sys.stderr)
@@ -184,7 +190,7 @@ def _pct(x) -> str:
 
 def add_window_tune_parser(p: argparse.ArgumentParser) -> None:
     """Arguments of ``cpasjax window-tune``."""
-    _common(p, n_default=24, line_default="massless", lanes_default=8)
+    _common(p, n_default=24, line_default="auto", lanes_default=8)
     p.add_argument(
         "--rounds",
         type=ascii_int(1, 20),
@@ -217,6 +223,7 @@ def add_window_tune_parser(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_window_tune(args: argparse.Namespace) -> int:
+    from . import log
     from . import montecarlo as mc
 
     res = mc.tune_window(
@@ -234,6 +241,7 @@ def cmd_window_tune(args: argparse.Namespace) -> int:
         rounds=args.rounds,
         steps=(args.pitch_step, args.rate_step, args.open_step),
         plots=not args.no_plots,
+        progress=log.info,
     )
     b, a = res["reference_window"], res["best_window"]
     f = res["heat_shield_forward_fraction"]

@@ -39,10 +39,13 @@ from typing import Any
 
 import numpy as np
 
+from . import log as _log
 from .atomic import atomic_savefig, atomic_write, atomic_write_text, json_safe
 from .errors import CpasError, DataError
+from .inference.stats import wilson_interval
 from .inputs import check_out_dir, loads_json, param_bounds, read_json_file, short
 from .outputs import EVENT_NAMES  # one definition (events.json's order)
+from .provenance import flight_inputs, provenance
 
 FORMAT = "cpasjax-dispersions/1"
 RUN_FORMAT = "cpasjax-montecarlo/1"
@@ -124,18 +127,56 @@ def log(msg: str) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class Variable:
+    """One dispersed variable: its ``distribution`` turns a U(0, 1) draw into the drawn value d
+    (uniform on [low, high]; normal(mean, sigma); normal(mean, sigma) truncated to [low, high]),
+    its ``mode`` turns d into the input (absolute: d; scale: nominal x d; offset: nominal + d).
+    ``low`` / ``high``: the uniform / truncation range; for an untruncated normal the extreme
+    values a float64 uniform can give (mean -+ 8.2 sigma), so the bounds check covers every
+    draw."""
+
     name: str
     mode: str
     low: float
     high: float
+    distribution: str = "uniform"
+    mean: float = math.nan
+    sigma: float = math.nan
+
+    def drawn(self, u: np.ndarray) -> np.ndarray:
+        """The drawn value d of uniforms ``u`` (inverse CDF: monotone in u)."""
+        u = np.asarray(u, dtype=float)
+        if self.distribution == "uniform":
+            return self.low + (self.high - self.low) * u
+        from jax.scipy.special import ndtr, ndtri
+
+        uu = np.clip(u, U_MIN, 1.0 - U_MIN)
+        if self.distribution == "normal":
+            return self.mean + self.sigma * np.asarray(ndtri(uu))
+        a = float(ndtr((self.low - self.mean) / self.sigma))
+        b = float(ndtr((self.high - self.mean) / self.sigma))
+        z = np.asarray(ndtri(np.clip(a + (b - a) * uu, U_MIN, 1.0 - U_MIN)))
+        return np.clip(self.mean + self.sigma * z, self.low, self.high)
 
     def value(self, u: np.ndarray, nominal: float) -> np.ndarray:
-        d = self.low + (self.high - self.low) * u
+        d = self.drawn(u)
         if self.mode == "scale":
             return nominal * d
         if self.mode == "offset":
             return nominal + d
         return d
+
+    def to_dict(self) -> dict:
+        out = {"mode": self.mode, "distribution": self.distribution, "range": [self.low, self.high]}
+        if self.distribution != "uniform":
+            out |= {"mean": self.mean, "sigma": self.sigma}
+        return out
+
+
+#: Smallest uniform the inverse normal CDF is given (2^-53: the spacing of float64 below 1).
+U_MIN = 2.0**-53
+#: |z| of the inverse normal CDF at U_MIN: an untruncated normal's draws lie within mean -+ this.
+Z_MAX = 8.2095361516013874
+DISTRIBUTIONS = ("uniform", "normal", "truncated_normal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,6 +187,9 @@ class Dispersions:
     variables: tuple[Variable, ...]
     anchor: str
     document: dict
+    correlation: np.ndarray | None = None
+    """Correlation matrix of the variables' normal scores (Gaussian copula; None:
+    independent), in the order of ``variables``."""
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -195,13 +239,91 @@ def parse_dispersions(doc: Any, altitude_ft: float, name: str = "dispersions") -
         if mode not in MODES:
             raise DataError(name, where + ".mode", f"{mode!r}", " or ".join(MODES))
         dist = spec.get("distribution", "uniform")
-        if dist != "uniform":
-            raise DataError(name, where + ".distribution", f"{dist!r}", "'uniform'")
-        rng = _range_for_altitude(spec, altitude_ft, name, where)
-        out.append(Variable(vname, mode, rng[0], rng[1]))
+        if dist not in DISTRIBUTIONS:
+            raise DataError(
+                name, where + ".distribution", f"{short(dist)}", " or ".join(DISTRIBUTIONS)
+            )
+        out.append(_variable(vname, mode, dist, spec, altitude_ft, name, where))
     order = {v: i for i, v in enumerate(VARIABLES)}
     out.sort(key=lambda v: order[v.name])
-    return Dispersions(name, tuple(out), anchor, doc)
+    corr = _correlation(doc.get("correlations"), [v.name for v in out], name)
+    return Dispersions(name, tuple(out), anchor, doc, corr)
+
+
+def _finite_number(x, name, where, what) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        raise DataError(name, where, f"is {short(x)}", what)
+    return float(x)
+
+
+def _variable(vname, mode, dist, spec, altitude_ft, name, where) -> Variable:
+    if dist == "uniform":
+        lo, hi = _range_for_altitude(spec, altitude_ft, name, where)
+        return Variable(vname, mode, lo, hi)
+    mean = _finite_number(spec.get("mean"), name, where + ".mean", "a finite number (the mean)")
+    sigma = _finite_number(spec.get("sigma"), name, where + ".sigma", "a number > 0")
+    if sigma <= 0:
+        raise DataError(name, where + ".sigma", f"is {sigma:g}", "a number > 0")
+    if dist == "normal":
+        if "range" in spec or "by_altitude" in spec:
+            raise DataError(
+                name, where + ".range", "given for an untruncated normal", "truncated_normal"
+            )
+        return Variable(vname, mode, mean - Z_MAX * sigma, mean + Z_MAX * sigma, dist, mean, sigma)
+    lo, hi = _range_for_altitude(spec, altitude_ft, name, where)
+    if not lo < hi:
+        raise DataError(name, where + ".range", f"is {[lo, hi]}", "[low, high] with low < high")
+    return Variable(vname, mode, lo, hi, dist, mean, sigma)
+
+
+def _correlation(spec, names: list[str], name: str) -> np.ndarray | None:
+    """Correlation matrix of the normal scores from ``correlations``: a list of
+    {"variables": [a, b], "rho": r}, |r| < 1, each pair once; positive definite."""
+    if spec is None:
+        return None
+    if not isinstance(spec, list):
+        raise DataError(name, "correlations", f"is {short(spec)}", 'a list of {"variables", "rho"}')
+    R = np.eye(len(names))
+    seen = set()
+    for i, c in enumerate(spec):
+        where = f"correlations[{i}]"
+        if not isinstance(c, dict):
+            raise DataError(name, where, f"is {short(c)}", '{"variables": [a, b], "rho": r}')
+        pair = c.get("variables")
+        if (
+            not isinstance(pair, list)
+            or len(pair) != 2
+            or not all(isinstance(x, str) for x in pair)
+            or pair[0] == pair[1]
+        ):
+            raise DataError(name, where + ".variables", f"is {short(pair)}", "two variable names")
+        for x in pair:
+            if x not in names:
+                raise DataError(
+                    name,
+                    where + ".variables",
+                    f"{x!r} is not dispersed",
+                    "one of " + ", ".join(names),
+                )
+        key = frozenset(pair)
+        if key in seen:
+            raise DataError(name, where, f"pair {pair} given twice", "each pair once")
+        seen.add(key)
+        rho = _finite_number(c.get("rho"), name, where + ".rho", "-1 < rho < 1")
+        if not -1.0 < rho < 1.0:
+            raise DataError(name, where + ".rho", f"is {rho:g}", "-1 < rho < 1")
+        a, b = names.index(pair[0]), names.index(pair[1])
+        R[a, b] = R[b, a] = rho
+    try:
+        np.linalg.cholesky(R)
+    except np.linalg.LinAlgError:
+        raise DataError(
+            name,
+            "correlations",
+            "the pairs give a correlation matrix that is not positive definite",
+            "consistent correlations (e.g. a-b 0.9 and b-c 0.9 need a-c > 0.62)",
+        ) from None
+    return R
 
 
 def _range_for_altitude(spec, altitude_ft, name, where):
@@ -330,9 +452,23 @@ def nominal_values(params, cond) -> dict[str, float]:
     return out
 
 
+def correlated_uniforms(u: np.ndarray, corr: np.ndarray | None) -> np.ndarray:
+    """Gaussian copula: independent U(0, 1) draws (cases, variables) -> uniforms whose normal
+    scores have the correlation matrix ``corr`` (None: unchanged). Row by row, so a case's
+    draws still depend on (seed, case, variable) only. For normal marginals the values then
+    have correlation rho exactly; for uniform ones (6 / pi) asin(rho / 2)."""
+    if corr is None:
+        return u
+    from jax.scipy.special import ndtr, ndtri
+
+    L = np.linalg.cholesky(corr)
+    z = np.asarray(ndtri(np.clip(u, U_MIN, 1.0 - U_MIN)))
+    return np.asarray(ndtr(z @ L.T))
+
+
 def draw_inputs(disp: Dispersions, seed: int, case_index, nominal: dict) -> dict[str, np.ndarray]:
     """Per-case input values of the dispersed variables (name -> (cases,) array)."""
-    u = uniforms(seed, case_index, disp.names)
+    u = correlated_uniforms(uniforms(seed, case_index, disp.names), disp.correlation)
     return {v.name: v.value(u[:, j], nominal[v.name]) for j, v in enumerate(disp.variables)}
 
 
@@ -709,12 +845,21 @@ class Setup:
         return self.task(np.array([-1]), p, c, np.array([True]))
 
 
+def run_provenance(s: Setup) -> dict:
+    """The provenance block of a Monte Carlo / window-tune output: the flight folder's files and
+    a dispersion file (when one was given) hashed."""
+    inputs = flight_inputs(s.flight.path)
+    if s.disp.source and Path(s.disp.source).is_file():
+        inputs["dispersions"] = s.disp.source
+    return provenance(inputs)
+
+
 def setup(
     flight_dir,
     dispersions=None,
     *,
     seed=0,
-    line="lumped",
+    line="auto",
     lanes=DEFAULT_LANES,
     rate_hz=GRID_RATE_HZ,
     options=None,
@@ -722,6 +867,7 @@ def setup(
     from . import api
 
     fl = api.as_flight(flight_dir)
+    line = api.resolve_line(line, fl.configuration)
     ref = api.reference()
     alt = fl.table1.altitude_ft
     disp = (
@@ -1027,6 +1173,13 @@ def summarize(res: dict) -> dict:
         k = int(np.sum(of))
         return None if k == 0 else float(np.sum(mask & of)) / k
 
+    def ci(mask, of):
+        iv = wilson_interval(int(np.sum(mask & of)), int(np.sum(of)))
+        return None if iv is None else list(iv)
+
+    entered = res["window_entered"].astype(bool)
+    everything = np.ones(n, dtype=bool)
+
     def sel(x):
         return np.asarray(x)[ok]
 
@@ -1045,12 +1198,23 @@ def summarize(res: dict) -> dict:
         "outcomes": outcome_counts,
         "failures_by_reason": reasons,
         "window_entry_fraction": {
-            "of_completed_cases": frac(res["window_entered"].astype(bool), completed),
+            "of_completed_cases": frac(entered, completed),
             "of_all_cases": float(np.mean(res["window_entered"] & completed)) if n else None,
         },
         "handover_class_fractions": {c: frac(cls == c, ok) for c in HANDOVER_CLASSES},
         "handover_class_fractions_all_cases": {
             c: (float(np.mean((cls == c) & completed)) if n else None) for c in HANDOVER_CLASSES
+        },
+        "confidence_intervals_95": {
+            "method": "Wilson score interval, 95 % (binomial; cases independent draws)",
+            "window_entry_fraction": {
+                "of_completed_cases": ci(entered, completed),
+                "of_all_cases": ci(entered & completed, everything),
+            },
+            "handover_class_fractions": {c: ci(cls == c, ok) for c in HANDOVER_CLASSES},
+            "handover_class_fractions_all_cases": {
+                c: ci((cls == c) & completed, everything) for c in HANDOVER_CLASSES
+            },
         },
         "separation_command_s": percentiles(sel(res["ev_separation_command_s"] - rc)),
         "physical_separation_s": percentiles(sel(res["ev_physical_separation_s"] - rc)),
@@ -1092,7 +1256,7 @@ def run_montecarlo(
     n: int,
     seed: int = 0,
     dispersions=None,
-    line: str = "lumped",
+    line: str = "auto",
     batch: int = DEFAULT_BATCH,
     lanes: int = DEFAULT_LANES,
     workers: int = 1,
@@ -1101,8 +1265,11 @@ def run_montecarlo(
     options=None,
     plots: bool = True,
     progress: Callable[[str], None] = log,
+    progress_bar: bool = False,
 ) -> dict:
-    """Run (or resume) a Monte Carlo; returns the summary. See the module docstring."""
+    """Run (or resume) a Monte Carlo; returns the summary. See the module docstring.
+    ``progress_bar``: a bar over the chunks on a terminal's stderr (the CLI's), in place of the
+    per-chunk lines."""
     if n < 1:
         raise DataError("--n", None, f"{n}", "a positive number of cases")
     if batch < 1:
@@ -1126,6 +1293,7 @@ def run_montecarlo(
             options=options,
             plots=plots,
             progress=progress,
+            progress_bar=progress_bar,
         )
     finally:
         executor.close()
@@ -1139,7 +1307,7 @@ def _montecarlo(
     n: int,
     seed: int = 0,
     dispersions=None,
-    line: str = "lumped",
+    line: str = "auto",
     batch: int = DEFAULT_BATCH,
     lanes: int = DEFAULT_LANES,
     workers: int = 1,
@@ -1147,6 +1315,7 @@ def _montecarlo(
     options=None,
     plots: bool = True,
     progress: Callable[[str], None] = log,
+    progress_bar: bool = False,
 ) -> dict:
 
     out = Path(out_dir)
@@ -1209,6 +1378,7 @@ def _montecarlo(
         "anchor_first_motion_s": anchor,
         "nominal_case": nominal_case,
         "n_cases": n,
+        "provenance": run_provenance(s),
     }
     atomic_write_text(manifest_path, _json_text(json_safe(manifest)))
     tasks = {k: s.case_task(idx, anchor) for k, idx in todo.items()}
@@ -1218,7 +1388,10 @@ def _montecarlo(
     n_failed = sum(int(np.sum(outcomes(c) != OK)) for c in chunks.values())
     t_run = time.perf_counter()
     run_cases = 0
+    bar = _log.Progress(len(tasks), "[montecarlo] chunks") if progress_bar and tasks else None
     for k, res, err in executor.run(tasks):
+        if bar is not None:
+            bar.update()
         if err is not None:
             failed_chunks[k] = err
             progress(f"[montecarlo] chunk {k:05d} FAILED: {type(err).__name__}: {err}")
@@ -1234,12 +1407,16 @@ def _montecarlo(
         el = time.perf_counter() - t_run
         left = n - done_cases
         eta = el / run_cases * left if run_cases else float("nan")
+        if bar is not None and bar.active:  # the bar carries it on a terminal
+            continue
         progress(
             f"[montecarlo] chunk {len(chunks)}/{n_chunks} ({done_cases}/{n} cases, "
             f"{n_failed} not ok) {el:.1f} s, ETA {eta:.0f} s, "
             f"{1e3 * float(res['wall_s']) / len(res['case_index']):.0f} ms/case (worker "
             f"{int(res['pid'])})"
         )
+    if bar is not None:
+        bar.close()
     if failed_chunks:
         raise ChunksFailed(
             f"{len(failed_chunks)} chunk(s) failed ({', '.join(map(str, sorted(failed_chunks)))}):"
@@ -1261,9 +1438,8 @@ def _montecarlo(
         "fingerprint": fp,
         "dispersions": {
             "source": s.disp.source,
-            "variables": {
-                v.name: {"mode": v.mode, "range": [v.low, v.high]} for v in s.disp.variables
-            },
+            "variables": {v.name: v.to_dict() for v in s.disp.variables},
+            "correlations": s.disp.document.get("correlations"),
         },
         "aircraft_rate_anchor": {"mode": s.disp.anchor, "first_motion_s": anchor},
         "window": {
@@ -1273,6 +1449,7 @@ def _montecarlo(
         },
         **summarize(res),
         "nominal_case": nominal_case,
+        "provenance": manifest["provenance"],
     }
     atomic_write_text(out / "summary.json", _json_text(json_safe(summary)))
     wall = time.perf_counter() - t_start
@@ -1284,6 +1461,7 @@ def _montecarlo(
                 "cases_run": int(sum(len(v) for v in todo.values())),
                 "workers": workers,
                 "executor": executor.kind,
+                "provenance": manifest["provenance"],
             }
         ),
     )
@@ -1297,7 +1475,8 @@ def _montecarlo(
 # ---------------------------------------------------------------------------------------------
 
 
-_CLASS_COLOR = {
+#: Colour of each hand-over class in every Monte Carlo figure (CLI plots and notebooks).
+CLASS_COLOR = {
     "apex_forward": "tab:orange",
     "heat_shield_forward": "tab:green",
     "over_rotating": "tab:purple",
@@ -1342,7 +1521,7 @@ def plot_montecarlo(res: dict, s: Setup, plot_dir: Path, max_traj: int = 50) -> 
             res["traj_pitch_deg"][j][m],
             res["traj_q_dps"][j][m],
             lw=0.7,
-            color=_CLASS_COLOR[cls[i]],
+            color=CLASS_COLOR[cls[i]],
             alpha=0.7,
         )
     okm = oc == OK
@@ -1355,7 +1534,7 @@ def plot_montecarlo(res: dict, s: Setup, plot_dir: Path, max_traj: int = 50) -> 
     )
     _box(ax, s.base_cond.pitch_box_deg, s.base_cond.rate_box_dps, label="logic window")
     for c in HANDOVER_CLASSES:
-        ax.plot([], [], color=_CLASS_COLOR[c], label=c.replace("_", " "))
+        ax.plot([], [], color=CLASS_COLOR[c], label=c.replace("_", " "))
     ax.set_xlabel("mated pitch, deg")
     ax.set_ylabel("mated pitch rate, deg/s")
     ax.set_title(
@@ -1371,17 +1550,23 @@ def plot_montecarlo(res: dict, s: Setup, plot_dir: Path, max_traj: int = 50) -> 
     fig, ax = plt.subplots(figsize=(6.5, 5))
     for c in HANDOVER_CLASSES:
         m = okm & (cls == c)
+        iv = wilson_interval(int(m.sum()), int(okm.sum())) or (math.nan, math.nan)
         ax.plot(
             res["out_window_entry_pitch_deg"][m],
             res["out_window_entry_q_dps"][m],
             "o",
             ms=4,
-            color=_CLASS_COLOR[c],
-            label=f"{c.replace('_', ' ')} ({int(m.sum())})",
+            color=CLASS_COLOR[c],
+            label=f"{c.replace('_', ' ')} ({int(m.sum())}; 95 % {iv[0]:.1%}-{iv[1]:.1%})",
         )
     _box(ax, s.base_cond.pitch_box_deg, s.base_cond.rate_box_dps, label="logic window")
     ax.set_xlabel("window-entry pitch, deg")
     ax.set_ylabel("window-entry pitch rate, deg/s")
+    ax.set_title(
+        f"{s.flight.test_id}: window-entry state of {int(okm.sum())} successful cases "
+        f"({s.options.line} lines)",
+        fontsize=10,
+    )
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
@@ -1445,6 +1630,12 @@ def _shifted(base: Window, dp: float, dq: float, t_open: float) -> Window:
     )
 
 
+def _wilson_of(fraction: float, n: int) -> list[float] | None:
+    """Wilson 95 % interval of a fraction of ``n`` cases."""
+    iv = wilson_interval(round(fraction * n), n)
+    return None if iv is None else list(iv)
+
+
 def tune_window(
     flight_dir,
     out_dir,
@@ -1452,7 +1643,7 @@ def tune_window(
     n: int = 24,
     seed: int = 0,
     dispersions=None,
-    line: str = "massless",
+    line: str = "auto",
     batch: int = DEFAULT_BATCH,
     lanes: int = 8,
     workers: int = 1,
@@ -1606,11 +1797,16 @@ def tune_window(
         "heat_shield_forward_fraction": {
             "before": before["hsf_fraction"],
             "after": after["hsf_fraction"],
+            "ci95_before": _wilson_of(before["hsf_fraction"], n),
+            "ci95_after": _wilson_of(after["hsf_fraction"], n),
         },
         "window_entry_fraction": {
             "before": before["entry_fraction"],
             "after": after["entry_fraction"],
+            "ci95_before": _wilson_of(before["entry_fraction"], n),
+            "ci95_after": _wilson_of(after["entry_fraction"], n),
         },
+        "confidence_interval_method": "Wilson score interval, 95 % (binomial over the n cases)",
         "handover_class_fractions": {
             tag: {
                 cl: float(np.mean(handover_classes(e["res"]["out_handover_alpha_deg"]) == cl))
@@ -1619,6 +1815,7 @@ def tune_window(
             for tag, e in (("before", before), ("after", after))
         },
         "wall_s": time.perf_counter() - t_start,
+        "provenance": run_provenance(s),
     }
     atomic_write_text(out / "window_tune.json", _json_text(json_safe(result)))
     if plots:
@@ -1673,7 +1870,7 @@ def plot_window_tune(table, before, after, plot_dir: Path, title: str) -> list[P
                 res["out_window_entry_q_dps"][m],
                 "o",
                 ms=4,
-                color=_CLASS_COLOR[c],
+                color=CLASS_COLOR[c],
                 label=f"{c.replace('_', ' ')} ({int(m.sum())})",
             )
         w = e["window"]

@@ -11,6 +11,7 @@ import numpy as np
 from .atomic import atomic_savefig, atomic_write_text
 from .flight import Flight
 from .model.simulate import CHANNELS, STATUS, Solution, handover_class
+from .provenance import flight_inputs, provenance
 
 EVENT_NAMES = (
     "bag_strip_s",
@@ -86,14 +87,24 @@ def events_dict(sol: Solution) -> dict:
 
 
 def write_simulation(
-    sol: Solution, out_dir: Path, flight: Flight | None = None, params: dict | None = None
+    sol: Solution,
+    out_dir: Path,
+    flight: Flight | None = None,
+    params: dict | None = None,
+    inputs: dict | None = None,
 ) -> dict:
+    """Write trajectory.csv, events.json (simulated and observed events, the parameters, the
+    provenance block with ``inputs`` {label: path} hashed beside the flight's files) and the
+    plots of a simulation into ``out_dir``; returns the events dict."""
     out_dir = Path(out_dir)
     ev = events_dict(sol)
     atomic_write_text(out_dir / "trajectory.csv", trajectory_csv(sol))
     doc = {"flight": flight.test_id if flight else None, "parameters": params, **ev}
     if flight is not None:
         doc["observed"] = dict(flight.events)
+    doc["provenance"] = provenance(
+        (flight_inputs(flight.path) if flight is not None else {}) | dict(inputs or {})
+    )
     atomic_write_text(out_dir / "events.json", json.dumps(doc, indent=2) + "\n")
     plot_simulation(sol, out_dir / "plots", flight)
     return ev

@@ -18,7 +18,13 @@ def add_simulate_parser(p: argparse.ArgumentParser) -> None:
         metavar="PARAMS.json",
         help="parameter values (name -> value) or a fit.json (its effect, if any, is switched on)",
     )
-    p.add_argument("--line", choices=("lumped", "massless"), default="lumped")
+    p.add_argument(
+        "--line",
+        choices=("auto", "lumped", "massless"),
+        default="auto",
+        help="extraction-line model (default auto: the line of a --params fit.json, so the run "
+        "reproduces the fit; otherwise the declared lumped-mass lines, as every command)",
+    )
 
 
 def read_effects_json(path):
@@ -32,6 +38,17 @@ def read_effects_json(path):
     return _effect_of(doc, str(path))
 
 
+def fit_line(path) -> str | None:
+    """The ``line`` a fit.json was fitted with (None: not a fit.json, or none recorded)."""
+    from .inputs import read_json_file
+
+    doc = read_json_file(path, "a JSON object or a fit.json")
+    line = doc.get("line") if isinstance(doc, dict) and "parameters" in doc else None
+    if line is not None and line not in ("lumped", "massless"):
+        raise DataError(str(path), "line", f"is {line!r}", '"lumped" or "massless"')
+    return line
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from . import api
     from .inputs import check_flight_model, check_out_dir, read_params_file
@@ -43,18 +60,29 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     check_flight_model(fl)
     params = api.nominal_params_for(fl)
     effects = None
+    line = args.line
     if args.params:
         params, effects = read_params_file(args.params, params, fl.events["bag_strip_s"])
+        if line == "auto":
+            line = fit_line(args.params) or "auto"
+    line = api.resolve_line(line, fl.configuration)
     extra = "" if effects is None else " + the fit's effect"
-    print(f"[simulate] {fl.test_id}: {args.line} lines{extra}, compiling + solving ...", flush=True)
+    from . import log
+
+    log.info(
+        f"[simulate] {fl.test_id}: {line} lines{extra}, compiling (first use of these options; "
+        "cached afterwards) + solving ..."
+    )
     t0 = time.perf_counter()
-    sol = api.simulate(fl, params, line=args.line, loads=fl.loads is not None, effects=effects)
+    sol = api.simulate(fl, params, line=line, loads=fl.loads is not None, effects=effects)
     status = int(sol.status)
     wall = time.perf_counter() - t0
     if status != 0:
         print(f"error: simulation of {fl.test_id} failed: {STATUS.get(status)}", file=sys.stderr)
         return 1
-    ev = write_simulation(sol, Path(args.out), fl, params.to_dict())
+    ev = write_simulation(
+        sol, Path(args.out), fl, params.to_dict(), {"params": args.params} if args.params else None
+    )
     print(f"[simulate] done in {wall:.1f} s ({int(sol.steps)} solver steps)")
     for k in ("first_motion_s", "ramp_clear_s", "separation_command_s", "physical_separation_s"):
         obs = fl.events.get(k)

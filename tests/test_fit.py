@@ -733,3 +733,39 @@ def test_frame_search_takes_the_cheaper_consistent_neighbour() -> None:
     state, _, cost, fs = fit.frame_search(refit, ("state", 229), ev_at(229, 228.3), 10.0)
     assert fs.frame == 229 and state == ("state", 229) and cost == 10.0
     assert len(fs.history) == 3
+    # an inconsistent frame is taken when it is the observed avionics command's (and cheaper):
+    # the data say the avionics commanded there, a finer truth's logic may differ by a frame
+    costs.update({228: (11.0, 227.5), 230: (12.0, 229.4), 231: (9.0, 229.6)})
+    rc = 0.004  # simulated ramp clear, s t-RC: frames count from it
+
+    def ev_rc(frame, entry):
+        events = np.full(len(fit.EVENTS), np.nan)
+        events[fit.EVENTS.index("ramp_clear_s")] = rc
+        ev = ev_at(frame, entry)
+        return fit.Evaluation(
+            e=ev.e,
+            jac=ev.jac,
+            channels=None,
+            valid=None,
+            events=events,
+            status=ev.status,
+            steps=None,
+            frames=ev.frames,
+        )
+
+    def refit_rc(transform, state):
+        n = float(transform(holder).conditions.command_frame)
+        c, entry = costs[int(n)]
+        return ("state", int(n)), ev_rc(n, entry), c, f"fit at {n:g}"
+
+    obs = rc + 231 * cj.FRAME_S + 0.002
+    assert fit.observed_command_frame(ev_rc(229, 228.3), obs) == 231
+    state, _, cost, fs = fit.frame_search(
+        refit_rc, ("state", 229), ev_rc(229, 228.3), 10.0, observed_s=obs
+    )
+    assert fs.frame == 231 and cost == 9.0
+    tried = {h["frame"]: h for h in fs.history}
+    assert tried[231]["observed"] and not tried[231]["consistent"] and tried[231]["accepted"]
+    # without the observation the same search keeps the fit
+    _, _, cost, fs = fit.frame_search(refit_rc, ("state", 229), ev_rc(229, 228.3), 10.0)
+    assert fs.frame == 229 and cost == 10.0

@@ -55,6 +55,7 @@ def assert_same_results(a: Path, b: Path) -> None:
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
     for s in (sa, sb):
         s.pop("fingerprint")
+        s.pop("provenance")  # the command line and time differ; the results do not
     assert sa == sb
 
 
@@ -108,6 +109,89 @@ def test_draws_depend_only_on_seed_and_case_index():
     k = jax.random.fold_in(jax.random.PRNGKey(7), 6)
     v = jax.random.uniform(jax.random.fold_in(k, mc._tag("cmq")), (), dtype=float)
     assert float(v) == u[6, 1]
+
+
+def _disp(variables, correlations=None):
+    doc = {"format": mc.FORMAT, "variables": variables}
+    if correlations is not None:
+        doc["correlations"] = correlations
+    return mc.parse_dispersions(doc, 25000.0, "d.json")
+
+
+def test_normal_truncated_and_correlated_dispersions():
+    """normal / truncated_normal marginals and a Gaussian-copula pair: moments, truncation,
+    correlation, and draws that still depend on (seed, case index) only."""
+    d = _disp(
+        {
+            "cmq": {"distribution": "normal", "mean": 0.5, "sigma": 0.2},
+            "cmq_wake": {
+                "distribution": "truncated_normal",
+                "mean": 5.0,
+                "sigma": 1.0,
+                "range": [4.0, 5.5],
+            },
+            "kcm_ptv": {"mode": "scale", "range": [0.9, 1.1]},
+        },
+        [{"variables": ["cmq", "kcm_ptv"], "rho": -0.6}],
+    )
+    nominal = {"cmq": 0.0, "cmq_wake": 0.0, "kcm_ptv": 2.0}
+    idx = np.arange(20000)
+    x = mc.draw_inputs(d, 3, idx, nominal)
+    assert np.mean(x["cmq"]) == pytest.approx(0.5, abs=0.006)
+    assert np.std(x["cmq"]) == pytest.approx(0.2, rel=0.02)
+    w = x["cmq_wake"]
+    assert w.min() >= 4.0 and w.max() <= 5.5 and np.mean(w < 4.5) > np.mean(w > 5.25)
+    z = np.corrcoef(x["cmq"], x["kcm_ptv"])[0, 1]
+    # uniform marginal: Pearson correlation (6 / pi) asin(rho / 2) of the copula's rho ~ 0.97 rho
+    assert z == pytest.approx(-0.6 * 0.97, abs=0.02)
+    assert 1.8 <= x["kcm_ptv"].min() and x["kcm_ptv"].max() <= 2.2
+    part = mc.draw_inputs(d, 3, idx[[7, 19999, 3]], nominal)
+    for k in x:
+        assert np.array_equal(part[k], x[k][[7, 19999, 3]]), k
+    # the bounds check covers every draw of an untruncated normal
+    v = d.variables[[u.name for u in d.variables].index("cmq")]
+    assert v.low == pytest.approx(0.5 - mc.Z_MAX * 0.2) and v.high == pytest.approx(
+        0.5 + mc.Z_MAX * 0.2
+    )
+    assert v.drawn(np.array([0.0]))[0] == pytest.approx(v.low)
+
+
+@pytest.mark.parametrize(
+    ("variables", "correlations", "field"),
+    [
+        ({"cmq": {"distribution": "gamma"}}, None, "variables.cmq.distribution"),
+        ({"cmq": {"distribution": "normal", "mean": 0.5, "sigma": 0}}, None, "variables.cmq.sigma"),
+        ({"cmq": {"distribution": "normal", "sigma": 1}}, None, "variables.cmq.mean"),
+        (
+            {"cmq": {"distribution": "normal", "mean": 0, "sigma": 1, "range": [0, 1]}},
+            None,
+            "variables.cmq.range",
+        ),
+        (
+            {"cmq": {"range": [0, 1]}},
+            [{"variables": ["cmq", "ck"], "rho": 0.5}],
+            "correlations[0].variables",
+        ),
+        (
+            {"cmq": {"range": [0, 1]}, "ck": {"range": [1, 2]}},
+            [{"variables": ["cmq", "ck"], "rho": 1.0}],
+            "correlations[0].rho",
+        ),
+        (
+            {"cmq": {"range": [0, 1]}, "ck": {"range": [1, 2]}, "n_fill": {"range": [3, 5]}},
+            [
+                {"variables": ["cmq", "ck"], "rho": 0.9},
+                {"variables": ["ck", "n_fill"], "rho": 0.9},
+                {"variables": ["cmq", "n_fill"], "rho": -0.9},
+            ],
+            "correlations",
+        ),
+    ],
+)
+def test_bad_distribution_or_correlation_named(variables, correlations, field):
+    with pytest.raises(cj.DataError) as e:
+        _disp(variables, correlations)
+    assert e.value.field == field and "d.json" in str(e.value)
 
 
 def test_default_dispersions_resolve_by_altitude():
@@ -226,6 +310,29 @@ def test_summary_schema_and_cases_table(base_run):
         assert 0.04 <= float(r["separation_lag_s"]) <= 0.08
         assert 3.5 <= float(r["ramp_angle_deg"]) <= 5.0
         assert r["handover_class"] == cj.handover_class(float(r["handover_alpha_deg"]))
+
+
+def test_results_in_memory_and_intervals(base_run):
+    """cj.load_montecarlo: cases.csv as a DataFrame, the kept trajectories as an xarray Dataset
+    (case x time, units), summary.json with Wilson 95 % intervals around every fraction and the
+    provenance block."""
+    run = cj.load_montecarlo(base_run)
+    assert len(run.cases) == 8 and run.cases.index.name == "case"
+    assert set(run.cases["handover_class"]) <= set(mc.HANDOVER_CLASSES)
+    tr = run.trajectories
+    assert tr["pitch_deg"].dims == ("case", "time_s") and tr.sizes["case"] == 8
+    assert tr["q_dps"].attrs["units"] == "deg/s" and tr["time_s"].attrs["units"] == "s"
+    assert tr.sizes["time_s"] == len(cj.default_grid(*run.manifest["arguments"]["grid"]))
+    s = run.summary
+    ci = s["confidence_intervals_95"]
+    for c, f in s["handover_class_fractions"].items():
+        lo, hi = ci["handover_class_fractions"][c]
+        assert 0.0 <= lo <= f <= hi <= 1.0, c
+    lo, hi = ci["window_entry_fraction"]["of_completed_cases"]
+    assert lo <= s["window_entry_fraction"]["of_completed_cases"] <= hi
+    prov = s["provenance"]
+    assert prov["inputs"]["flight/meta.json"]["sha256"] and prov["versions"]["jax"]
+    assert json.loads((base_run / "run.json").read_text())["provenance"] == prov
 
 
 def test_same_seed_bit_identical_for_batch_4_and_8(base_run, tmp_path):

@@ -290,3 +290,30 @@ def test_flights_with_table2_values(test_id):
     # on-ramp events within 0.1 s of the observed ones with nominal inflation values
     for k in ("first_motion_s", "ramp_clear_s"):
         assert abs(ev[k] - fl.events[k]) < 0.15, (k, ev[k], fl.events[k])
+
+
+def test_solution_to_xarray(cdt39, massless_std):
+    """Solution.to_xarray: channels over time_s with units, NaN where not valid; a batch gets a
+    case axis and its events as case variables."""
+    cond = cj.conditions_from_flight(cdt39)
+    p0 = cj.nominal_params_for(cdt39)
+    ts = _padded(cdt39)
+    sol = massless_std(p0, cond, ts)
+    ds = sol.to_xarray()
+    assert ds["pitch_deg"].dims == ("time_s",) and ds["pitch_deg"].attrs["units"] == "deg"
+    assert ds["q_dps"].attrs["units"] == "deg/s" and ds["line_load_lbf"].attrs["units"] == "lbf"
+    valid = np.asarray(sol.valid)
+    got = ds["pitch_deg"].values
+    assert np.array_equal(got[valid], np.asarray(sol.channels["pitch_deg"])[valid])
+    assert np.all(np.isnan(got[~valid]))
+    assert ds.attrs["event_ramp_clear_s"] == pytest.approx(float(sol.events["ramp_clear_s"]))
+    assert ds.attrs["status_message"] == sol.status_message()
+    seg = [k for k in ds.data_vars if ds[k].ndim == 2]
+    assert seg and all(ds[k].dims[0] == "time_s" for k in seg)
+    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), p0)
+    bsol = jax.vmap(lambda p: massless_std(p, cond, ts))(batch)
+    bds = bsol.to_xarray()
+    assert bds["pitch_deg"].dims == ("case", "time_s") and bds.sizes["case"] == 2
+    assert np.allclose(
+        bds["event_separation_command_s"].values, float(sol.events["separation_command_s"])
+    )

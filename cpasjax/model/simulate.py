@@ -110,6 +110,42 @@ class Solution(eqx.Module):
     def status_message(self) -> str:
         return STATUS.get(int(self.status), "unknown")
 
+    def to_xarray(self):
+        """The channels as an xarray Dataset over time_s (and case, for a vmapped batch; segment
+        tensions get a segment axis), NaN where not valid, units as attributes; the events,
+        outputs and status as attributes (a single run) or case variables (a batch)."""
+        from ..results import _need, unit_of_channel
+
+        xr = _need("xarray")
+        t = np.asarray(self.t_s)
+        batched = t.ndim == 2
+        lead = ("case", "time_s") if batched else ("time_s",)
+        valid = np.asarray(self.valid, dtype=bool)
+        data = {}
+        for k, v in self.channels.items():
+            a = np.asarray(v, dtype=float)
+            extra = a.ndim - len(lead)
+            m = valid.reshape(valid.shape + (1,) * extra)
+            dims = lead + tuple(f"{k.removesuffix('_lbf')}_index" for _ in range(extra))
+            data[k] = (dims, np.where(m, a, np.nan), {"units": unit_of_channel(k)})
+        coords = {"time_s": ("time_s", t[0] if batched else t, {"units": "s (t - RC)"})}
+        scalars = {
+            **{f"event_{k}": v for k, v in self.events.items()},
+            **{f"output_{k}": v for k, v in self.outputs.items()},
+            "status": self.status,
+            "window_entered": self.window_entered,
+            "solver_steps": self.steps,
+        }
+        attrs = {}
+        if batched:
+            for k, v in scalars.items():
+                data[k] = (("case",), np.asarray(v), {"units": unit_of_channel(k)})
+            coords["case"] = np.arange(t.shape[0])
+        else:
+            attrs = {k: np.asarray(v).item() for k, v in scalars.items()}
+            attrs["status_message"] = self.status_message()
+        return xr.Dataset(data, coords=coords, attrs=attrs)
+
     def trim(self, n_frames: int, n_loads: int | None = None) -> Solution:
         """Drop padding frames appended to the output grids (see ``api.pad_grid``)."""
         ax = jnp.ndim(self.t_s) - 1  # time axis (0, or 1 for a vmapped batch)

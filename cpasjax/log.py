@@ -1,0 +1,114 @@
+"""Progress messages of the command line: the ``cpasjax`` logger on stderr.
+
+Results go to stdout, progress to stderr through :data:`logger` (``-q`` warnings only, default
+progress, ``-v`` details such as every Levenberg-Marquardt iteration). The Python API keeps its
+own ``verbose`` / ``log`` options (they print unless given another callable); the CLI gives
+them :func:`info`.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+__all__ = ["configure", "debug", "info", "logger", "warning"]
+
+logger = logging.getLogger("cpasjax")
+
+
+class _Stderr(logging.Handler):
+    """Writes to the ``sys.stderr`` of the moment (so a redirected or captured stream gets it)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            print(self.format(record), file=sys.stderr, flush=True)
+        except Exception:  # pragma: no cover - logging's own contract
+            self.handleError(record)
+
+
+def configure(verbosity: int = 0) -> None:
+    """-1 (``-q``): warnings only; 0: progress; >= 1 (``-v``): details too."""
+    level = logging.WARNING if verbosity < 0 else logging.INFO if verbosity == 0 else logging.DEBUG
+    for h in list(logger.handlers):
+        if isinstance(h, _Stderr):
+            logger.removeHandler(h)
+    h = _Stderr()
+    h.setFormatter(logging.Formatter("%(message)s"))
+    logger.addHandler(h)
+    logger.setLevel(level)
+    logger.propagate = False
+
+
+def _ready() -> logging.Logger:
+    """The logger, configured at the default level on first use (a command function called
+    without ``cli.main``, e.g. from a test or a script, still shows its progress)."""
+    if not any(isinstance(h, _Stderr) for h in logger.handlers):
+        configure(0)
+    return logger
+
+
+def info(msg: str) -> None:
+    _ready().info(msg)
+
+
+def debug(msg: str) -> None:
+    _ready().debug(msg)
+
+
+def warning(msg: str) -> None:
+    _ready().warning(msg)
+
+
+class Progress:
+    """A one-line progress bar on stderr (``label [#####.....] k/n, elapsed, ETA``), drawn only
+    where stderr is a terminal and progress is shown (the log lines carry the same news
+    elsewhere: files, CI, ``-q``). ``stream``: for tests."""
+
+    WIDTH = 24
+
+    def __init__(self, total: int, label: str, stream=None):
+        import time
+
+        self.total = max(int(total), 1)
+        self.label = label
+        self.k = 0
+        self.t0 = time.perf_counter()
+        self._stream = stream
+        out = self.stream
+        self.active = bool(
+            getattr(out, "isatty", lambda: False)() and _ready().isEnabledFor(logging.INFO)
+        )
+
+    @property
+    def stream(self):
+        return self._stream if self._stream is not None else sys.stderr
+
+    def text(self) -> str:
+        import time
+
+        el = time.perf_counter() - self.t0
+        done = int(self.WIDTH * self.k / self.total)
+        eta = el / self.k * (self.total - self.k) if self.k else float("nan")
+        eta_s = "?" if eta != eta else f"{eta:.0f} s"
+        return (
+            f"{self.label} [{'#' * done}{'.' * (self.WIDTH - done)}] {self.k}/{self.total}, "
+            f"{el:.0f} s, ETA {eta_s}"
+        )
+
+    def update(self, n: int = 1) -> None:
+        self.k = min(self.k + n, self.total)
+        if self.active:
+            print("\r" + self.text(), end="", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.active:
+            print(file=self.stream, flush=True)
+            self.active = False
+
+    def __enter__(self):
+        if self.active:
+            print("\r" + self.text(), end="", file=self.stream, flush=True)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
