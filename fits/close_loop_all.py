@@ -26,7 +26,6 @@ import cpasjax as cj
 from cpasjax import close_loop as cl
 from cpasjax import close_loop_cli, fit
 from cpasjax.atomic import atomic_write_text
-from cpasjax.fit_cli import read_start_params
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHTS = ("CDT39", "CDT311", "CDT33", "CDT35", "CDT37", "CDT310", "CDT315")
@@ -148,7 +147,7 @@ def main(argv=None) -> int:
         line = fit.default_line(flight.configuration) if a.line == "auto" else a.line
         start = None
         if a.start == "fits" and (OUT / f"{name}.json").exists():
-            start = read_start_params(str(OUT / f"{name}.json"), target.nominal)
+            start = cj.load_fit(OUT / f"{name}.json", flight=flight).params
         opt = cl.CloseLoopOptions(line=line, max_iter=a.max_iter, n_candidates=a.candidates)
         res = cl.close_loop(target, start=start, options=opt)
         d = OUT / "close_loop" / name

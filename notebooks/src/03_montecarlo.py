@@ -8,7 +8,6 @@
 # lines to keep the notebook quick; `line="lumped"` gives the same study with line dynamics.
 
 # %%
-import csv
 import json
 import tempfile
 from pathlib import Path
@@ -16,6 +15,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+import cpasjax as cj
 from cpasjax import montecarlo as mc
 
 FLIGHT = "../flights/CDT39"
@@ -30,33 +30,22 @@ print(json.dumps({k: nominal[k] for k in ("counts", "failures_by_reason",
 # %% [markdown]
 # ## Window-entry states and hand-over classes
 #
-# `cases.csv` has one row per case: the drawn inputs, event times (s from the case's ramp clear),
-# the window-entry state, the hand-over angle of attack and class, and the solver status.
+# `cj.load_montecarlo` reads the run folder back into memory: `.cases` (cases.csv as a pandas
+# DataFrame, one row per case: the drawn inputs, event times in s from the case's ramp clear, the
+# window-entry state, the hand-over angle of attack and class, the solver status),
+# `.trajectories` (pitch and pitch rate of the first cases as an xarray Dataset, case x time)
+# and `.summary` (summary.json, every fraction with its Wilson 95 % interval).
 
 # %%
-def read_cases(path):
-    with open(path / "cases.csv") as fh:
-        return list(csv.DictReader(fh))
-
-
-def col(rows, k):
-    out = []
-    for r in rows:
-        try:
-            out.append(float(r[k]))
-        except (KeyError, ValueError):
-            out.append(np.nan)
-    return np.array(out)
-
-
-rows = read_cases(work / "nominal")
-cls = np.array([r["handover_class"] for r in rows])
+run = cj.load_montecarlo(work / "nominal")
+cases = run.cases
+ci = run.summary["confidence_intervals_95"]["handover_class_fractions"]
 fig, ax = plt.subplots(figsize=(6, 5))
-for c, color in (("apex_forward", "tab:green"), ("heat_shield_forward", "tab:blue"),
-                 ("over_rotating", "tab:orange")):
-    m = cls == c
-    ax.scatter(col(rows, "window_entry_pitch_deg")[m], col(rows, "window_entry_q_dps")[m], s=5,
-               color=color, label=f"{c} ({m.mean():.0%})")
+for c, color in mc.CLASS_COLOR.items():
+    sel = cases[cases["handover_class"] == c]
+    lo, hi = ci.get(c) or (np.nan, np.nan)
+    ax.scatter(sel["window_entry_pitch_deg"], sel["window_entry_q_dps"], s=5, color=color,
+               label=f"{c} ({len(sel) / len(cases):.0%}, 95 % CI {lo:.0%}-{hi:.0%})")
 ax.add_patch(plt.Rectangle((-11, 5), 13, 70, fill=False, ec="tab:red", label="logic window"))
 ax.set_xlabel("window-entry pitch, deg")
 ax.set_ylabel("window-entry pitch rate, deg/s")
@@ -68,15 +57,28 @@ ax.grid(alpha=0.3)
 
 # %%
 fig, axs = plt.subplots(1, 2, figsize=(10, 3.5))
-axs[0].hist(col(rows, "physical_separation_s"), bins=40)
+axs[0].hist(cases["physical_separation_s"].dropna(), bins=40)
 axs[0].set_xlabel("physical separation, s after ramp clear")
-axs[1].hist(col(rows, "handover_alpha_deg"), bins=40)
+axs[1].hist(cases["handover_alpha_deg"].dropna(), bins=40)
 for a in (90, 150):
     axs[1].axvline(a, color="k", lw=0.8)
 axs[1].set_xlabel("|alpha| of the capsule at hand-over, deg (90 / 150: class limits)")
 for ax in axs:
     ax.grid(alpha=0.3)
 print("physical separation percentiles (s):", nominal["physical_separation_s"])
+
+# %% [markdown]
+# ## Pitch histories of the first cases (xarray)
+
+# %%
+tr = run.trajectories
+fig, ax = plt.subplots(figsize=(8, 3.5))
+for case in tr["case"].values[:32]:
+    ax.plot(tr["time_s"], tr["pitch_deg"].sel(case=case), lw=0.6, alpha=0.6)
+ax.set_xlabel(f"time, {tr['time_s'].attrs['units']}")
+ax.set_ylabel(f"pitch, {tr['pitch_deg'].attrs['units']}")
+ax.set_title(f"{tr.attrs['flight']}: pitch of {min(32, tr.sizes['case'])} dispersed cases")
+ax.grid(alpha=0.3)
 
 # %% [markdown]
 # ## Widen one dispersion: the aircraft pitch-rate dispersion factor 0.7-1.3 -> 0.4-1.6

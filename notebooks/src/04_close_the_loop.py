@@ -72,3 +72,20 @@ for ax in axs:
     ax.axhline(0, color="k", lw=0.5)
     ax.axvline(0, color="0.5", ls=":")
 plt.tight_layout()
+
+# %% [markdown]
+# ## The shipped reconstructions, declared model and with the tip-off moment (`cj.load_fit`)
+#
+# `fits/results/` holds the full-BET fits of `fits/reconstruct_all.py` (lumped line where rerun).
+# `cj.load_fit` reads a fit.json back: parameters, honest and white sigmas, the effect, the line.
+
+# %%
+import cpasjax as cj
+
+declared = cj.load_fit("../fits/results/CDT39.json", flight="../flights/CDT39")
+with_tipoff = cj.load_fit("../fits/results/CDT39_tipoff_moment.json", flight="../flights/CDT39")
+effect_cols = with_tipoff.to_dataframe()[["value", "sigma"]].add_suffix(f" ({with_tipoff.effect})")
+table = declared.to_dataframe()[["paper_name", "unit", "value", "sigma"]].join(effect_cols, how="outer")
+print(f"declared: {declared.line} line, converged {declared.converged}; with effect: "
+      f"{with_tipoff.line} line, converged {with_tipoff.converged}")
+table
