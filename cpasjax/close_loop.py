@@ -410,6 +410,7 @@ def lm(
         start=start,
         name=name,
         say=say,
+        bar=name if getattr(say, "bar", False) else None,
     )
     return LMResult(
         embed(out.z),
@@ -676,6 +677,8 @@ class CloseLoopOptions:
     """fit_with_effect: add the model-form covariance (:func:`cpasjax.fit.model_form_terms`) to
     the sigmas (the CLI's ``fit --effect`` turns it on)."""
     verbose: bool = True
+    progress_bar: bool = False
+    """A progress bar over each refit's LM iterations on a terminal's stderr (the CLI's)."""
     log: Callable[[str], None] | None = None
     """Where progress goes (default print; the CLI: the ``cpasjax`` logger on stderr)."""
     log_detail: Callable[[str], None] | None = None
@@ -1319,7 +1322,7 @@ def close_loop(
     lnN = math.log(N)
     sigma_q = q_noise_dps(target)
     v, search = _start_v(problem, target, start, w, opt.start_search, say)
-    lm_say = opt.say_detail if opt.verbose else None
+    lm_say = inference.Reporter(opt.say_detail, bar=opt.progress_bar) if opt.verbose else None
 
     # 1. baseline
     say(f"[close-loop {target.test_id}] stage 1/5: baseline fit (9 parameters, {line} line)")
@@ -1909,7 +1912,7 @@ def fit_with_effect(
     w = fit.stage_weights(target, "joint")
     lnN = math.log(int(np.sum(w > 0)))
     v, search = _start_v(problem, target, start, w, opt.start_search, opt.say)
-    lm_say = opt.say_detail if opt.verbose else None
+    lm_say = inference.Reporter(opt.say_detail, bar=opt.progress_bar) if opt.verbose else None
     opt.say(f"[fit {target.test_id} + {effect}] 1/3: declared-model staged fit")
     v_base, ev0, res0, n_eval = _baseline_fit(problem, target, v, opt, lm_say, strict=True)
     chi2_0 = _chi2(ev0, w)

@@ -349,6 +349,7 @@ def run_close_loop(args: argparse.Namespace) -> int:
         verbose=not args.quiet,
         log=log.info,
         log_detail=log.debug,
+        progress_bar=True,
     )
     line = opt.line_for(target.configuration)
     log.info(

@@ -35,6 +35,7 @@ import os
 import pickle
 import platform
 import sys
+import time
 import types
 import weakref
 from pathlib import Path
@@ -43,6 +44,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from . import log as _log
 from .atomic import atomic_write
 from .cache import cache_disabled_by_env, default_cache_dir
 
@@ -225,12 +227,20 @@ class CachedJit:
             STATS["memory"] += 1
             return entry(leaves)
         release_if_crowded()
-        entry = self._load(key) or self._build(key, static, dyn_def, leaves)
+        entry, t0 = self._load(key), None
+        if entry is None:
+            t0 = time.perf_counter()
+            _log.info(f"compiling {self.name} (once: later runs load it from {store_dir()})")
+            entry = self._build(key, static, dyn_def, leaves)
         self._memo[key] = entry
         if entry is None:
             STATS["bypassed"] += 1
-            return self._jit(*args, **kwargs)
-        return entry(leaves)
+            out = self._jit(*args, **kwargs)
+        else:
+            out = entry(leaves)
+        if t0 is not None:
+            _log.info(f"  {self.name} compiled in {time.perf_counter() - t0:.0f} s")
+        return out
 
     def _key(self, static, dyn_def, leaves) -> str:
         h = hashlib.sha256()

@@ -671,6 +671,8 @@ class FitOptions:
     """Add the model-form covariance (:func:`model_form_covariance`: the declared model's
     modelling choices the data cannot fix, propagated into the parameters) to ``sigma``."""
     verbose: bool = True
+    progress_bar: bool = False
+    """A progress bar over each stage's LM iterations on a terminal's stderr (the CLI's)."""
     log: Callable[[str], None] | None = None
     """Where progress goes (default print; the CLI: the ``cpasjax`` logger on stderr)."""
     log_detail: Callable[[str], None] | None = None
@@ -799,6 +801,7 @@ def levenberg_marquardt(
         start=start,
         name=name,
         say=options.say_detail if options.verbose else None,
+        bar=f"  stage {name}" if options.progress_bar and options.verbose else None,
     )
     sr = StageResult(
         name,

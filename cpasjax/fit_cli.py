@@ -715,6 +715,7 @@ def run_fit(args: argparse.Namespace) -> int:
         verbose=not args.quiet,
         log=log.info,
         log_detail=log.debug,
+        progress_bar=True,
         model_form=not getattr(args, "no_model_form", False),
         frame_search=getattr(args, "frame_search", 2),
     )
@@ -831,6 +832,7 @@ def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
         verbose=not args.quiet,
         log=log.info,
         log_detail=log.debug,
+        progress_bar=True,
         model_form=not getattr(args, "no_model_form", False),
         frame_search=getattr(args, "frame_search", 2),
     )

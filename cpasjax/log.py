@@ -62,21 +62,27 @@ def warning(msg: str) -> None:
 class Progress:
     """A one-line progress bar on stderr (``label [#####.....] k/n, elapsed, ETA``), drawn only
     where stderr is a terminal and progress is shown (the log lines carry the same news
-    elsewhere: files, CI, ``-q``). ``stream``: for tests."""
+    elsewhere: files, CI, ``-q``). ``hide_at_debug``: not drawn at ``-v`` either (where detail
+    lines report every step and a bar would break them). ``note``: text after the bar (e.g. the
+    current cost). ``stream``: for tests."""
 
     WIDTH = 24
 
-    def __init__(self, total: int, label: str, stream=None):
+    def __init__(self, total: int, label: str, stream=None, hide_at_debug: bool = False):
         import time
 
         self.total = max(int(total), 1)
         self.label = label
         self.k = 0
+        self.note = ""
         self.t0 = time.perf_counter()
         self._stream = stream
         out = self.stream
+        lg = _ready()
         self.active = bool(
-            getattr(out, "isatty", lambda: False)() and _ready().isEnabledFor(logging.INFO)
+            getattr(out, "isatty", lambda: False)()
+            and lg.isEnabledFor(logging.INFO)
+            and not (hide_at_debug and lg.isEnabledFor(logging.DEBUG))
         )
 
     @property
@@ -92,13 +98,18 @@ class Progress:
         eta_s = "?" if eta != eta else f"{eta:.0f} s"
         return (
             f"{self.label} [{'#' * done}{'.' * (self.WIDTH - done)}] {self.k}/{self.total}, "
-            f"{el:.0f} s, ETA {eta_s}"
+            f"{el:.0f} s, ETA {eta_s}" + (f", {self.note}" if self.note else "")
         )
+
+    def _draw(self) -> None:
+        t = self.text()
+        self._drawn = max(getattr(self, "_drawn", 0), len(t))
+        print("\r" + t.ljust(self._drawn), end="", file=self.stream, flush=True)
 
     def update(self, n: int = 1) -> None:
         self.k = min(self.k + n, self.total)
         if self.active:
-            print("\r" + self.text(), end="", file=self.stream, flush=True)
+            self._draw()
 
     def close(self) -> None:
         if self.active:
@@ -107,7 +118,7 @@ class Progress:
 
     def __enter__(self):
         if self.active:
-            print("\r" + self.text(), end="", file=self.stream, flush=True)
+            self._draw()
         return self
 
     def __exit__(self, *exc) -> None:

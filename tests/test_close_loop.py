@@ -34,7 +34,9 @@ TRUTH = {
     "kcm_ptv": 0.95,
 }
 #: The fast tier: massless line (a same-model synthetic flight), two candidates, 4 LM iterations
-#: that stop at the first small gain; the finer-model table with the defaults is
+#: that stop at the first small gain, the command-frame search one frame each way after the
+#: baseline and the best candidate (the default: two frames, two candidates; the search itself is
+#: tested in tests/test_fit.py); the finer-model table with the defaults is
 #: tests/test_close_loop_unseen.py (extended).
 OPT = cl.CloseLoopOptions(
     line="massless",
@@ -42,6 +44,8 @@ OPT = cl.CloseLoopOptions(
     baseline_stages=False,
     n_candidates=2,
     strict=False,
+    frame_search=1,
+    frame_search_candidates=1,
     verbose=False,
 )
 OPT_EXTENDED = dataclasses.replace(OPT, max_iter=8)

@@ -68,7 +68,7 @@ def _run(tmp_path, **env):
     )
     assert p.returncode == 0, p.stderr[-3000:]
     line = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")][-1]
-    return json.loads(line[len("RESULT ") :])
+    return {**json.loads(line[len("RESULT ") :]), "stderr": p.stderr}
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def runs(tmp_path_factory):
 
 
 def _values(r):
-    return {k: v for k, v in r.items() if k not in ("stats", "release")}
+    return {k: v for k, v in r.items() if k not in ("stats", "release", "stderr")}
 
 
 def test_second_process_loads_and_matches_bit_for_bit(runs):
@@ -95,6 +95,11 @@ def test_second_process_loads_and_matches_bit_for_bit(runs):
     assert len(progs) == 3
     assert second["stats"]["built"] == 0 and second["stats"]["loaded"] == 4
     assert _values(second) == _values(first)  # floats through json repr: exact
+    # the compile is announced (and timed) where it happens, not where the program is loaded
+    compiling = [ln for ln in first["stderr"].splitlines() if ln.startswith("compiling test-decay")]
+    assert len(compiling) == 3, first["stderr"]
+    assert first["stderr"].count("test-decay compiled in ") == 3
+    assert "compiling" not in second["stderr"], second["stderr"]
 
 
 def test_values_are_right(runs):

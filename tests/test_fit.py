@@ -385,6 +385,82 @@ def test_residual_fixed_size_masked_and_finite(base) -> None:
     assert np.all(np.isfinite(e_alt)) and not np.allclose(e_alt, ev.e)
 
 
+def test_jacobian_matches_finite_differences_across_events(base) -> None:
+    """The fit's forward-mode Jacobian (its own compiled function: the separation command on its
+    100 Hz frame, derivative with the frame held, SimOptions.command_derivative="frame") against
+    central differences of its residual, for every parameter: pitch and pitch rate on the ramp,
+    in free flight and after separation, and the event times across lock release, aft edge off,
+    ramp clear, the separation command and physical separation. Steps small enough that the
+    command stays on its frame (halved until it does)."""
+    _, target, problem = base
+    u0 = fit.to_unconstrained(fit.params_to_vector(target.nominal), target.bounds)
+    ev = fit.evaluate(problem, u0)
+    assert int(ev.status) == 0 and ev.finite()
+    n_frames = fit.N_FRAMES_PAD
+    t = np.asarray(target.t_s)
+    sim_ev = dict(zip(fit.EVENTS, np.asarray(ev.events, dtype=float), strict=True))
+    fm, rc = sim_ev["first_motion_s"], sim_ev["ramp_clear_s"]
+    sep = sim_ev["physical_separation_s"]
+
+    def frame_rows(times):
+        rows = []
+        for c in ("pitch_deg", "q_dps"):
+            for tt in times:
+                k = int(np.argmin(np.abs(t - tt)))
+                assert target.present[fit.CHANNELS.index(c), k], (c, tt)
+                rows.append(fit.CHANNELS.index(c) * n_frames + k)
+        return rows
+
+    pre = frame_rows([0.5 * (fm + rc), rc + 0.5, sep - 0.3])  # ramp, free flight, window
+    post = frame_rows([sep + 0.2, sep + 0.6])
+    ev_names = [
+        k
+        for k in (
+            "first_motion_s",
+            "aft_edge_off_s",
+            "ramp_clear_s",
+            "separation_command_s",
+            "physical_separation_s",
+        )
+        if target.event_present[fit.EVENTS.index(k)]
+    ]
+    assert {"first_motion_s", "ramp_clear_s", "separation_command_s"} <= set(ev_names)
+    ev_rows = [len(fit.CHANNELS) * n_frames + fit.EVENTS.index(k) for k in ev_names]
+    smooth = pre + ev_rows
+    # physical steps as in the simulator's own sensitivity checks, in the fit's coordinates
+    steps_phys = np.array([1.0, 0.02, 0.01, 0.005, 0.002, 0.05, 0.05, 5.0, 0.005])
+    h_u = steps_phys / fit.dphysical_du(u0, target.bounds)
+    cmd_frame = round(float(ev.frames[0]))
+    for i, name in enumerate(cj.PARAM_NAMES):
+        e = np.zeros(9)
+        for _ in range(6):
+            e[i] = h_u[i]
+            hi, lo = fit.evaluate(problem, u0 + e), fit.evaluate(problem, u0 - e)
+            if round(float(hi.frames[0])) == cmd_frame == round(float(lo.frames[0])):
+                break
+            h_u[i] *= 0.5
+        else:
+            raise AssertionError(f"{name}: the command frame flips at every step tried")
+        fd = (hi.e - lo.e) / (2 * h_u[i])
+        jac = ev.jac[:, i]
+        # ramp, free flight, events: 1e-3 relative with a floor of 1e-2 x the largest sensitivity
+        # (the forward tangents through the tip-off are not error-controlled by the solver)
+        floor = 1e-2 * np.max(np.abs(fd[smooth])) + 1e-9
+        err = np.abs(jac[smooth] - fd[smooth])
+        assert np.all(err <= 1e-3 * np.abs(fd[smooth]) + floor), (name, jac[smooth], fd[smooth])
+        # after separation: 20 % of the largest sensitivity (measured for CdS 0.7-15 %; left
+        # open in docs/performance.md)
+        floor = 0.2 * np.max(np.abs(fd[post])) + 1e-9
+        assert np.all(np.abs(jac[post] - fd[post]) <= floor), (name, jac[post], fd[post])
+    # the switches move with the parameters, and the held command moves with ramp clear
+    inv = dict(zip(fit.EVENTS, np.asarray(problem.event_inv_sigma), strict=True))
+    d_dt = {k: ev.jac[r] / inv[k] for k, r in zip(ev_names, ev_rows, strict=True)}
+    assert abs(d_dt["first_motion_s"][0]) > 1e-7 and abs(d_dt["ramp_clear_s"][0]) > 1e-7  # CdS
+    np.testing.assert_allclose(
+        d_dt["separation_command_s"], d_dt["ramp_clear_s"], rtol=1e-9, atol=1e-12
+    )
+
+
 # ---------------------------------------------------------------------------------------------
 # parameter recovery on synthetic data
 # ---------------------------------------------------------------------------------------------

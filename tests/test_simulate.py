@@ -1,5 +1,7 @@
-"""Simulator sequence tests: gradients vs finite differences across every switch, vmap, no
-recompilation, tolerance convergence, and the seven shipped flights with paper Table 2 values."""
+"""Simulator sequence tests: the reverse-mode gradient vs finite differences, the held command
+frame, vmap, no recompilation, tolerance convergence, and the seven shipped flights with paper
+Table 2 values (the forward-mode Jacobian across every switch: tests/test_fit.py, on the fit's
+own compiled function)."""
 
 from pathlib import Path
 
@@ -20,113 +22,10 @@ def cdt39():
     return cj.load_flight(FLIGHTS / "CDT39")
 
 
-@pytest.fixture(scope="session")
-def grad_sim():
-    # quantize_command off: the 100 Hz command frame is a step function of the parameters
-    opts = cj.sim_options("massless", adjoint="forward", quantize_command=False)
-    return cj.make_simulator("standard", opts)
-
-
 def _padded(fl):
     """The flight's BET grid padded as ``cj.simulate`` pads it (1024 frames): the tests of the
     default massless simulator share its compiled program with test_flights_with_table2_values."""
     return jnp.asarray(cj.pad_grid(fl.bet.time_s, 1024)[0])
-
-
-def _vec(p):
-    return jnp.stack([getattr(p, k) for k in cj.PARAM_NAMES])
-
-
-def _unvec(v):
-    return cj.Params(**{k: v[i] for i, k in enumerate(cj.PARAM_NAMES)})
-
-
-def test_gradients_match_finite_differences_across_events(cdt39, grad_sim):
-    cond = cj.conditions_from_flight(cdt39)
-    p0 = cj.nominal_params_for(cdt39)
-    ts = jnp.asarray(cdt39.bet.time_s)
-    idx = np.searchsorted(cdt39.bet.time_s, [0.5, 1.0, 2.0])
-
-    def outputs(v):
-        s = grad_sim(_unvec(v), cond, ts)
-        return jnp.concatenate(
-            [
-                s.channels["pitch_deg"][idx],
-                s.channels["q_dps"][idx],
-                jnp.stack(
-                    [
-                        s.events["first_motion_s"],  # lock release
-                        s.events["aft_edge_off_s"],
-                        s.events["ramp_clear_s"],
-                        s.events["physical_separation_s"],  # window entry + lag
-                        s.outputs["min_pitch_deg"],
-                    ]
-                ),
-            ]
-        )
-
-    v0 = _vec(p0)
-    jac = np.asarray(jax.jacfwd(outputs)(v0))
-    f = jax.jit(outputs)
-    steps = np.array([1.0, 0.02, 0.01, 0.005, 0.002, 0.05, 0.05, 5.0, 0.005])
-    for i, name in enumerate(cj.PARAM_NAMES):
-        e = np.zeros(9)
-        e[i] = steps[i]
-        fd = (np.asarray(f(v0 + e)) - np.asarray(f(v0 - e))) / (2 * steps[i])
-        # 1e-3 relative, with an absolute floor of 1e-2 x the largest sensitivity to this
-        # parameter (measured worst case: post-ramp-clear pitch w.r.t. CdS, AD/FD 0.7 % apart,
-        # the forward tangents through the tip-off are not error-controlled by the solver)
-        floor = 1e-2 * np.max(np.abs(fd)) + 1e-9
-        err = np.abs(jac[:, i] - fd)
-        assert np.all(err <= 1e-3 * np.abs(fd) + floor), (name, jac[:, i], fd)
-        assert np.all(np.isfinite(jac[:, i]))
-    # the parameters that move the switches do move them
-    assert abs(jac[6, 0]) > 1e-5 and abs(jac[8, 0]) > 1e-5 and abs(jac[9, 0]) > 1e-5
-
-
-def test_frame_quantised_command_gradient_matches_finite_differences(cdt39):
-    """The fit's separation command: on its 100 Hz frame, derivative with the frame index held
-    (SimOptions.command_derivative="frame"). Post-separation pitch / q and the separation time
-    against central differences small enough that the command stays on its frame."""
-    sim = cj.make_simulator(
-        "standard",
-        cj.sim_options(
-            "massless", adjoint="forward", quantize_command=True, command_derivative="frame"
-        ),
-    )
-    cond = cj.conditions_from_flight(cdt39)
-    p0 = cj.nominal_params_for(cdt39)
-    ts = jnp.asarray(cdt39.bet.time_s)
-    idx = np.searchsorted(cdt39.bet.time_s, [2.6, 3.0])
-
-    def outputs(v):
-        s = sim(_unvec(v), cond, ts)
-        return jnp.concatenate(
-            [
-                s.channels["pitch_deg"][idx],
-                s.channels["q_dps"][idx],
-                jnp.stack([s.events["separation_command_s"], s.events["ramp_clear_s"]]),
-            ]
-        )
-
-    v0 = _vec(p0)
-    jac = np.asarray(jax.jacfwd(outputs)(v0))
-    f = jax.jit(outputs)
-    for i, h in ((0, 0.05), (6, 1e-3), (8, 1e-4)):  # CdS, Mated_cmq, KCm_ptv
-        e = np.zeros(9)
-        e[i] = h
-        hi, lo = np.asarray(f(v0 + e)), np.asarray(f(v0 - e))
-        assert hi[-2] - hi[-1] == pytest.approx(lo[-2] - lo[-1], abs=1e-9), "frame flipped"
-        fd = (hi - lo) / (2 * h)
-        # the command and ramp-clear times: exact (measured 2e-6 relative for CdS)
-        np.testing.assert_allclose(jac[-2:, i], fd[-2:], rtol=1e-4, atol=1e-9)
-        # post-separation pitch / q: the forward tangents after separation are not
-        # error-controlled; measured for CdS 0.7-15 % (q at 3.0 s: -0.106 AD vs -0.092 FD),
-        # checked here to 20 % of the largest sensitivity (left open: see docs/performance.md)
-        floor = 0.2 * np.max(np.abs(fd[:-2])) + 1e-9
-        assert np.all(np.abs(jac[:-2, i] - fd[:-2]) <= floor), (i, jac[:, i], fd)
-    # the command moves with ramp clear (frames count from it), not with the window entry
-    np.testing.assert_allclose(jac[-2], jac[-1], rtol=1e-9, atol=1e-12)
 
 
 def test_reverse_mode_gradient_of_min_pitch(cdt39, massless_std):
@@ -190,7 +89,22 @@ def test_held_command_frame(cdt39, massless_std):
     )
 
 
-def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
+@pytest.fixture(scope="session")
+def run_batch(cdt39, massless_std):
+    """A batch of 3 CDT39 cases through vmap of the default massless simulator: one compiled
+    program for the tests that batch (a second trace raises)."""
+    cond = cj.conditions_from_flight(cdt39)
+    ts = _padded(cdt39)
+
+    @eqx.filter_jit
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def run(pb):
+        return jax.vmap(lambda p: massless_std(p, cond, ts))(pb)
+
+    return run
+
+
+def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std, run_batch):
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)
     ts = _padded(cdt39)
@@ -200,11 +114,6 @@ def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
         batch,
         (jnp.array([5.6, 3.0, 7.0]), jnp.array([460.0, 430.0, 490.0])),
     )
-
-    @eqx.filter_jit
-    @eqx.debug.assert_max_traces(max_traces=1)
-    def run_batch(pb):
-        return jax.vmap(lambda p: massless_std(p, cond, ts))(pb)
 
     out = run_batch(batch)
     for i in range(3):
@@ -238,19 +147,21 @@ def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
 
 def test_tolerance_convergence(cdt39):
     """Events and min pitch converge as the tolerances tighten; the tolerances are data, so the
-    three simulators share one compiled function."""
+    three simulators share one compiled function (the default massless simulator's: the
+    command on its 100 Hz frame, which stays on the same frame at all three tolerances)."""
     from cpasjax import exported
 
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)
-    ts = jnp.asarray(cdt39.bet.time_s)
+    ts = _padded(cdt39)
     before = dict(exported.STATS)
-    res = []
+    res, cmd_frames = [], []
     for tol in (1e-5, 1e-7, 1e-9):
-        sim = cj.make_simulator(
-            "standard", cj.sim_options("massless", rtol=tol, atol=tol, quantize_command=False)
-        )
+        sim = cj.make_simulator("standard", cj.sim_options("massless", rtol=tol, atol=tol))
         s = sim(p0, cond, ts)
+        cmd_frames.append(
+            (float(s.events["separation_command_s"]) - float(s.events["ramp_clear_s"])) / cj.FRAME_S
+        )
         res.append(
             np.array(
                 [
@@ -263,6 +174,7 @@ def test_tolerance_convergence(cdt39):
     new = {k: exported.STATS[k] - before[k] for k in before}
     if exported.enabled():
         assert new["built"] + new["loaded"] <= 1 and new["memory"] >= 2, new
+    assert len({round(f) for f in cmd_frames}) == 1, cmd_frames
     e1 = np.abs(res[0] - res[2])
     e2 = np.abs(res[1] - res[2])
     assert np.all(e2 <= e1 + 1e-9)
@@ -292,7 +204,7 @@ def test_flights_with_table2_values(test_id):
         assert abs(ev[k] - fl.events[k]) < 0.15, (k, ev[k], fl.events[k])
 
 
-def test_solution_to_xarray(cdt39, massless_std):
+def test_solution_to_xarray(cdt39, massless_std, run_batch):
     """Solution.to_xarray: channels over time_s with units, NaN where not valid; a batch gets a
     case axis and its events as case variables."""
     cond = cj.conditions_from_flight(cdt39)
@@ -310,10 +222,10 @@ def test_solution_to_xarray(cdt39, massless_std):
     assert ds.attrs["status_message"] == sol.status_message()
     seg = [k for k in ds.data_vars if ds[k].ndim == 2]
     assert seg and all(ds[k].dims[0] == "time_s" for k in seg)
-    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), p0)
-    bsol = jax.vmap(lambda p: massless_std(p, cond, ts))(batch)
+    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), p0)
+    bsol = run_batch(batch)
     bds = bsol.to_xarray()
-    assert bds["pitch_deg"].dims == ("case", "time_s") and bds.sizes["case"] == 2
+    assert bds["pitch_deg"].dims == ("case", "time_s") and bds.sizes["case"] == 3
     assert np.allclose(
         bds["event_separation_command_s"].values, float(sol.events["separation_command_s"])
     )

@@ -350,3 +350,44 @@ def test_progress_bar_draws_only_on_a_terminal():
         assert quiet.getvalue() == ""
     finally:
         log.configure(0)
+
+
+def test_lm_progress_bar_over_iterations(monkeypatch):
+    """inference.minimize(bar=...): one frame per accepted step with the cost, closed by a
+    newline; not drawn at -v (the per-iteration lines say the same)."""
+    import io
+    import sys
+
+    import numpy as np
+
+    from cpasjax import inference, log
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    class Ev:
+        def __init__(self, z):
+            self.e = np.array([z[0] - 1.0, 10.0 * (z[1] - z[0] ** 2)])
+            self.jac = np.array([[1.0, 0.0], [-20.0 * z[0], 10.0]])
+
+    def run():
+        return inference.minimize(Ev, np.array([-1.2, 1.0]), np.ones(2), max_iter=50, bar="lm")
+
+    tty = Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    log.configure(0)
+    out = run()
+    assert out.converged and np.allclose(out.z, 1.0, atol=1e-4)  # Rosenbrock's minimum
+    frames = [f for f in tty.getvalue().split("\r") if f]
+    assert len(frames) == out.iterations and tty.getvalue().endswith("\n")
+    assert frames[-1].startswith("lm [") and f"{out.iterations}/50" in frames[-1]
+    assert "cost " in frames[-1]
+    try:
+        log.configure(1)
+        tty2 = Tty()
+        monkeypatch.setattr(sys, "stderr", tty2)
+        run()
+        assert tty2.getvalue() == ""
+    finally:
+        log.configure(0)

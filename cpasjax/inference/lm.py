@@ -31,6 +31,21 @@ from typing import Any
 
 import numpy as np
 
+from .. import log as _log
+
+
+@dataclass(frozen=True)
+class Reporter:
+    """Where a chain of LM runs reports: ``say`` takes the per-iteration lines (None: nowhere);
+    ``bar``: each run also draws a progress bar over its iterations (on a terminal)."""
+
+    say: Callable[[str], None] | None = None
+    bar: bool = False
+
+    def __call__(self, msg: str) -> None:
+        if self.say is not None:
+            self.say(msg)
+
 
 @dataclass(frozen=True)
 class Tolerances:
@@ -113,13 +128,16 @@ def minimize(
     start: Any = None,
     name: str = "lm",
     say: Callable[[str], None] | None = None,
+    bar: str | None = None,
 ) -> Outcome:
     """Levenberg-Marquardt on ``fun(z)`` (an object with ``.e``; ``jac_of(ev)`` its Jacobian in
     z). ``bad(ev)``: a reason the evaluation is unusable, or None (default: non-finite residual
     or Jacobian). ``prior(z)``: extra residual rows and their Jacobian. ``project(z)``: maps a
     trial point into the feasible set. ``step_cap``: per-component bound of one step, applied by
     ``cap_mode``: "clip" (each component on its own: a parameter coming off a bound does not
-    freeze the others) or "scale" (the whole step shrunk, its direction kept)."""
+    freeze the others) or "scale" (the whole step shrunk, its direction kept). ``bar``: the label
+    of a progress bar over the iterations (:class:`cpasjax.log.Progress`: drawn on a terminal's
+    stderr only)."""
     if cap_mode not in ("clip", "scale"):
         raise ValueError(f"cap_mode: expected 'clip' or 'scale', got {cap_mode!r}")
     t0 = time.perf_counter()
@@ -154,7 +172,11 @@ def minimize(
         r, J, npr = system(ev, zz)
         return criteria(J, r, n_data, npr)
 
+    progress = _log.Progress(max_iter, bar, hide_at_debug=True) if bar else None
+
     def done(conv, msg, by, it, c0, c1, cr):
+        if progress is not None:
+            progress.close()
         if say:
             say(f"  [{name}] {msg}")
         return Outcome(z, cur, c1, c0, it, n_eval, conv, msg, by, cr, time.perf_counter() - t0)
@@ -222,6 +244,9 @@ def minimize(
             if rho > 1e-4:
                 reduction = cost - cost_try
                 z, cur, cost = z_try, trial, cost_try
+                if progress is not None:
+                    progress.note = f"cost {cost:.4e}"
+                    progress.update(1)
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
                 break
