@@ -1482,18 +1482,26 @@ def _decide(
     nested: Fitted | None,
     opt: CloseLoopOptions,
     profile_share: float = 0.0,
+    localised: bool = False,
 ) -> str:
     """The verdict as a pure function of the scored fits: "library" (``best`` is named),
     "library_profile" (``best`` is named, but its time profile differs from the library form:
     the nested spline finds supported structure, >= PROFILE_SHARE of its gain, ``profile_share``,
-    inside the effect's own active window), "unattributed" (structure is there, no library
+    inside the effect's own active window), "library_remainder" (``best``, a time-localised
+    effect, is named, and the nested spline finds further structure mostly outside the effect's
+    window, which no library effect explains), "unattributed" (structure is there, no library
     effect explains it) or "none".
 
     A library effect is named when it lowers the BIC by more than the margin, is physically
     significant (:func:`is_supported`), and is adequate: the discrepancy fitted on top of it
     (``nested``) does not lower the BIC by more than the margin again. The discrepancy alone
     counts as structure when it lowers the BIC by more than the margin and removes the stated
-    share of the excess pitch-rate error."""
+    share of the excess pitch-rate error. Where the nested spline does lower the BIC again, a
+    time-localised effect (``localised``: it has an active window) is still named when it is
+    the larger part (its own BIC gain over the baseline exceeds the nested spline's further
+    gain): inside its window the remainder is its profile, outside it a separate, unattributed
+    finding. An effect that acts over the whole flight (offsets, sensor terms) leaves no such
+    split: the verdict stays "unattributed"."""
     lib_ok = best is not None and is_supported(baseline, best, opt)
     disc_ok = (
         baseline.bic - disc.bic > opt.bic_margin
@@ -1503,6 +1511,13 @@ def _decide(
         return "library"
     if lib_ok and nested is not None and profile_share >= PROFILE_SHARE:
         return "library_profile"
+    if (
+        lib_ok
+        and nested is not None
+        and localised
+        and baseline.bic - best.bic > best.bic - nested.bic
+    ):
+        return "library_remainder"
     if disc_ok or lib_ok:
         return "unattributed"
     return "none"
@@ -1547,13 +1562,15 @@ def _select(
             f"{nested.chi2:.1f} (edf {nested.k:.2f}), BIC {nested.bic:.1f} vs {best.name} "
             f"{best.bic:.1f}; " + _fmt_shape(nested_shape)
         )
-    prof = 0.0
+    prof, win = 0.0, None
     if nested is not None:
         win = active_window_s(best.name, best.parameters, target)
         prof = window_share(nested_shape["chi2_gain"], win)
         nested_shape["active_window_s"] = win
         nested_shape["gain_share_in_active_window"] = prof
-    verdict = _decide(baseline, disc, best if signif else None, nested, opt, prof)
+    verdict = _decide(
+        baseline, disc, best if signif else None, nested, opt, prof, localised=win is not None
+    )
     if verdict == "library_profile":
         ident = {
             "name": best.name,
@@ -1569,6 +1586,26 @@ def _select(
             "significance": best.significance,
             "fraction_of_discrepancy": frac,
             "nested_discrepancy_delta_bic": best.bic - nested.bic,
+            "augmented_model": nested.name,
+        }
+        aug = nested
+    elif verdict == "library_remainder":
+        ident = {
+            "name": best.name,
+            "remainder": "unattributed structure outside the effect's window",
+            "parameters": best.parameters,
+            "description": EFFECT_PARAMS[best.name][3]
+            + f"; beside it, structure no library effect explains: the spline on top of it "
+            f"lowers the BIC by {best.bic - nested.bic:.0f} (the effect itself by "
+            f"{baseline.bic - best.bic:.0f}), {1.0 - prof:.0%} of that gain outside the "
+            f"effect's window {win[0]:+.2f}..{win[1]:+.2f} s t-RC; spline "
+            + _fmt_shape(nested_shape),
+            "category": CATEGORY[best.name],
+            "delta_bic": baseline.bic - nested.bic,
+            "significance": best.significance,
+            "fraction_of_discrepancy": frac,
+            "nested_discrepancy_delta_bic": best.bic - nested.bic,
+            "gain_share_in_active_window": prof,
             "augmented_model": nested.name,
         }
         aug = nested

@@ -220,6 +220,8 @@ def report_markdown(result, files, *, line: str) -> str:
         "",
     ]
     title = ie["name"] + (f" (profile {ie['profile']})" if ie.get("profile") else "")
+    if ie.get("remainder"):
+        title += f" (+ {ie['remainder']})"
     L += ["## Identified effect", "", f"**{title}** — {ie['description']}", ""]
     if ie.get("parameters"):
         L += [
@@ -297,12 +299,17 @@ def report_markdown(result, files, *, line: str) -> str:
         bic_best = next(c.bic for c in result.candidates if c.name == best)
         # the verdict close_loop took (with its options' margin), not a re-derivation here
         ie_ = result.identified_effect
-        ok = ie_["name"] == best and "profile" not in ie_
+        ok = ie_["name"] == best and "profile" not in ie_ and "remainder" not in ie_
         verdict = "adequate" if ok else "not adequate: structure remains"
         if "profile" in ie_:
             verdict += (
                 f" inside its own window ({result.nested_shape['gain_share_in_active_window']:.0%}"
                 " of the spline's gain): its profile differs from the library form"
+            )
+        if "remainder" in ie_:
+            verdict += (
+                f", {1.0 - result.nested_shape['gain_share_in_active_window']:.0%} of the "
+                "spline's gain outside the effect's window: a separate, unattributed finding"
             )
         L += [
             f"Adequacy of {best}: the discrepancy fitted on top of it gives BIC {n.bic:.1f} "

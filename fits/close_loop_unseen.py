@@ -48,6 +48,7 @@ def run_case(name, case, template, truth, finer, problem, seed) -> dict:
         "expect": case.expect,
         "note": case.note,
         "verdict": ie["name"],
+        "qualifier": ie.get("profile") or ie.get("remainder"),
         "right": ie["name"] == case.expect,
         "parameters": {
             k: v
@@ -60,6 +61,8 @@ def run_case(name, case, template, truth, finer, problem, seed) -> dict:
         "q_noise_dps": sigma_q,
         "excess_q_share": cl.excess_share(res.baseline.rms, aug.rms, sigma_q),
         "noise_tau_frames": res.noise.tau if res.noise else None,
+        "nested_delta_bic": ie.get("nested_discrepancy_delta_bic"),
+        "gain_share_in_active_window": (res.nested_shape or {}).get("gain_share_in_active_window"),
         "candidates": [
             {
                 "name": c.name,
@@ -98,8 +101,9 @@ def table(rows: list[dict]) -> str:
             f"{k}={_f(v, 4) if isinstance(v, float) else v}" for k, v in r["parameters"].items()
         )
         z = (r.get("significance") or {}).get("z")
+        verdict = r["verdict"] + (f" ({r['qualifier']})" if r.get("qualifier") else "")
         L.append(
-            f"| {r['case']} | {eff} | {r['expect']} | {r['verdict']} | "
+            f"| {r['case']} | {eff} | {r['expect']} | {verdict} | "
             f"{'yes' if r['right'] else 'NO'} | {size} | {_f(z)} | "
             f"{r['q_rms_before_dps']:.3f} -> {r['q_rms_after_dps']:.3f} | "
             f"{r['excess_q_share']:.0%} | {r['wall_s']:.0f} |"
@@ -127,6 +131,9 @@ def main(argv=None) -> int:
     ap.add_argument("--stride", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--summary-only", action="store_true")
+    ap.add_argument(
+        "--rerun", action="store_true", help="run the --cases again (their old rows replaced)"
+    )
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -137,6 +144,10 @@ def main(argv=None) -> int:
     if bad:
         print(f"error: unknown case(s) {bad}; known: {list(synthetic.UNSEEN_CASES)}")
         return 2
+    if a.rerun and not a.summary_only:
+        done = {k: v for k, v in done.items() if k not in names}
+        text = "".join(json.dumps(json_safe(r)) + "\n" for r in done.values())
+        atomic_write_text(log, text)
     if not a.summary_only:
         flight = cj.load_flight(ROOT / "flights" / a.template)
         template = fit.target_from_flight(flight, stride=a.stride)

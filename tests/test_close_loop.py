@@ -259,6 +259,12 @@ def test_excess_share_and_decision_rules():
     nested_more = F(bic=900.0)
     assert cl._decide(base, disc, good, nested_flat, opt) == "library"
     assert cl._decide(base, disc, good, nested_more, opt) == "unattributed"
+    # a time-localised effect, the larger part, the spline's further gain outside its window:
+    # named, the rest a separate finding; not when the spline's gain is the larger part
+    assert cl._decide(base, disc, good, F(bic=920.0), opt, 0.1, localised=True) == (
+        "library_remainder"
+    )
+    assert cl._decide(base, disc, good, F(bic=850.0), opt, 0.1, localised=True) == ("unattributed")
     assert cl._decide(base, disc, None, None, opt) == "unattributed"
     weak = F(bic=950.0, significance={"z": 2.0, "excess_q_share": 0.7})
     assert cl._decide(base, disc, weak, nested_flat, opt) == "unattributed"
@@ -295,7 +301,9 @@ def test_rate_gyro_lag_delays_the_measured_rate(base):
 
 def test_profile_verdict_and_active_windows():
     """A significant library effect whose nested spline still finds structure is "X, profile
-    differs" when most of that structure lies in X's own window; elsewhere "unattributed"."""
+    differs" when most of that structure lies in X's own window; elsewhere "unattributed" for an
+    effect without a window, "X + remainder" for a time-localised one that is the larger part
+    (test_excess_share_and_decision_rules)."""
     from types import SimpleNamespace as F
 
     opt = cl.CloseLoopOptions()
