@@ -1571,40 +1571,33 @@ def _select(
     verdict = _decide(
         baseline, disc, best if signif else None, nested, opt, prof, localised=win is not None
     )
-    if verdict == "library_profile":
+    if verdict in ("library_profile", "library_remainder"):
+        d_nested = best.bic - nested.bic
+        if verdict == "library_profile":
+            qualifier = {"profile": "differs from the library form"}
+            why = (
+                f"; its time profile differs from the library form: the spline on top of it "
+                f"lowers the BIC by {d_nested:.0f} with {prof:.0%} of its gain inside the "
+                "effect's window; recovered profile = library form + spline "
+            )
+        else:
+            qualifier = {"remainder": "unattributed structure outside the effect's window"}
+            why = (
+                f"; beside it, structure no library effect explains: the spline on top of it "
+                f"lowers the BIC by {d_nested:.0f} (the effect itself by "
+                f"{baseline.bic - best.bic:.0f}), {1.0 - prof:.0%} of that gain outside the "
+                f"effect's window {win[0]:+.2f}..{win[1]:+.2f} s t-RC; spline "
+            )
         ident = {
             "name": best.name,
-            "profile": "differs from the library form",
+            **qualifier,
             "parameters": best.parameters,
-            "description": EFFECT_PARAMS[best.name][3]
-            + f"; its time profile differs from the library form: the spline on top of it "
-            f"lowers the BIC by {best.bic - nested.bic:.0f} with {prof:.0%} of its gain inside "
-            f"the effect's window; recovered profile = library form + spline "
-            + _fmt_shape(nested_shape),
+            "description": EFFECT_PARAMS[best.name][3] + why + _fmt_shape(nested_shape),
             "category": CATEGORY[best.name],
             "delta_bic": baseline.bic - nested.bic,
             "significance": best.significance,
             "fraction_of_discrepancy": frac,
-            "nested_discrepancy_delta_bic": best.bic - nested.bic,
-            "augmented_model": nested.name,
-        }
-        aug = nested
-    elif verdict == "library_remainder":
-        ident = {
-            "name": best.name,
-            "remainder": "unattributed structure outside the effect's window",
-            "parameters": best.parameters,
-            "description": EFFECT_PARAMS[best.name][3]
-            + f"; beside it, structure no library effect explains: the spline on top of it "
-            f"lowers the BIC by {best.bic - nested.bic:.0f} (the effect itself by "
-            f"{baseline.bic - best.bic:.0f}), {1.0 - prof:.0%} of that gain outside the "
-            f"effect's window {win[0]:+.2f}..{win[1]:+.2f} s t-RC; spline "
-            + _fmt_shape(nested_shape),
-            "category": CATEGORY[best.name],
-            "delta_bic": baseline.bic - nested.bic,
-            "significance": best.significance,
-            "fraction_of_discrepancy": frac,
-            "nested_discrepancy_delta_bic": best.bic - nested.bic,
+            "nested_discrepancy_delta_bic": d_nested,
             "gain_share_in_active_window": prof,
             "augmented_model": nested.name,
         }
