@@ -30,9 +30,11 @@ Pieces:
   physically significant (amplitude >= SIGNIFICANCE_SIGMA honest sigmas from zero, and removes
   >= MIN_EXCESS_SHARE of the pitch-rate error in excess of the sensor noise) *and* is adequate:
   the discrepancy fitted on top of it (nested, fitted from both of its parts, the better kept) does
-  not lower the BIC by more than BIC_MARGIN again. "unattributed" when the discrepancy (alone or
-  on top of the best library effect) is supported and significant but no library effect is
-  adequate; "none" otherwise.
+  not lower the BIC by more than BIC_MARGIN again, or, for a time-localised effect, when it is
+  the larger part of what the nested fit gains (then qualified: its profile differs from the
+  library form, or unattributed structure remains outside its window; :func:`_decide`).
+  "unattributed" when the discrepancy (alone or on top of the best library effect) is supported
+  and significant but no library effect is adequate; "none" otherwise.
 """
 
 from __future__ import annotations
@@ -628,6 +630,18 @@ def project_candidates(
     }
     out["spline_discrepancy"]["_ev"] = ev_spl
     return out, ev_lib
+
+
+def project_effect(problem: fit.Problem, v: np.ndarray, w: np.ndarray, name: str) -> np.ndarray:
+    """The Gauss-Newton step of the library effect ``name``'s amplitude coordinates (with the base
+    columns beside them), as :func:`project_candidates` gives it, from one evaluation of the
+    first compiled function: no spline columns, so a fit with one effect never compiles the
+    second (K_DISC) function."""
+    amp = amplitude_indices(name)
+    ev = evaluate_ext(problem, v, list(range(N_BASE)) + amp)
+    r = w * ev.e
+    J0 = w[:, None] * ev.jac[:, :N_BASE]
+    return _gn_reduction(r, J0, w[:, None] * ev.jac[:, N_BASE:])[1]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1960,12 +1974,12 @@ def fit_with_effect(
     )
     opt.say(f"  declared model: rms {_fmt_rms(baseline.rms)}")
     opt.say(f"2/3: Gauss-Newton projection of the residual onto {effect}")
-    proj, _ = project_candidates(target, problem, v_base, w)
+    step = project_effect(problem, v_base, w, effect)
     fitted, n_fit, cols = _refit_with(
         problem,
         target,
         v_base,
-        proj[effect]["_step"],
+        step,
         effect,
         w,
         chi2_0,
@@ -1989,7 +2003,7 @@ def fit_with_effect(
         ftol=1e-4,
     )
     n_eval += n_fs
-    n_eval += 2
+    n_eval += 1  # the projection (project_effect)
     unc = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
     mf = None
     if opt.model_form and int(fitted.ev.status) == 0 and fitted.ev.finite():

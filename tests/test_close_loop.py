@@ -181,7 +181,14 @@ def test_fit_with_effect_recovers_the_tipoff_moment(base):
     the nine parameters too, and the declared-model baseline reported beside it."""
     target, problem, truth = base
     syn = cl.synthetic_with_effect(target, problem, truth, LIBRARY_CASES["tipoff_moment"], seed=4)
+    v0 = cl.initial_v(fit.to_unconstrained(fit.params_to_vector(truth), target.bounds))
+    w = fit.stage_weights(syn, "joint")
+    syn_problem = cl.bind_target(problem, syn)
+    proj, _ = cl.project_candidates(syn, syn_problem, v0, w)
     before = cl.trace_count()
+    # the one-effect projection: the same step from the first compiled function alone
+    step = cl.project_effect(syn_problem, v0, w, "tipoff_moment")
+    np.testing.assert_allclose(step, proj["tipoff_moment"]["_step"], rtol=1e-8, atol=1e-12)
     res = cl.fit_with_effect(syn, "tipoff_moment", start=truth, options=OPT, problem=problem)
     assert cl.trace_count() == before  # the close-loop function, no new compile
     d = res.to_dict()
