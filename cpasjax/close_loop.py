@@ -321,6 +321,14 @@ def _clip_effects(v: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
+def command_frame_of(ev: fit.Evaluation) -> int | None:
+    """The separation command's avionics frame after ramp clear of an evaluation (None where
+    unknown): the piece of the piecewise-smooth cost it lies on."""
+    if ev.frames is None or not np.isfinite(float(ev.frames[0])):
+        return None
+    return int(round(float(ev.frames[0])))
+
+
 @dataclass
 class LMResult:
     v: np.ndarray
@@ -413,6 +421,7 @@ def lm(
         name=name,
         say=say,
         bar=name if getattr(say, "bar", False) else None,
+        branch=command_frame_of,
     )
     return LMResult(
         embed(out.z),
@@ -686,7 +695,8 @@ class CloseLoopOptions:
     flight: "no decrease at lambda 3e8", 21 Gauss-Newton sigmas short)."""
     frame_search_candidates: int = 2
     """How many library candidates (the lowest BICs among those that beat the baseline by the
-    margin) get the command-frame search."""
+    margin) get the command-frame search; every other one that beats it and whose refit stalled
+    at a command-frame boundary (``Fitted.stopped_by == "branch boundary"``) gets it too."""
     model_form: bool = False
     """fit_with_effect: add the model-form covariance (:func:`cpasjax.fit.model_form_terms`) to
     the sigmas (the CLI's ``fit --effect`` turns it on)."""
@@ -739,6 +749,9 @@ class Fitted:
     excess pitch-rate error removed."""
     frame_search: dict | None = None
     """The command-frame search's outcome (:class:`cpasjax.fit.FrameSearch`; None: not run)."""
+    stopped_by: str = ""
+    """What ended the LM run that made this fit (``inference.Outcome.stopped_by``); "branch
+    boundary": it stalled where a step onto the next command frame raises the cost."""
 
     def to_dict(self) -> dict[str, Any]:
         return json_safe(
@@ -1131,6 +1144,7 @@ def _effect_fitted(name: str, rc: LMResult, target, w, lnN) -> Fitted:
         rc.message,
         rc.criteria,
         converged=bool(rc.converged),
+        stopped_by=rc.stopped_by,
     )
 
 
@@ -1440,9 +1454,12 @@ def close_loop(
             f"{'converged' if f.converged else 'NOT converged'}; "
             + ", ".join(f"{a}={b}" for a, b in f.parameters.items())
         )
-    contenders = sorted(
-        (c for c in cands if baseline.bic - c.bic > opt.bic_margin), key=lambda c: c.bic
-    )[: opt.frame_search_candidates]
+    beat = sorted((c for c in cands if baseline.bic - c.bic > opt.bic_margin), key=lambda c: c.bic)
+    # the best few, and every refit that stalled at a command-frame boundary (its LM cannot
+    # cross it: the next frame's cost is another smooth piece)
+    contenders = beat[: opt.frame_search_candidates] + [
+        c for c in beat[opt.frame_search_candidates :] if c.stopped_by == "branch boundary"
+    ]
     for c in contenders:
         i = cands.index(c)
         cols = list(range(N_BASE)) + effect_indices(c.name)

@@ -173,6 +173,35 @@ def _toy_fun(A, b, status=0, scale=1.0):
     return fun
 
 
+def test_lm_stop_at_a_branch_boundary_is_named() -> None:
+    """A piecewise-smooth cost (the command on its 100 Hz frame): started on a boundary whose
+    next piece costs more, no step can lower the cost; minimize(branch=...) names that stop
+    "branch boundary", and without ``branch`` it stays "no decrease"."""
+    from types import SimpleNamespace
+
+    from cpasjax import inference
+
+    def fun(z):
+        piece = int(z[0] > 0.0)
+        return SimpleNamespace(
+            e=np.array([z[0] - 1.0 + 10.0 * piece]), jac=np.array([[1.0]]), piece=piece
+        )
+
+    out = inference.minimize(fun, np.zeros(1), np.ones(1), branch=lambda ev: ev.piece)
+    assert not out.converged and out.stopped_by == "branch boundary", out.message
+    assert "another branch" in out.message and out.z[0] == 0.0
+    out = inference.minimize(fun, np.zeros(1), np.ones(1))
+    assert not out.converged and out.stopped_by == "no decrease", out.message
+    # a smooth cost never reports a boundary
+    out = inference.minimize(
+        lambda z: SimpleNamespace(e=z - 1.0, jac=np.eye(1), piece=0),
+        np.zeros(1),
+        np.ones(1),
+        branch=lambda ev: ev.piece,
+    )
+    assert out.converged and out.stopped_by == "criteria"
+
+
 def test_levenberg_marquardt_toy_problem_and_failure_reasons() -> None:
     rng = np.random.default_rng(0)
     A = rng.standard_normal((40, 9))

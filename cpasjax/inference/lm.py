@@ -83,7 +83,9 @@ class Outcome:
     converged: bool
     message: str
     stopped_by: str
-    """"criteria", "stall", "no decrease", "max iterations", "failure" or "start"."""
+    """"criteria", "stall", "no decrease", "branch boundary" (no decrease, and the last trial
+    step, however small, lands on another branch: ``branch``), "max iterations", "failure" or
+    "start"."""
     criteria: dict[str, float | None] = field(default_factory=dict)
     """scaled_gradient and gn_step_sigma at the end point (None where not computable)."""
     wall_s: float = 0.0
@@ -129,6 +131,7 @@ def minimize(
     name: str = "lm",
     say: Callable[[str], None] | None = None,
     bar: str | None = None,
+    branch: Callable[[Any], Any] | None = None,
 ) -> Outcome:
     """Levenberg-Marquardt on ``fun(z)`` (an object with ``.e``; ``jac_of(ev)`` its Jacobian in
     z). ``bad(ev)``: a reason the evaluation is unusable, or None (default: non-finite residual
@@ -137,7 +140,9 @@ def minimize(
     ``cap_mode``: "clip" (each component on its own: a parameter coming off a bound does not
     freeze the others) or "scale" (the whole step shrunk, its direction kept). ``bar``: the label
     of a progress bar over the iterations (:class:`cpasjax.log.Progress`: drawn on a terminal's
-    stderr only)."""
+    stderr only). ``branch(ev)``: a label of the piece of a piecewise-smooth cost the evaluation
+    lies on (close-the-loop: the separation command's frame); a stop for no decrease whose last
+    trial lies on another piece is reported as stopped_by "branch boundary"."""
     if cap_mode not in ("clip", "scale"):
         raise ValueError(f"cap_mode: expected 'clip' or 'scale', got {cap_mode!r}")
     t0 = time.perf_counter()
@@ -261,12 +266,14 @@ def minimize(
                 msg = f"no decrease at lambda {lam:.1e}" + (
                     "" if reason is None else f" ({reason})"
                 )
+                by = "no decrease"
+                if branch is not None and reason is None and branch(trial) != branch(cur):
+                    by = "branch boundary"
+                    msg += " (the last trial step crosses onto another branch)"
                 if strict or pred > 10.0 * tol.ftol * cost:
                     msg += f"; not converged: {crit_text(cr)}"
-                    return done(False, msg, "no decrease", it, cost0, cost, cr)
-                return done(
-                    True, msg + " (nothing left to gain)", "no decrease", it, cost0, cost, cr
-                )
+                    return done(False, msg, by, it, cost0, cost, cr)
+                return done(True, msg + " (nothing left to gain)", by, it, cost0, cost, cr)
         cr = crit(cur, z)
         stalls = stalls + 1 if reduction <= tol.ftol * cost else 0
         if meets(cr):
