@@ -321,14 +321,6 @@ def _clip_effects(v: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-def command_frame_of(ev: fit.Evaluation) -> int | None:
-    """The separation command's avionics frame after ramp clear of an evaluation (None where
-    unknown): the piece of the piecewise-smooth cost it lies on."""
-    if ev.frames is None or not np.isfinite(float(ev.frames[0])):
-        return None
-    return int(round(float(ev.frames[0])))
-
-
 @dataclass
 class LMResult:
     v: np.ndarray
@@ -420,8 +412,8 @@ def lm(
         start=start,
         name=name,
         say=say,
-        bar=name if getattr(say, "bar", False) else None,
-        branch=command_frame_of,
+        bar=name if isinstance(say, inference.Reporter) and say.bar else None,
+        branch=fit.command_frame,
     )
     return LMResult(
         embed(out.z),

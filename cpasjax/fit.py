@@ -1395,6 +1395,14 @@ class FrameSearch:
         return {"frame": self.frame, "tried": self.history}
 
 
+def command_frame(ev: Evaluation) -> int | None:
+    """The separation command's avionics frame after ramp clear of ``ev`` (None where unknown):
+    the piece of the piecewise-smooth cost the evaluation lies on."""
+    if ev.frames is None or not np.isfinite(float(np.asarray(ev.frames)[0])):
+        return None
+    return int(round(float(np.asarray(ev.frames)[0])))
+
+
 def observed_command_frame(ev: Evaluation, observed_command_s: float | None) -> int | None:
     """The avionics frame of the observed separation command (s t-RC) counted from the
     simulated ramp clear of ``ev`` (None where either is unknown)."""
@@ -1439,7 +1447,7 @@ def frame_search(
     """
     if ev.frames is None or max_frames <= 0 or not np.all(np.isfinite(np.asarray(ev.frames))):
         return state, ev, cost, FrameSearch(None, [])
-    n0 = int(round(float(np.asarray(ev.frames)[0])))
+    n0 = command_frame(ev)
     n_obs = observed_command_frame(ev, observed_s)
     hist = [
         {
@@ -1606,7 +1614,7 @@ def fit(
             stages.append(sr)
             u, cur = u_new, fun(u_new)  # the declared model's logic at the taken frame
             converged, message = sr.converged, f"stage {sr.name}: {sr.message}"
-            if not frame_consistent(cur) or int(round(float(cur.frames[0]))) != frames.frame:
+            if not frame_consistent(cur) or command_frame(cur) != frames.frame:
                 notes.append(f"the logic's command frame at the result is not {frames.frame}")
             if not sr.converged:
                 notes = [n for n in notes if not n.startswith(f"stage {last_stage.name}:")]
