@@ -261,23 +261,7 @@ def _residual_c(c, v0, D, problem: fit.Problem):
     x = fit.to_physical(v[:N_BASE], problem.bounds)
     eff = effects_from_values(v[N_BASE:] * jnp.asarray(_SCALE))
     sol = problem.simulator(fit.params_from_vector(x), problem.conditions, problem.t_s, effects=eff)
-    sim = jnp.stack([sol.channels[ch] for ch in fit.CHANNELS])
-    ok = problem.present & sol.valid[None, :] & jnp.isfinite(sim)
-    sim0 = jnp.where(ok, sim, 0.0)
-    e = jnp.where(
-        ok,
-        (sim0 - problem.values) * problem.inv_sigma,
-        jnp.where(problem.present, fit.INVALID_PENALTY, 0.0),
-    )
-    ev = jnp.stack([jnp.asarray(sol.events[k], dtype=float) for k in fit.EVENTS])
-    ok_ev = problem.event_present & jnp.isfinite(ev)
-    e_ev = jnp.where(
-        ok_ev,
-        (jnp.where(ok_ev, ev, 0.0) - problem.event_obs_s) * problem.event_inv_sigma,
-        jnp.where(problem.event_present, fit.INVALID_PENALTY, 0.0),
-    )
-    res = jnp.concatenate([e.reshape(-1), e_ev])
-    return res, (res, sim, sol.valid, ev, sol.status, sol.steps, fit.command_frames(sol))
+    return fit.residual_of_solution(sol, problem)
 
 
 @cached_jit(name="close-loop-evaluate")
@@ -483,15 +467,7 @@ def segments(target: fit.Target) -> dict[str, tuple[float, float]]:
     }
 
 
-def rms(target: fit.Target, ev: fit.Evaluation) -> dict[str, float]:
-    out = {}
-    for i, c in enumerate(fit.CHANNELS):
-        if c == "line_load_lbf" and not target.line_load_instrumented:
-            continue
-        ok = target.present[i] & ev.valid & np.isfinite(ev.channels[i])
-        d = ev.channels[i][ok] - target.values[i][ok]
-        out[c] = float(np.sqrt(np.mean(d * d))) if d.size else float("nan")
-    return out
+rms = fit.rms
 
 
 def _time_shift_column(target: fit.Target, ev: fit.Evaluation, w: np.ndarray) -> np.ndarray:
@@ -685,6 +661,14 @@ class CloseLoopOptions:
     the parameters (the command sits on a 100 Hz frame), so a refit started in the baseline's
     frame stalls at the frame boundary when the effect moves the command (a synthetic tip-off
     flight: "no decrease at lambda 3e8", 21 Gauss-Newton sigmas short)."""
+    ladder: tuple[float, ...] = (2.0, 4.0)
+    """Amplitude-ladder starts of every candidate refit, in units of the effect's coordinate
+    scale (:class:`cpasjax.model.effects.EffectField`): besides the Gauss-Newton projection,
+    starts at these amplitudes along the projected direction, both signs, each probed for
+    ``ladder_probe_iter`` LM iterations, the cheapest probe continued when it beats the
+    projected refit. () turns it off. A 2,000 lbf downdraft (4 scale units) leaves the
+    projected refit stalled at 337 lbf, cost 3,321 vs 679 from a start at 2,000 lbf."""
+    ladder_probe_iter: int = 3
     frame_search_candidates: int = 2
     """How many library candidates (the lowest BICs among those that beat the baseline by the
     margin) get the command-frame search; every other one that beats it and whose refit stalled
@@ -998,12 +982,15 @@ def _refit_with(
     lm_say,
     strict=False,
     ftol=1e-4,
+    ladder: Sequence[float] = (),
+    probe_iter: int = 3,
 ):
     """LM over the base + ``name``'s coordinates from the projected start ``v_base + step``
     (restarting at the baseline when that start is worse); where the projection is flat at zero
     (an effect whose first-order signature vanishes there, e.g. a displaced line of action)
-    also from non-zero amplitudes +-FLAT_START; the cheapest end point. Returns (Fitted,
-    evaluations, cols)."""
+    also from non-zero amplitudes +-FLAT_START; then from the amplitude ``ladder``
+    (:func:`ladder_starts`, probed for ``probe_iter`` iterations each); the cheapest end point.
+    Returns (Fitted, evaluations, cols)."""
     amp = amplitude_indices(name)
     cols = list(range(N_BASE)) + effect_indices(name)
 
@@ -1020,6 +1007,9 @@ def _refit_with(
             ftol=ftol,
         )
 
+    def probe(vs, label, n):
+        return lm(problem, _clip_effects(vs), cols, w, max_iter=n, name=label, say=lm_say)
+
     vc = v_base.copy()
     vc[amp] += step
     rc = run(vc, name)
@@ -1033,9 +1023,54 @@ def _refit_with(
             vs[amp] += sign * FLAT_START
             r2 = run(vs, f"{name} (start {sign * FLAT_START:+g})")
             n_eval += r2.evaluations
-            if int(r2.ev.status) == 0 and r2.ev.finite() and r2.cost < rc.cost:
+            if _usable(r2) and r2.cost < rc.cost:
                 rc = r2
+    if ladder:
+        rc, n = _ladder_refit(rc, v_base, step, amp, ladder, probe_iter, run, name, probe)
+        n_eval += n
     return _effect_fitted(name, rc, target, w, lnN), n_eval, cols
+
+
+def _usable(r: LMResult) -> bool:
+    return int(r.ev.status) == 0 and r.ev.finite()
+
+
+def ladder_starts(step: np.ndarray, levels: Sequence[float]) -> list[np.ndarray]:
+    """Amplitude starts (coordinate units) at the ``levels`` along the projected step's direction
+    (the diagonal where the projection is flat), both signs, the projection's sign first; a start
+    within 0.5 units of the projected one is left out."""
+    step = np.asarray(step, dtype=float)
+    nrm = float(np.linalg.norm(step))
+    d = step / nrm if nrm >= FLAT_STEP else np.ones_like(step) / np.sqrt(step.size)
+    out = []
+    for a in levels:
+        for s in (1.0, -1.0):
+            x = s * a * d
+            if np.linalg.norm(x - step) > 0.5:
+                out.append(x)
+    return out
+
+
+def _ladder_refit(rc, v_base, step, amp, levels, probe_iter, run, name, probe):
+    """The amplitude ladder (:attr:`CloseLoopOptions.ladder`): each start probed for
+    ``probe_iter`` iterations, the cheapest probe that beats ``rc`` run on to convergence.
+    Returns (the cheapest LMResult, evaluations)."""
+    n_eval, best = 0, None
+    for x in ladder_starts(step, levels):
+        vs = v_base.copy()
+        vs[amp] += x
+        lab = f"{name} (ladder start {', '.join(f'{a:+.3g}' for a in x)})"
+        r = probe(vs, lab, probe_iter)
+        n_eval += r.evaluations
+        if _usable(r) and (best is None or r.cost < best.cost):
+            best = r
+    if best is None or best.cost >= rc.cost:
+        return rc, n_eval
+    if not best.converged:
+        r = run(best.v, f"{name} (ladder)")
+        n_eval += r.evaluations
+        best = r if _usable(r) and r.cost <= best.cost else best
+    return (best if best.cost < rc.cost else rc), n_eval
 
 
 def _frame_searched(
@@ -1436,6 +1471,8 @@ def close_loop(
             lm_say,
             strict=opt.strict,
             ftol=opt.refit_ftol if opt.strict else 1e-4,
+            ladder=opt.ladder,
+            probe_iter=opt.ladder_probe_iter,
         )
         f = _score(f, noise, w)
         f.significance = amplitude_significance(f, target, w, n, baseline.rms, sigma_q)
@@ -1912,26 +1949,8 @@ def effect_covariance(ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bo
     coloured residuals (:func:`cpasjax.uncertainty.output_error_covariance`, as the
     reconstruction fit). Returns names, sigma (honest), sigma_white, corr, method, lags and
     identifiability (singular directions in these names)."""
-    p = len(cols)
     names, dx = _coord_names_scales(v, cols, bounds)
-    Jx = (w[:, None] * ev.jac) / dx[None, :]
-    oe = uncertainty.output_error_covariance(Jx, w, ev.e, fit.residual_blocks(ev.e.size), p)
-    cov = oe["cov"]
-    sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    sig_w = np.sqrt(np.maximum(np.diag(oe["cov_white"]), 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = np.where(np.outer(sig, sig) > 0, cov / np.outer(sig, sig), 0.0)
-    np.fill_diagonal(corr, 1.0)
-    return {
-        "names": names,
-        "cov": cov,
-        "sigma": {k: float(x) for k, x in zip(names, sig, strict=True)},
-        "sigma_white": {k: float(x) for k, x in zip(names, sig_w, strict=True)},
-        "corr": corr,
-        "method": oe["method"],
-        "lags": oe["lags"],
-        "identifiability": uncertainty.identifiability(Jx, names),
-    }
+    return fit.covariance_of((w[:, None] * ev.jac) / dx[None, :], w, ev.e, names)
 
 
 def fit_with_effect(
@@ -1996,6 +2015,8 @@ def fit_with_effect(
         2 * opt.max_iter,
         lm_say,
         strict=True,
+        ladder=opt.ladder,
+        probe_iter=opt.ladder_probe_iter,
     )
     n_eval += n_fit
     # a consistent held frame is the declared logic's trajectory too

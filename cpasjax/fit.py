@@ -455,6 +455,15 @@ class Evaluation(eqx.Module):
 def _residual(u, problem: Problem):
     x = to_physical(u, problem.bounds)
     sol = problem.simulator(params_from_vector(x), problem.conditions, problem.t_s)
+    return residual_of_solution(sol, problem)
+
+
+def residual_of_solution(sol, problem: Problem):
+    """The standardized residual of a simulation against ``problem``'s data, and the aux tuple
+    of :func:`evaluation_from`. Frames (channel-major, (C * N,)) where the data are present:
+    (sim - data) / sigma, INVALID_PENALTY where the simulation is not valid there; then the
+    observed events: (t_sim - t_obs) / sigma_t [s / s]. Used by the reconstruction fit and by
+    close-the-loop's extended residual alike."""
     sim = jnp.stack([sol.channels[c] for c in CHANNELS])
     ok = problem.present & sol.valid[None, :] & jnp.isfinite(sim)
     sim0 = jnp.where(ok, sim, 0.0)
@@ -866,18 +875,13 @@ def covariance(
         return out
     D = dphysical_du(u, bounds)[idx]
     Jx = (w[:, None] * ev.jac[:, idx]) / D[None, :]  # d(w e)/dx
-    oe = uncertainty.output_error_covariance(Jx, w, ev.e, residual_blocks(ev.e.size), p)
-    s2, cov, cov_white = oe["s2"], oe["cov"], oe["cov_white"]
+    core = covariance_of(Jx, w, ev.e, names)
+    corr = core["corr"]
+    sig = np.array([core["sigma"][k] for k in names])
     scale = np.linalg.norm(Jx, axis=0)
     scale = np.where(scale > 0, scale, 1.0)
     _, S, Vt = np.linalg.svd(Jx / scale, full_matrices=False)
     smax = float(S.max()) if S.size else 0.0
-    sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    sig_white = np.sqrt(np.maximum(np.diag(cov_white), 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(sig, sig)
-    corr = np.where(np.isfinite(corr), corr, 0.0)
-    np.fill_diagonal(corr, 1.0)
     flags: dict[str, list[str]] = {k: [] for k in names}
     for j, k in enumerate(names):
         i = idx[j]
@@ -898,19 +902,44 @@ def covariance(
             for j in np.flatnonzero(np.abs(v) > 0.3):
                 flags[names[j]].append(f"tiny singular value {s_i / smax:.1e} (relative)")
     out.update(
-        cov=cov,
-        sigma={k: float(sig[j]) for j, k in enumerate(names)},
-        sigma_white={k: float(sig_white[j]) for j, k in enumerate(names)},
-        cov_white=cov_white,
-        method=oe["method"],
-        lags=oe["lags"],
-        corr=corr,
-        s2=s2,
+        core,
         singular_values=[float(s / smax) for s in S],
-        identifiability=uncertainty.identifiability(Jx, names),
         flags={k: v for k, v in flags.items() if v},
     )
     return out
+
+
+def covariance_of(Jx: np.ndarray, w: np.ndarray, e: np.ndarray, names: Sequence[str]) -> dict:
+    """The one covariance of a fit's coordinates (reconstruction and close-the-loop alike).
+
+    Arguments: ``Jx`` (n_res, p): d(w e)/dx of the weighted standardized residual in the
+    coordinates' physical units; ``w`` (n_res,) the weights; ``e`` (n_res,) the residual at the
+    optimum (frames channel-major, then events); ``names`` (p,). Returns ``cov`` / ``sigma``: the
+    output-error covariance corrected for the residuals' autocorrelation per channel
+    (:func:`cpasjax.uncertainty.output_error_covariance`, the honest one); ``cov_white`` /
+    ``sigma_white``: the plain s^2 (J^T J)^-1; ``corr``, ``s2``, ``method``, ``lags`` and
+    ``identifiability`` (singular directions in these names)."""
+    names = list(names)
+    oe = uncertainty.output_error_covariance(Jx, w, e, residual_blocks(e.size), len(names))
+    cov, cov_white = oe["cov"], oe["cov_white"]
+    sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    sig_white = np.sqrt(np.maximum(np.diag(cov_white), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sig, sig)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return {
+        "names": names,
+        "cov": cov,
+        "cov_white": cov_white,
+        "sigma": {k: float(x) for k, x in zip(names, sig, strict=True)},
+        "sigma_white": {k: float(x) for k, x in zip(names, sig_white, strict=True)},
+        "corr": corr,
+        "s2": oe["s2"],
+        "method": oe["method"],
+        "lags": oe["lags"],
+        "identifiability": uncertainty.identifiability(Jx, names),
+    }
 
 
 @dataclass(frozen=True)
@@ -1327,7 +1356,9 @@ class FitResult:
         }
 
 
-def _rms(target: Target, ev: Evaluation) -> dict[str, float]:
+def rms(target: Target, ev: Evaluation) -> dict[str, float]:
+    """RMS of sim - data per channel over the frames where both are present (the channels'
+    units; the line load only where the flight has it)."""
     out = {}
     for i, c in enumerate(CHANNELS):
         if c == "line_load_lbf" and not target.line_load_instrumented:
@@ -1650,7 +1681,7 @@ def fit(
         correlation_names=list(cov["names"]),
         correlation=np.asarray(cov["corr"]),
         undetermined=cov["flags"],
-        rms=_rms(target, cur),
+        rms=rms(target, cur),
         event_time_errors_s=event_time_errors(target, cur),
         converged=converged,
         message=message,

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from . import log as _log
-from .atomic import atomic_savefig, atomic_write, atomic_write_text, json_safe
+from .atomic import atomic_savefig, atomic_write, atomic_write_json, atomic_write_text
 from .errors import CpasError, DataError
 from .inference.stats import wilson_interval
 from .inputs import check_out_dir, loads_json, param_bounds, read_json_file, short
@@ -1237,18 +1237,6 @@ def summarize(res: dict) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 
-def _json_text(doc) -> str:
-    return json.dumps(doc, indent=2, allow_nan=False, default=_json_default) + "\n"
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
-
-
 def run_montecarlo(
     flight_dir,
     out_dir,
@@ -1380,7 +1368,7 @@ def _montecarlo(
         "n_cases": n,
         "provenance": run_provenance(s),
     }
-    atomic_write_text(manifest_path, _json_text(json_safe(manifest)))
+    atomic_write_json(manifest_path, manifest)
     tasks = {k: s.case_task(idx, anchor) for k, idx in todo.items()}
     inputs = {k: t.pop("inputs") for k, t in tasks.items()}
     failed_chunks = {}
@@ -1451,19 +1439,17 @@ def _montecarlo(
         "nominal_case": nominal_case,
         "provenance": manifest["provenance"],
     }
-    atomic_write_text(out / "summary.json", _json_text(json_safe(summary)))
+    atomic_write_json(out / "summary.json", summary)
     wall = time.perf_counter() - t_start
-    atomic_write_text(
+    atomic_write_json(
         out / "timing.json",
-        _json_text(
-            {
-                "wall_s": wall,
-                "cases_run": int(sum(len(v) for v in todo.values())),
-                "workers": workers,
-                "executor": executor.kind,
-                "provenance": manifest["provenance"],
-            }
-        ),
+        {
+            "wall_s": wall,
+            "cases_run": int(sum(len(v) for v in todo.values())),
+            "workers": workers,
+            "executor": executor.kind,
+            "provenance": manifest["provenance"],
+        },
     )
     if plots:
         plot_montecarlo(res, s, out / "plots")
@@ -1817,7 +1803,7 @@ def tune_window(
         "wall_s": time.perf_counter() - t_start,
         "provenance": run_provenance(s),
     }
-    atomic_write_text(out / "window_tune.json", _json_text(json_safe(result)))
+    atomic_write_json(out / "window_tune.json", result)
     if plots:
         plot_window_tune(table, before, after, out / "plots", s.flight.test_id)
     return result

@@ -36,8 +36,9 @@ TRUTH = {
 #: The fast tier: massless line (a same-model synthetic flight), two candidates, 4 LM iterations
 #: that stop at the first small gain, the command-frame search one frame each way after the
 #: baseline and the best candidate (the default: two frames, two candidates; the search itself is
-#: tested in tests/test_fit.py); the finer-model table with the defaults is
-#: tests/test_close_loop_unseen.py (extended).
+#: tested in tests/test_fit.py), no amplitude-ladder starts (their selection logic:
+#: test_amplitude_ladder_continues_the_cheapest_probe); the finer-model table with the defaults
+#: is tests/test_close_loop_unseen.py (extended).
 OPT = cl.CloseLoopOptions(
     line="massless",
     max_iter=4,
@@ -46,6 +47,7 @@ OPT = cl.CloseLoopOptions(
     strict=False,
     frame_search=1,
     frame_search_candidates=1,
+    ladder=(),
     verbose=False,
 )
 OPT_EXTENDED = dataclasses.replace(OPT, max_iter=8)
@@ -331,3 +333,50 @@ def test_profile_verdict_and_active_windows():
     assert cl.window_share(gain, (-0.35, 0.25)) == pytest.approx(1.0)
     assert cl.window_share(gain, (1.0, 2.0)) == 0.0
     assert cl.window_share(gain, None) == 0.0
+
+
+def test_amplitude_ladder_continues_the_cheapest_probe():
+    """The ladder starts lie along the projected direction at the stated levels (both signs, the
+    projection's first; none on top of the projected start); the cheapest usable probe is run on
+    only when it beats the projected refit, and the cheaper end point is kept."""
+    starts = cl.ladder_starts(np.array([0.3]), (2.0, 4.0))
+    assert [float(x[0]) for x in starts] == [2.0, -2.0, 4.0, -4.0]
+    assert [float(x[0]) for x in cl.ladder_starts(np.array([2.2]), (2.0, 4.0))] == [-2.0, 4.0, -4.0]
+    flat = cl.ladder_starts(np.zeros(2), (2.0,))
+    np.testing.assert_allclose(flat[0], [np.sqrt(2.0), np.sqrt(2.0)])
+
+    def result(v, cost, converged=False, status=0):
+        ev = fit.Evaluation(
+            e=np.zeros(3),
+            jac=np.zeros((3, 1)),
+            channels=None,
+            valid=None,
+            events=None,
+            status=status,
+            steps=0,
+        )
+        return cl.LMResult(np.array(v, float), ev, cost, 3, 4, "", converged, {}, None)
+
+    # cost of a start at amplitude a (one coordinate): a basin at +4, a failed solve at -4
+    def probe(vs, label, n):
+        a = float(vs[0])
+        return result(vs, 50.0 + (a - 4.0) ** 2, status=1 if a < -3 else 0)
+
+    ran = []
+
+    def run(vs, label):
+        ran.append(float(vs[0]))
+        return result([3.9], 40.0, converged=True)
+
+    rc = result([0.3], 100.0, converged=True)
+    out, n_eval = cl._ladder_refit(
+        rc, np.zeros(1), np.array([0.3]), [0], (2.0, 4.0), 3, run, "x", probe
+    )
+    assert ran == [4.0] and out.cost == 40.0 and n_eval == 4 * 4 + 4
+    # no probe beats the projected refit: it is kept, nothing run on
+    ran.clear()
+    cheap = result([0.3], 10.0, converged=True)
+    out, _ = cl._ladder_refit(
+        cheap, np.zeros(1), np.array([0.3]), [0], (2.0, 4.0), 3, run, "x", probe
+    )
+    assert out is cheap and ran == []
