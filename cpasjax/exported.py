@@ -114,6 +114,11 @@ def _environment_digest() -> str:
     return h.hexdigest()
 
 
+# taken when the package is imported: a source file edited while a process runs must not file
+# that process's (older) programs under the new source's key
+_environment_digest()
+
+
 def enabled() -> bool:
     """The store is in use: the XLA cache is on (:mod:`cpasjax.cache`) and not turned off."""
     off = os.environ.get(ENV_OFF, "").strip().lower() not in ("", "0", "false", "no")

@@ -50,11 +50,24 @@ class Context(eqx.Module):
     ac_z_ft: Any  # earth z of the aircraft CG (constant): altitude = -(z + ac_z_ft)
 
 
+#: The phase kinds of the sequence (MODEL.md Sec. 4), in order: locked on the ramp, deck roll and
+#: tip-off, free mated flight (under the extraction chute, through the logic window), PTV and CPSS
+#: separated. Forces, contacts and effect hooks switch on these names.
+PHASE_KINDS = ("locked", "deck", "free_mated", "separated")
+
+
 @dataclass(frozen=True)
 class PhaseSpec:
+    """One phase of the sequence: its kind (:data:`PHASE_KINDS`), line network and number of
+    bodies (1 mated, 2 after separation)."""
+
     kind: str
     network: Network
     n_bodies: int
+
+    def __post_init__(self):
+        if self.kind not in PHASE_KINDS:
+            raise ValueError(f"phase kind {self.kind!r} is not one of {PHASE_KINDS}")
 
     def __hash__(self):
         return hash((self.kind, id(self.network), self.n_bodies))

@@ -14,6 +14,7 @@ it, as the avionics time it from the physical ramp clear.
 from __future__ import annotations
 
 import dataclasses
+import enum
 from typing import Any
 
 import diffrax
@@ -39,15 +40,30 @@ from .dynamics import (
 )
 from .network import build_network
 
-STATUS = {
-    0: "ok",
-    1: "max_steps reached",
-    2: "non-finite state (NaN/inf)",
-    3: "lock release never reached (line tension below 0.5 x weight)",
-    4: "ramp clear never reached",
-    5: "confluence release not reached before the window opened",
-    6: "solver failure",
+
+class Status(enum.IntEnum):
+    """``Solution.status``: 0 = ok, else why the run failed (the first failure of the run)."""
+
+    OK = 0
+    MAX_STEPS = 1
+    NON_FINITE = 2
+    LOCK_NOT_RELEASED = 3
+    RAMP_CLEAR_NOT_REACHED = 4
+    CONFLUENCE_NOT_RELEASED = 5
+    SOLVER_FAILURE = 6
+
+
+_STATUS_TEXT = {
+    Status.OK: "ok",
+    Status.MAX_STEPS: "max_steps reached",
+    Status.NON_FINITE: "non-finite state (NaN/inf)",
+    Status.LOCK_NOT_RELEASED: "lock release never reached (line tension below 0.5 x weight)",
+    Status.RAMP_CLEAR_NOT_REACHED: "ramp clear never reached",
+    Status.CONFLUENCE_NOT_RELEASED: "confluence release not reached before the window opened",
+    Status.SOLVER_FAILURE: "solver failure",
 }
+#: status code -> text (every :class:`Status`).
+STATUS = {int(k): v for k, v in _STATUS_TEXT.items()}
 WINDOW_NOT_ENTERED = 1  # flag bit in ``window_flag``: command at window close
 FRAME_S = 0.01
 CHANNELS = (
@@ -518,120 +534,175 @@ class Simulator(eqx.Module):
         return _simulate(self, params, cond, ts, loads_ts, effects)
 
     def _run(self, params, cond, ts, loads_ts, effects):
-        system, opt = self.system, self.static_options
-        rtol, atol, deck_rtol = self.tolerances[0], self.tolerances[1], self.tolerances[2]
         if cond.configuration != self.configuration:
             raise ValueError(
                 f"conditions are {cond.configuration!r}, simulator is {self.configuration!r}"
             )
-        cond = effective_conditions(cond, effects, system)
+        cond = effective_conditions(cond, effects, self.system)
         pre, window_spec, sep_spec = self.phases()
+        run = _PhaseRunner(self, params, cond, ts, loads_ts, effects)
+        y, ctx = _initial_state(pre[0].network, self.system, cond, params.t_inflation_s)
+        y, t_fm = run.locked(pre[0], y, ctx)
+        y, t_rc, ctx, edge_rc = run.deck(pre[1], y, ctx, t_fm)
+        if self.configuration == "backstop_reposition":
+            y, t_release = run.reposition(pre[1], pre[2], window_spec, y, ctx, t_rc)
+            t_a = t_release
+        else:
+            t_release, t_a = jnp.nan, t_rc
+        y, win = run.mated_to_window(window_spec, y, ctx, t_rc, t_a)
+        y, t_sep = run.to_separation(window_spec, y, ctx, win)
+        y_end, t_end = run.separated(sep_spec, y, ctx, t_sep)
+        return run.solution(sep_spec, ctx, y_end, edge_rc, t_fm, t_rc, t_release, win, t_sep, t_end)
+
+
+@dataclasses.dataclass
+class _Window:
+    """Window entry and the separation command of one run (traced values)."""
+
+    t_in: Any  # window entry, or window close / the held frame when it was not entered
+    hit: Any  # the window condition fired (before the held frame, where one is held)
+    forced: Any  # a held command frame (Conditions.command_frame) is set
+    entered: Any  # the window was entered (Solution.window_entered)
+    pitch_in_deg: Any
+    q_in_dps: Any
+    t_cmd: Any  # separation command
+
+
+class _PhaseRunner:
+    """One run of the sequence (MODEL.md Sec. 4), phase by phase: each phase method solves its
+    phase, appends its output frames and time span, and folds its :class:`Status` into the
+    run's (the first failure wins). Lives inside one trace of :meth:`Simulator._run`."""
+
+    def __init__(self, sim: Simulator, params, cond, ts, loads_ts, effects):
+        system, opt = sim.system, sim.static_options
+        self.sim, self.params, self.cond, self.system = sim, params, cond, system
+        self.ts, self.loads_ts, self.effects = ts, loads_ts, effects
+        self.rtol, self.atol, self.deck_rtol = (sim.tolerances[i] for i in range(3))
         lumped = opt.line == "lumped"
-        line_sizes = {
+        self.line_sizes = {
             "ext": system.extraction_line.n_lumped + 1 if lumped else 1,
             "kev": system.kevlar_line.n_lumped + 1 if lumped else 1,
             "sling": system.sling_line.n_lumped + 1 if lumped else 1,
         }
-        solver = _solver(opt.solver)
-        controller = diffrax.PIDController(rtol=rtol, atol=atol)
-        adjoint = _adjoint(opt.adjoint)
-        root = optx.Newton(rtol=1e-9, atol=1e-9)
-        t0 = params.t_inflation_s
-        y, ctx = _initial_state(pre[0].network, system, cond, t0)
+        self.solver = _solver(opt.solver)
+        self.adjoint = _adjoint(opt.adjoint)
+        self.root = optx.Newton(rtol=1e-9, atol=1e-9)
+        self.t0 = params.t_inflation_s
+        self.frames, self.loadframes, self.bounds = [], [], []
+        self.status = jnp.zeros((), dtype=int)  # Status.OK
+        self.steps = jnp.zeros((), dtype=int)
 
-        frames, loadframes, bounds = [], [], []
-        status = jnp.zeros((), dtype=int)
-        steps = jnp.zeros((), dtype=int)
+    def fail(self, failed, code: Status) -> None:
+        """Record ``code`` where ``failed`` (traced bool) and nothing failed before."""
+        self.status = jnp.where((self.status == 0) & failed, int(code), self.status)
 
-        def solve(spec, y, ctx, ta, tb, event_fn):
-            nonlocal status, steps
-            ctrl = (
-                diffrax.PIDController(rtol=deck_rtol, atol=deck_rtol)
-                if spec.kind == "deck"
-                else controller
-            )
-            args = (params, cond, system, ctx, None)
-            subs = [
-                diffrax.SubSaveAt(ts=jnp.clip(ts, ta, tb), fn=_frame_fn(spec, effects, line_sizes)),
-                diffrax.SubSaveAt(t1=True),
-            ]
-            if loads_ts is not None:
-                subs.append(
-                    diffrax.SubSaveAt(ts=jnp.clip(loads_ts, ta, tb), fn=_loads_fn(spec, effects))
+    def solve(self, spec: PhaseSpec, y, ctx, ta, tb, event_fn):
+        """One phase's diffeqsolve from ``ta`` (state ``y``) to its event or ``tb``; its frames
+        and span recorded. Returns (t_end, y_end, triggered)."""
+        opt = self.sim.static_options
+        tol = self.deck_rtol if spec.kind == "deck" else None
+        ctrl = diffrax.PIDController(
+            rtol=self.rtol if tol is None else tol, atol=self.atol if tol is None else tol
+        )
+        args = (self.params, self.cond, self.system, ctx, None)
+        subs = [
+            diffrax.SubSaveAt(
+                ts=jnp.clip(self.ts, ta, tb), fn=_frame_fn(spec, self.effects, self.line_sizes)
+            ),
+            diffrax.SubSaveAt(t1=True),
+        ]
+        if self.loads_ts is not None:
+            subs.append(
+                diffrax.SubSaveAt(
+                    ts=jnp.clip(self.loads_ts, ta, tb), fn=_loads_fn(spec, self.effects)
                 )
-            event = (
-                diffrax.Event(event_fn, root_finder=root, direction=True)
-                if event_fn is not None
-                else None
             )
-            sol = diffrax.diffeqsolve(
-                diffrax.ODETerm(lambda t, y, a: evaluate(spec, t, y, *a[:4], effects)[0]),
-                solver,
-                ta,
-                tb,
-                None,
-                y,
-                args,
-                saveat=diffrax.SaveAt(subs=subs),
-                stepsize_controller=ctrl,
-                adjoint=adjoint,
-                event=event,
-                max_steps=opt.max_steps,
-                throw=False,
-            )
-            res = sol.result
-            code = jnp.where(
-                res == diffrax.RESULTS.successful,
-                0,
-                jnp.where(res == diffrax.RESULTS.max_steps_reached, 1, 6),
-            )
-            if event_fn is not None:
-                code = jnp.where(res == diffrax.RESULTS.event_occurred, 0, code)
-            status = jnp.where(status == 0, code, status)
-            steps = steps + sol.stats["num_steps"]
-            t_end = sol.ts[1][-1]
-            y_end = jax.tree_util.tree_map(lambda x: x[-1], sol.ys[1])
-            triggered = (
-                jnp.any(jnp.asarray(jax.tree_util.tree_leaves(sol.event_mask)))
-                if event_fn is not None
-                else jnp.asarray(True)
-            )
-            return sol.ys[0], (sol.ys[2] if loads_ts is not None else None), t_end, y_end, triggered
+        event = (
+            diffrax.Event(event_fn, root_finder=self.root, direction=True)
+            if event_fn is not None
+            else None
+        )
+        effects = self.effects
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(lambda t, y, a: evaluate(spec, t, y, *a[:4], effects)[0]),
+            self.solver,
+            ta,
+            tb,
+            None,
+            y,
+            args,
+            saveat=diffrax.SaveAt(subs=subs),
+            stepsize_controller=ctrl,
+            adjoint=self.adjoint,
+            event=event,
+            max_steps=opt.max_steps,
+            throw=False,
+        )
+        res = sol.result
+        code = jnp.where(
+            res == diffrax.RESULTS.successful,
+            int(Status.OK),
+            jnp.where(
+                res == diffrax.RESULTS.max_steps_reached,
+                int(Status.MAX_STEPS),
+                int(Status.SOLVER_FAILURE),
+            ),
+        )
+        if event_fn is not None:
+            code = jnp.where(res == diffrax.RESULTS.event_occurred, int(Status.OK), code)
+        self.status = jnp.where(self.status == 0, code, self.status)
+        self.steps = self.steps + sol.stats["num_steps"]
+        t_end = sol.ts[1][-1]
+        y_end = jax.tree_util.tree_map(lambda x: x[-1], sol.ys[1])
+        triggered = (
+            jnp.any(jnp.asarray(jax.tree_util.tree_leaves(sol.event_mask)))
+            if event_fn is not None
+            else jnp.asarray(True)
+        )
+        self.frames.append(sol.ys[0])
+        self.loadframes.append(sol.ys[2] if self.loads_ts is not None else None)
+        self.bounds.append((ta, t_end if event_fn is not None else tb))
+        return t_end, y_end, triggered
 
-        # phase 0: locked until the EFTC segment tension reaches half the weight
-        fr, lf, t_fm, y, ok = solve(pre[0], y, ctx, t0, t0 + 4.0, _lock_cond(pre[0]))
-        status = jnp.where((status == 0) & ~ok, 3, status)
-        frames.append(fr), loadframes.append(lf), bounds.append((t0, t_fm))
-        # phase 1: deck and tip-off until ramp clear
-        fr, lf, t_rc, y, ok = solve(pre[1], y, ctx, t_fm, t_fm + 8.0, _ramp_clear_cond)
-        status = jnp.where((status == 0) & ~ok, 4, status)
-        frames.append(fr), loadframes.append(lf), bounds.append((t_fm, t_rc))
+    def locked(self, spec, y, ctx):
+        """Locked on the ramp until the EFTC segment tension reaches half the weight."""
+        t_fm, y, ok = self.solve(spec, y, ctx, self.t0, self.t0 + 4.0, _lock_cond(spec))
+        self.fail(~ok, Status.LOCK_NOT_RELEASED)
+        return y, t_fm
+
+    def deck(self, spec, y, ctx, t_fm):
+        """Deck roll and tip-off until ramp clear. Returns (y, t_rc, ctx with t_rc, ramp edge at
+        ramp clear)."""
+        t_rc, y, ok = self.solve(spec, y, ctx, t_fm, t_fm + 8.0, _ramp_clear_cond)
+        self.fail(~ok, Status.RAMP_CLEAR_NOT_REACHED)
         ctx = eqx.tree_at(lambda c: c.t_rc_s, ctx, t_rc)
-        _, edge_rc, _, _, _ = aircraft(t_rc, y, cond, system, ctx, True)
-        t_release = jnp.nan
-        if self.configuration == "backstop_reposition":
-            y = _backstop_layout(pre[1].network, pre[2].network, y, system, cond)
-            fr, lf, t_release, y, ok = solve(
-                pre[2], y, ctx, t_rc, t_rc + cond.window_s[0] + 0.01, _release_cond(pre[2])
-            )
-            status = jnp.where((status == 0) & ~ok, 5, status)
-            frames.append(fr), loadframes.append(lf), bounds.append((t_rc, t_release))
-            y = _release_confluence(pre[2].network, window_spec.network, y, system, cond)
-            t_a = t_release
-        else:
-            t_a = t_rc
-        # phase 2: free mated flight until window entry (or window close; or a held command
-        # frame, Conditions.command_frame, if that comes first)
+        _, edge_rc, _, _, _ = aircraft(t_rc, y, self.cond, self.system, ctx, True)
+        return y, t_rc, ctx, edge_rc
+
+    def reposition(self, deck_spec, stowed_spec, window_spec, y, ctx, t_rc):
+        """Backstop: the Kevlar reposition line until the confluence release (before the window
+        opens). Returns (y on the released network, t_release)."""
+        cond, system = self.cond, self.system
+        y = _backstop_layout(deck_spec.network, stowed_spec.network, y, system, cond)
+        t_release, y, ok = self.solve(
+            stowed_spec, y, ctx, t_rc, t_rc + cond.window_s[0] + 0.01, _release_cond(stowed_spec)
+        )
+        self.fail(~ok, Status.CONFLUENCE_NOT_RELEASED)
+        y = _release_confluence(stowed_spec.network, window_spec.network, y, system, cond)
+        return y, t_release
+
+    def mated_to_window(self, spec, y, ctx, t_rc, t_a):
+        """Free mated flight from ``t_a`` until window entry (or window close; or a held command
+        frame, Conditions.command_frame, if that comes first); the separation command on its
+        avionics frame. Returns (y, _Window)."""
+        cond, opt = self.cond, self.sim.static_options
         forced = jnp.isfinite(cond.command_frame)
         n_forced = jnp.where(forced, cond.command_frame, 0.0)
         t_forced = t_rc + n_forced * FRAME_S
         t_close = t_rc + cond.window_s[1] + 0.01
         t_stop = jnp.where(forced, jnp.maximum(jnp.minimum(t_close, t_forced), t_a), t_close)
-        fr, lf, t_in, y, hit = solve(window_spec, y, ctx, t_a, t_stop, _window_cond)
-        frames.append(fr), loadframes.append(lf), bounds.append((t_a, t_in))
+        t_in, y, hit = self.solve(spec, y, ctx, t_a, t_stop, _window_cond)
         entered = jnp.where(forced, hit, t_in < t_rc + cond.window_s[1] - 1e-9)
-        th_in = jnp.degrees(y.body_theta_rad[0])
-        q_in = jnp.degrees(y.body_q_rps[0])
         rel = (t_in - t_rc) / FRAME_S
         if opt.quantize_command:
             n_frames = jnp.ceil(jax.lax.stop_gradient(rel) - 1e-7)
@@ -645,37 +716,55 @@ class Simulator(eqx.Module):
             t_cmd = t_in
         # a held frame: the command at exactly that frame (its derivative: that of t_rc)
         t_cmd = jnp.where(forced, jnp.maximum(t_forced, t_in), t_cmd)
-        t_sep = t_cmd + cond.separation_lag_s
-        fr, lf, _, y, _ = solve(window_spec, y, ctx, t_in, t_sep, None)
-        frames.append(fr), loadframes.append(lf), bounds.append((t_in, t_sep))
-        # phase 3: PTV and CPSS
-        y = _separate(y, system, cond)
-        t_end = t_sep + system.handover_duration_s
-        fr, lf, _, y_end, _ = solve(sep_spec, y, ctx, t_sep, t_end, None)
-        frames.append(fr), loadframes.append(lf), bounds.append((t_sep, t_end))
+        win = _Window(
+            t_in=t_in,
+            hit=hit,
+            forced=forced,
+            entered=entered,
+            pitch_in_deg=jnp.degrees(y.body_theta_rad[0]),
+            q_in_dps=jnp.degrees(y.body_q_rps[0]),
+            t_cmd=t_cmd,
+        )
+        return y, win
 
-        # ---- assemble frames on the output grid ------------------------------------------------
-        def assemble(frame_list, grid, first_pre):
-            keys = frame_list[0].keys()
-            out = {}
-            owner = jnp.full(grid.shape, -1)
-            for i, (a, b) in enumerate(bounds):
-                inside = (grid >= a) & (grid < b)
-                if i == len(bounds) - 1:
-                    inside = (grid >= a) & (grid <= b)
-                owner = jnp.where(inside, i, owner)
-            if first_pre:
-                owner = jnp.where(grid < bounds[0][0], 0, owner)
-            for key in keys:
-                extra = frame_list[0][key].shape[1:]
-                own = owner.reshape(owner.shape + (1,) * len(extra))
-                acc = jnp.zeros(grid.shape + extra)
-                for i, fl in enumerate(frame_list):
-                    acc = acc + jnp.where(own == i, _safe(fl[key]), 0.0)
-                out[key] = jnp.where(own >= 0, acc, jnp.nan)
-            return out, owner >= 0
+    def to_separation(self, spec, y, ctx, win: _Window):
+        """Mated from window entry to physical separation (command + lag). Returns (y, t_sep)."""
+        t_sep = win.t_cmd + self.cond.separation_lag_s
+        _, y, _ = self.solve(spec, y, ctx, win.t_in, t_sep, None)
+        return y, t_sep
 
-        ch, valid = assemble(frames, ts, True)
+    def separated(self, spec, y, ctx, t_sep):
+        """PTV and CPSS apart, to the hand-over. Returns (y_end, t_end)."""
+        y = _separate(y, self.system, self.cond)
+        t_end = t_sep + self.system.handover_duration_s
+        _, y_end, _ = self.solve(spec, y, ctx, t_sep, t_end, None)
+        return y_end, t_end
+
+    def assemble(self, frame_list, grid):
+        """Each phase's frames on the output ``grid`` (a frame belongs to the phase whose span
+        holds it; frames before the start to the first phase). Returns (channels, valid)."""
+        bounds = self.bounds
+        out = {}
+        owner = jnp.full(grid.shape, -1)
+        for i, (a, b) in enumerate(bounds):
+            inside = (grid >= a) & (grid < b)
+            if i == len(bounds) - 1:
+                inside = (grid >= a) & (grid <= b)
+            owner = jnp.where(inside, i, owner)
+        owner = jnp.where(grid < bounds[0][0], 0, owner)
+        for key in frame_list[0].keys():
+            extra = frame_list[0][key].shape[1:]
+            own = owner.reshape(owner.shape + (1,) * len(extra))
+            acc = jnp.zeros(grid.shape + extra)
+            for i, fl in enumerate(frame_list):
+                acc = acc + jnp.where(own == i, _safe(fl[key]), 0.0)
+            out[key] = jnp.where(own >= 0, acc, jnp.nan)
+        return out, owner >= 0
+
+    def solution(self, sep_spec, ctx, y_end, edge_rc, t_fm, t_rc, t_release, win, t_sep, t_end):
+        """Channels on the grid, recorded events and derived outputs: the :class:`Solution`."""
+        ts, loads_ts, cond, system, t0 = self.ts, self.loads_ts, self.cond, self.system, self.t0
+        ch, valid = self.assemble(self.frames, ts)
         pre_mask = ts < t0
         ch["x_raw_ft"] = jnp.where(
             pre_mask, ch["x_raw_ft"] + cond.velocity_fps * (ts - t0), ch["x_raw_ft"]
@@ -683,19 +772,18 @@ class Simulator(eqx.Module):
         edge_rc_x = edge_rc[0] + ctx.ac_x0_ft + cond.velocity_fps * (t_rc - t0)
         ch["x_ft"] = ch.pop("x_raw_ft") - edge_rc_x
         if loads_ts is not None:
-            ld, _ = assemble(loadframes, jnp.asarray(loads_ts, dtype=float), True)
+            ld, _ = self.assemble(self.loadframes, jnp.asarray(loads_ts, dtype=float))
             loads_t = jnp.asarray(loads_ts, dtype=float)
         else:
             ld, loads_t = {}, None
 
-        # ---- events and derived outputs ---------------------------------------------------------
+        # recorded events: zero crossings between frames
         in_deck = valid & (ts >= t_fm) & (ts < t_rc)
         t_aft = _crossing(ts, -jnp.where(in_deck, ch["s_aft_ft"], 1.0), in_deck)
         t_cg = _crossing(ts, -jnp.where(in_deck, ch["s_cg_ft"], 1.0), in_deck)
         in_sep = valid & (ts >= t_sep)
-        d0 = jnp.sqrt(
-            jnp.sum((mass_split(system, cond).ptv_cg_ft - mass_split(system, cond).cpss_cg_ft) ** 2)
-        )
+        ms = mass_split(system, cond)
+        d0 = jnp.sqrt(jnp.sum((ms.ptv_cg_ft - ms.cpss_cg_ft) ** 2))
         t_prog = _crossing(
             ts,
             jnp.where(in_sep, ch["sep_dist_ft"] - d0 - system.programmer_distance_ft, -1.0),
@@ -706,11 +794,9 @@ class Simulator(eqx.Module):
         max_q = jnp.max(jnp.where(mated_after, ch["q_dps"], -jnp.inf))
         alpha_cap = jnp.mod(ch["alpha_deg"] + 90.0 + 180.0, 360.0) - 180.0
         # hand-over: PTV state at the end of the simulation
-        ms = mass_split(system, cond)
-        _, aux_end = evaluate(sep_spec, t_end, y_end, params, cond, system, ctx, effects)
+        _, aux_end = evaluate(sep_spec, t_end, y_end, self.params, cond, system, ctx, self.effects)
         alpha_end = aux_end["alpha_deg"][0]
         handover_alpha = jnp.abs(jnp.mod(alpha_end + 90.0 + 180.0, 360.0) - 180.0)
-        del ms
         peak = {}
         for name in ("line_load_lbf", "reposition_line_lbf", "sling_lbf"):
             p = jnp.max(jnp.where(valid, ch[name], -jnp.inf))
@@ -718,7 +804,7 @@ class Simulator(eqx.Module):
                 p = jnp.maximum(p, jnp.max(jnp.where(jnp.isfinite(ld[name]), ld[name], -jnp.inf)))
             peak["peak_" + name] = p
         finite = jnp.all(jnp.isfinite(jnp.where(valid, ch["pitch_deg"], 0.0)))
-        status = jnp.where((status == 0) & ~finite, 2, status)
+        self.fail(~finite, Status.NON_FINITE)
         events = {
             "bag_strip_s": t0,
             "first_motion_s": t_fm,
@@ -727,8 +813,8 @@ class Simulator(eqx.Module):
             "ramp_clear_s": t_rc,
             "confluence_release_s": jnp.asarray(t_release),
             # NaN where a held command frame came before the window was entered
-            "window_entry_s": jnp.where(forced & ~hit, jnp.nan, t_in),
-            "separation_command_s": t_cmd,
+            "window_entry_s": jnp.where(win.forced & ~win.hit, jnp.nan, win.t_in),
+            "separation_command_s": win.t_cmd,
             "physical_separation_s": t_sep,
             "programmer_line_stretch_s": t_prog,
             "end_s": t_end,
@@ -736,17 +822,17 @@ class Simulator(eqx.Module):
         outputs = {
             "min_pitch_deg": min_pitch,
             "max_q_dps": max_q,
-            "window_entry_pitch_deg": th_in,
-            "window_entry_q_dps": q_in,
+            "window_entry_pitch_deg": win.pitch_in_deg,
+            "window_entry_q_dps": win.q_in_dps,
             "handover_alpha_deg": handover_alpha,
             "handover_pitch_deg": jnp.degrees(y_end.body_theta_rad[0]),
             "handover_q_dps": jnp.degrees(y_end.body_q_rps[0]),
             **peak,
         }
         ch["alpha_capsule_deg"] = alpha_cap
-        if effects is not None:  # sensor effects: measured rate = lagged true rate + bias
+        if self.effects is not None:  # sensor effects: measured rate = lagged true rate + bias
             q_ok = jnp.where(valid, ch["q_dps"], 0.0)
-            ch["q_dps"] = jnp.where(valid, effects.measured_q_dps(ts, q_ok), ch["q_dps"])
+            ch["q_dps"] = jnp.where(valid, self.effects.measured_q_dps(ts, q_ok), ch["q_dps"])
         return Solution(
             t_s=ts,
             valid=valid,
@@ -755,9 +841,9 @@ class Simulator(eqx.Module):
             loads=ld,
             events=events,
             outputs=outputs,
-            status=status,
-            window_entered=entered,
-            steps=steps,
+            status=self.status,
+            window_entered=win.entered,
+            steps=self.steps,
         )
 
 
