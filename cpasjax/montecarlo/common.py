@@ -1,0 +1,80 @@
+"""Constants, outcome labels and the failure type shared by the Monte Carlo modules."""
+
+from __future__ import annotations
+
+import sys
+
+from ..errors import CpasError
+
+FORMAT = "cpasjax-dispersions/1"
+RUN_FORMAT = "cpasjax-montecarlo/1"
+DEFAULT_DISPERSIONS = "data/dispersions_default.json"
+DEFAULT_LANES = 64
+DEFAULT_BATCH = 64
+TRAJECTORY_CASES = 64
+"""Cases with an index below this keep their pitch / rate histories (plots)."""
+GRID_RATE_HZ = 100.0
+GRID_END_S = 7.0
+
+PARAM_VARS = (
+    "cds_ft2",
+    "n_fill",
+    "expopen",
+    "ck",
+    "t_inflation_s",
+    "cmq_wake",
+    "cmq",
+    "wake_distance_in",
+    "kcm_ptv",
+)
+COND_VARS = (
+    "ramp_angle_deg",
+    "velocity_fps",
+    "mated_mass_lbm",
+    "mated_iyy_lbm_in2",
+    "separation_lag_s",
+)
+OTHER_VARS = ("ac_rate_factor", "cpss_cg_dx_in", "cpss_cg_dz_in")
+VARIABLES = PARAM_VARS + COND_VARS + OTHER_VARS
+MODES = ("absolute", "scale", "offset")
+ANCHORS = ("nominal_simulated_first_motion", "observed_first_motion")
+
+OUTPUT_NAMES = (
+    "window_entry_pitch_deg",
+    "window_entry_q_dps",
+    "handover_alpha_deg",
+    "handover_pitch_deg",
+    "handover_q_dps",
+    "min_pitch_deg",
+    "max_q_dps",
+    "peak_line_load_lbf",
+    "peak_reposition_line_lbf",
+    "peak_sling_lbf",
+)
+HANDOVER_CLASSES = ("apex_forward", "heat_shield_forward", "over_rotating")
+OK = "ok"
+WINDOW_NOT_ENTERED = "window never entered (command at window close)"
+"""An outcome, not a failure: the solver completed, the separation command came at window close
+(counted in summary ``counts.window_not_entered`` and ``outcomes``, not in ``failed``)."""
+NON_FINITE_OUTPUT = "non-finite output"
+#: Bounds of the dispersed values that are not one of the nine parameters (whose bounds are
+#: cpasjax.fit.BOUNDS): (lo, hi, unit). mated_mass_lbm's lower bound is the PTV mass (reference).
+OTHER_BOUNDS = {
+    "ramp_angle_deg": (-10.0, 20.0, "deg"),
+    "velocity_fps": (1.0, 2000.0, "ft/s"),
+    "mated_mass_lbm": (None, 200_000.0, "lbm"),
+    "mated_iyy_lbm_in2": (1.0, 1.0e11, "lbm in^2"),
+    "separation_lag_s": (0.0, 1.0, "s"),
+    "ac_rate_factor": (0.0, 5.0, "nd"),
+    "cpss_cg_dx_in": (-50.0, 50.0, "in"),
+    "cpss_cg_dz_in": (-50.0, 50.0, "in"),
+}
+
+
+class ChunksFailed(CpasError, RuntimeError):
+    """Some chunks of a run raised (the completed ones are kept; rerunning resumes): exit 1."""
+
+
+def log(msg: str) -> None:
+    """Print a progress message to stderr (flushed): the default ``progress`` of the runs."""
+    print(msg, file=sys.stderr, flush=True)

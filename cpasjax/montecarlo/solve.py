@@ -1,0 +1,127 @@
+"""Solving a chunk of cases: the jit(vmap) lane solver (runs on the workers; numpy in and out)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import os
+import time
+
+import numpy as np
+
+from ..outputs import EVENT_NAMES  # one definition (events.json's order)
+from .common import GRID_END_S, GRID_RATE_HZ, OUTPUT_NAMES
+
+# ---------------------------------------------------------------------------------------------
+# Solving (runs on the workers too: everything here takes and returns plain numpy)
+# ---------------------------------------------------------------------------------------------
+
+
+def mc_options(line: str, **kw):
+    """Simulator options of the Monte Carlo: the deck phase at the common tolerance (its tight
+    default only serves forward sensitivities, which the Monte Carlo does not need)."""
+    from .. import api
+
+    kw.setdefault("deck_rtol", 1e-6)
+    return api.sim_options(line, **kw)
+
+
+def options_dict(options) -> dict:
+    """The fields of a :class:`~cpasjax.model.simulate.SimOptions` as a dict (name -> value)."""
+    return {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}
+
+
+def make_grid(t_start_s: float, rate_hz: float = GRID_RATE_HZ, t_end_s: float = GRID_END_S):
+    """Output grid of the runs: 100 Hz frames from just before the inflation start to 7 s t-RC
+    (min pitch, max rate and peak loads are taken on it)."""
+    from .. import api
+
+    t0 = math.floor((t_start_s - 0.02) * rate_hz) / rate_hz
+    return api.default_grid(t0, t_end_s, rate_hz)
+
+
+def _lanes(sim, ts, P, C):
+    """The vmapped per-case function: per-case scalars and the pitch / rate histories."""
+    import jax
+
+    def one(p, c):
+        sol = sim(p, c, ts)
+        return {
+            "events": sol.events,
+            "outputs": sol.outputs,
+            "status": sol.status,
+            "window_entered": sol.window_entered,
+            "steps": sol.steps,
+            "pitch_deg": sol.channels["pitch_deg"],
+            "q_dps": sol.channels["q_dps"],
+        }
+
+    return jax.vmap(one)(P, C)
+
+
+@functools.lru_cache(maxsize=1)
+def _lanes_jit():
+    from ..exported import cached_jit
+
+    return cached_jit(_lanes, name="montecarlo-lanes")
+
+
+@functools.lru_cache(maxsize=8)
+def lane_solver(configuration: str, options_items: tuple, grid_spec: tuple):
+    """``jit(vmap(sim))`` of (params, conditions) batches (:func:`_lanes`), one per process and
+    (configuration, options, grid); compiled once per lane width, the traced program kept on
+    disk (:mod:`cpasjax.exported`)."""
+    import jax.numpy as jnp
+
+    from .. import api
+    from ..model.simulate import SimOptions
+
+    sim = api.make_simulator(configuration, SimOptions(**dict(options_items)))
+    ts = jnp.asarray(api.default_grid(*grid_spec), dtype=float)
+    return functools.partial(_lanes_jit(), sim, ts)
+
+
+def _to_pytrees(configuration, p: dict, c: dict, sel):
+    import jax.numpy as jnp
+
+    from ..config import Conditions, Params
+
+    P = Params(**{k: jnp.asarray(v[sel]) for k, v in p.items()})
+    C = Conditions(**{k: jnp.asarray(v[sel]) for k, v in c.items()}, configuration=configuration)
+    return P, C
+
+
+def solve_chunk(task: dict) -> dict:
+    """Solve one chunk (a task). ``task``: configuration, options (items), grid (start, end,
+    rate), lanes, case_index, params / conditions (name -> numpy array, leading axis = case),
+    keep_trajectory (bool per case). Returns numpy arrays, one row per case."""
+    import jax
+
+    fn = lane_solver(task["configuration"], task["options"], task["grid"])
+    lanes = int(task["lanes"])
+    n = len(task["case_index"])
+    parts = []
+    t_start = time.perf_counter()
+    for start in range(0, n, lanes):
+        idx = np.arange(start, min(start + lanes, n))
+        sel = np.concatenate([idx, np.full(lanes - idx.size, idx[-1])])
+        P, C = _to_pytrees(task["configuration"], task["params"], task["conditions"], sel)
+        out = jax.device_get(fn(P, C))
+        parts.append(jax.tree_util.tree_map(lambda x, m=idx.size: np.asarray(x)[:m], out))
+    out = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *parts)
+    res = {"case_index": np.asarray(task["case_index"], dtype=np.int64)}
+    for k in EVENT_NAMES:
+        res["ev_" + k] = np.asarray(out["events"][k], dtype=float)
+    for k in OUTPUT_NAMES:
+        res["out_" + k] = np.asarray(out["outputs"][k], dtype=float)
+    res["status"] = np.asarray(out["status"], dtype=np.int64)
+    res["window_entered"] = np.asarray(out["window_entered"], dtype=bool)
+    res["steps"] = np.asarray(out["steps"], dtype=np.int64)
+    keep = np.asarray(task.get("keep_trajectory", np.zeros(n, bool)), dtype=bool)
+    res["traj_case"] = res["case_index"][keep]
+    res["traj_pitch_deg"] = np.asarray(out["pitch_deg"])[keep].astype(np.float32)
+    res["traj_q_dps"] = np.asarray(out["q_dps"])[keep].astype(np.float32)
+    res["wall_s"] = np.asarray(time.perf_counter() - t_start)
+    res["pid"] = np.asarray(os.getpid())
+    return res
