@@ -1,0 +1,303 @@
+"""Candidate refits: projected and ladder starts, command-frame search, physical significance."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .. import fit
+from ..model.effects import (
+    N_SPLINE,
+    spline_centers_s,
+    spline_support_s,
+)
+from .analysis import rms
+from .coords import (
+    _SCALE,
+    DISC_IDX,
+    FORCE_IDX,
+    N_BASE,
+    SPLINE_IDX,
+    amplitude_indices,
+    effect_indices,
+    values_dict,
+)
+from .options import Fitted, _chi2
+from .refit import _ridge, lm
+from .residual import _clip_effects
+from .stats import _base_values, effect_covariance, excess_share
+
+if TYPE_CHECKING:
+    from .options import CloseLoopOptions
+    from .refit import LMResult
+
+
+def _ridge_gn_start(v, cols, ev, w, prior):
+    """One regularised Gauss-Newton step from v (base steps capped at 2 in u)."""
+    p, Jp = _ridge(v, cols, DISC_IDX, prior)
+    J = np.vstack([w[:, None] * ev.jac, Jp])
+    r = np.concatenate([w * ev.e, p])
+    A = J.T @ J
+    d = np.maximum(np.diag(A), 1e-12 * float(np.diag(A).max()))
+    delta = np.linalg.solve(A + 1e-3 * np.diag(d), -(J.T @ r))
+    big = float(np.max(np.abs(delta[:N_BASE])))
+    if big > 2.0:
+        delta = delta * (2.0 / big)
+    out = v.copy()
+    out[cols] += delta
+    return _clip_effects(out)
+
+
+def spline_shape(v: np.ndarray) -> dict[str, Any]:
+    from ..model.effects import SPLINE_SPAN_S, cubic_bspline_basis
+
+    """Fitted discrepancy histories on t-RC: the pitch moment (lbf ft) and the body-z normal
+    force (lbf), their weights and when each peaks."""
+    wts = v[SPLINE_IDX] * _SCALE[SPLINE_IDX[0] - N_BASE]
+    fw = v[FORCE_IDX] * _SCALE[FORCE_IDX[0] - N_BASE]
+    ts = np.round(np.linspace(*spline_support_s(), 743), 6)
+    B = np.stack([np.asarray(cubic_bspline_basis(t, *SPLINE_SPAN_S, N_SPLINE)) for t in ts])
+    m, f = B @ wts, B @ fw
+    k, kf = int(np.argmax(np.abs(m))), int(np.argmax(np.abs(f)))
+    return {
+        "weights_lbf_ft": [float(a) for a in wts],
+        "force_weights_lbf": [float(a) for a in fw],
+        "knot_centers_s": [float(a) for a in spline_centers_s()],
+        "t_s": [float(a) for a in ts],
+        "moment_lbf_ft": [float(a) for a in m],
+        "force_lbf": [float(a) for a in f],
+        "peak_time_s": float(ts[k]),
+        "peak_lbf_ft": float(m[k]),
+        "force_peak_time_s": float(ts[kf]),
+        "force_peak_lbf": float(f[kf]),
+    }
+
+
+FLAT_STEP = 0.05
+"""A projected amplitude step below this (coordinate units, i.e. a twentieth of the effect's
+scale) counts as a cost flat at zero: the refit then also starts from +-FLAT_START."""
+FLAT_START = 0.5
+
+
+def _refit_with(
+    problem,
+    target,
+    v_base,
+    step,
+    name,
+    w,
+    chi2_0,
+    lnN,
+    max_iter,
+    lm_say,
+    strict=False,
+    ftol=1e-4,
+    ladder: Sequence[float] = (),
+    probe_iter: int = 3,
+):
+    """LM over the base + ``name``'s coordinates from the projected start ``v_base + step``
+    (restarting at the baseline when that start is worse); where the projection is flat at zero
+    (an effect whose first-order signature vanishes there, e.g. a displaced line of action)
+    also from non-zero amplitudes +-FLAT_START; then from the amplitude ``ladder``
+    (:func:`ladder_starts`, probed for ``probe_iter`` iterations each); the cheapest end point.
+    Returns (Fitted, evaluations, cols)."""
+    amp = amplitude_indices(name)
+    cols = list(range(N_BASE)) + effect_indices(name)
+
+    def run(vs, label):
+        return lm(
+            problem,
+            _clip_effects(vs),
+            cols,
+            w,
+            max_iter=max_iter,
+            name=label,
+            say=lm_say,
+            strict=strict,
+            ftol=ftol,
+        )
+
+    def probe(vs, label, n):
+        return lm(problem, _clip_effects(vs), cols, w, max_iter=n, name=label, say=lm_say)
+
+    vc = v_base.copy()
+    vc[amp] += step
+    rc = run(vc, name)
+    n_eval = rc.evaluations
+    if _chi2(rc.ev, w) > chi2_0:  # the projected start was worse: restart at the baseline
+        rc = run(v_base, name)
+        n_eval += rc.evaluations
+    if float(np.max(np.abs(step), initial=0.0)) < FLAT_STEP:
+        for sign in (1.0, -1.0):
+            vs = v_base.copy()
+            vs[amp] += sign * FLAT_START
+            r2 = run(vs, f"{name} (start {sign * FLAT_START:+g})")
+            n_eval += r2.evaluations
+            if _usable(r2) and r2.cost < rc.cost:
+                rc = r2
+    if ladder:
+        rc, n = _ladder_refit(rc, v_base, step, amp, ladder, probe_iter, run, name, probe)
+        n_eval += n
+    return _effect_fitted(name, rc, target, w, lnN), n_eval, cols
+
+
+def _usable(r: LMResult) -> bool:
+    return int(r.ev.status) == 0 and r.ev.finite()
+
+
+def ladder_starts(step: np.ndarray, levels: Sequence[float]) -> list[np.ndarray]:
+    """Amplitude starts (coordinate units) at the ``levels`` along the projected step's direction
+    (the diagonal where the projection is flat), both signs, the projection's sign first; a start
+    within 0.5 units of the projected one is left out."""
+    step = np.asarray(step, dtype=float)
+    nrm = float(np.linalg.norm(step))
+    d = step / nrm if nrm >= FLAT_STEP else np.ones_like(step) / np.sqrt(step.size)
+    out = []
+    for a in levels:
+        for s in (1.0, -1.0):
+            x = s * a * d
+            if np.linalg.norm(x - step) > 0.5:
+                out.append(x)
+    return out
+
+
+def _ladder_refit(rc, v_base, step, amp, levels, probe_iter, run, name, probe):
+    """The amplitude ladder (:attr:`CloseLoopOptions.ladder`): each start probed for
+    ``probe_iter`` iterations, the cheapest probe that beats ``rc`` run on to convergence.
+    Returns (the cheapest LMResult, evaluations)."""
+    n_eval, best = 0, None
+    for x in ladder_starts(step, levels):
+        vs = v_base.copy()
+        vs[amp] += x
+        lab = f"{name} (ladder start {', '.join(f'{a:+.3g}' for a in x)})"
+        r = probe(vs, lab, probe_iter)
+        n_eval += r.evaluations
+        if _usable(r) and (best is None or r.cost < best.cost):
+            best = r
+    if best is None or best.cost >= rc.cost:
+        return rc, n_eval
+    if not best.converged:
+        r = run(best.v, f"{name} (ladder)")
+        n_eval += r.evaluations
+        best = r if _usable(r) and r.cost <= best.cost else best
+    return (best if best.cost < rc.cost else rc), n_eval
+
+
+def _frame_searched(
+    problem, f: Fitted, cols, w, make_fitted, opt, lm_say, max_iter, label, ftol=None
+):
+    """``f`` after the command-frame search (:func:`fit.frame_search`): neighbouring frames
+    refitted with the command held, a consistent (or observed) cheaper one taken. Returns
+    (Fitted, search, evaluations)."""
+    n_eval = 0
+    if not opt.frame_search or int(f.ev.status) != 0 or not f.ev.finite():
+        return f, None, 0
+    observed_s = fit.observed_command_s(problem)
+
+    def refit(transform, f_from):
+        nonlocal n_eval
+        rc = lm(
+            transform(problem),
+            f_from.v,
+            cols,
+            w,
+            max_iter=max_iter,
+            name=f"{label} held frame",
+            say=lm_say,
+            strict=opt.strict,
+            ftol=ftol or (opt.refit_ftol if opt.strict else 1e-4),
+        )
+        n_eval += rc.evaluations
+        f_new = make_fitted(rc)
+        return f_new, f_new.ev, 0.5 * f_new.chi2, f_new.message
+
+    opt.say(f"  {label}: command-frame search (up to {opt.frame_search} frames each way)")
+    f_new, _, _, frames = fit.frame_search(
+        refit,
+        f,
+        f.ev,
+        0.5 * f.chi2,
+        max_frames=opt.frame_search,
+        say=opt.say,
+        observed_s=observed_s,
+    )
+    f_new.frame_search = frames.to_dict()
+    return f_new, frames, n_eval
+
+
+def amplitude_significance(
+    f: Fitted, target: fit.Target, w: np.ndarray, name: str, rms_ref: dict, sigma_q: float
+) -> dict[str, Any]:
+    """Is the fitted library effect ``name`` physically there? Its amplitude in honest sigmas
+    (output-error covariance of the joint fit; the Mahalanobis norm over the amplitude
+    components) and the share of the excess pitch-rate error it removes (:func:`excess_share`
+    against ``rms_ref``)."""
+    cols = list(range(N_BASE)) + effect_indices(name)
+    amp = amplitude_indices(name)
+    out: dict[str, Any] = {"excess_q_share": excess_share(rms_ref, f.rms, sigma_q)}
+    if f.ev.jac is None or f.ev.jac.shape[1] != len(cols) or not f.ev.finite():
+        return out | {"z": float("nan")}
+    unc = effect_covariance(f.ev, w, f.v, cols, target.bounds)
+    pos = [cols.index(i) for i in amp]
+    C = unc["cov"][np.ix_(pos, pos)]
+    a = f.v[amp] * _SCALE[np.asarray(amp) - N_BASE]
+    z = float(np.sqrt(max(float(a @ np.linalg.pinv(C) @ a), 0.0)))
+    names = [unc["names"][j] for j in pos]
+    return out | {
+        "z": z,
+        "amplitude": {k: float(x) for k, x in zip(names, a, strict=True)},
+        "sigma": {k: unc["sigma"][k] for k in names},
+        "sigma_white": {k: unc["sigma_white"][k] for k in names},
+        "sigma_all": unc["sigma"],
+    }
+
+
+def is_supported(baseline: Fitted, f: Fitted, opt: CloseLoopOptions) -> bool:
+    """A library fit that may be named: it lowers the BIC by more than the margin, its amplitude
+    is ``opt.significance_sigma`` honest sigmas from zero, and it removes ``opt.min_excess_share``
+    of the excess pitch-rate error."""
+    sig = f.significance
+    return bool(
+        baseline.bic - f.bic > opt.bic_margin
+        and sig.get("z", 0.0) >= opt.significance_sigma
+        and sig.get("excess_q_share", 0.0) >= opt.min_excess_share
+    )
+
+
+def _effect_fitted(name: str, rc: LMResult, target, w, lnN) -> Fitted:
+    """Fitted of an LM run over the base + library effect ``name``'s coordinates."""
+    chi2_c = _chi2(rc.ev, w)
+    k = N_BASE + len(effect_indices(name))
+    return Fitted(
+        name,
+        rc.v,
+        rc.ev,
+        chi2_c,
+        k,
+        chi2_c + k * lnN,
+        rms(target, rc.ev),
+        values_dict(rc.v, name),
+        _base_values(target, rc.v),
+        rc.message,
+        rc.criteria,
+        converged=bool(rc.converged),
+        stopped_by=rc.stopped_by,
+    )
+
+
+def _fmt_shape(sh: dict[str, Any]) -> str:
+    out = (
+        f"moment peak {sh['peak_lbf_ft']:.0f} lbf ft at t-RC {sh['peak_time_s']:+.2f} s, normal "
+        f"force peak {sh['force_peak_lbf']:.0f} lbf at t-RC {sh['force_peak_time_s']:+.2f} s; "
+        f"it mostly fixes {sh['fixes_channel']}"
+    )
+    if "chi2_gain" in sh:
+        g = sh["chi2_gain"]
+        seg = max(g["segment_share"], key=g["segment_share"].get)
+        out += (
+            f", its chi2 gain peaks at t-RC {g['peak_time_s']:+.2f} s "
+            f"({g['segment_share'][seg]:.0%} in {seg})"
+        )
+    return out

@@ -1,0 +1,116 @@
+"""The single compiled residual + Jacobian of close-the-loop over the extended vector v."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import fit
+from ..exported import cached_jit
+from .coords import (
+    _BOUNDS,
+    _SCALE,
+    DEFAULT_EFFECT_VALUES,
+    K_DISC,
+    N_ALL,
+    N_BASE,
+    K,
+    effects_from_values,
+)
+
+# ---------------------------------------------------------------------------------------------
+# The single compiled residual + Jacobian
+# ---------------------------------------------------------------------------------------------
+
+_TRACES = {"ext": 0}
+
+
+def trace_count() -> int:
+    return _TRACES["ext"]
+
+
+def make_ext_problem(target: fit.Target, options: fit.FitOptions | None = None) -> fit.Problem:
+    """fit.Problem of the target (the shared simulator of its configuration; default line:
+    :func:`cpasjax.fit.default_line`)."""
+    line = fit.default_line(target.configuration)
+    return fit.make_problem(target, options or fit.FitOptions(line=line, verbose=False))
+
+
+def bind_target(problem: fit.Problem, target: fit.Target) -> fit.Problem:
+    """``problem`` (its simulator, so its compiled function) bound to ``target``'s data."""
+    f = jnp.asarray
+    return eqx.tree_at(
+        lambda p: (
+            p.conditions,
+            p.t_s,
+            p.values,
+            p.inv_sigma,
+            p.present,
+            p.event_obs_s,
+            p.event_inv_sigma,
+            p.event_present,
+            p.lo,
+            p.hi,
+        ),
+        problem,
+        (
+            target.conditions,
+            f(target.t_s),
+            f(np.where(target.present, target.values, 0.0)),
+            f(np.where(target.present, 1.0 / target.sigma, 0.0)),
+            f(target.present),
+            f(target.event_obs_s),
+            f(np.where(target.event_present, 1.0 / target.event_sigma_s, 0.0)),
+            f(target.event_present),
+            f(target.bounds.lo),
+            f(target.bounds.hi),
+        ),
+    )
+
+
+def _residual_c(c, v0, D, problem: fit.Problem):
+    v = v0 + D @ c
+    x = fit.to_physical(v[:N_BASE], problem.bounds)
+    eff = effects_from_values(v[N_BASE:] * jnp.asarray(_SCALE))
+    sol = problem.simulator(fit.params_from_vector(x), problem.conditions, problem.t_s, effects=eff)
+    return fit.residual_of_solution(sol, problem)
+
+
+@cached_jit(name="close-loop-evaluate")
+def _evaluate_ext(problem, v0, D):
+    _TRACES["ext"] += 1
+    c = jnp.zeros(D.shape[1])
+    return fit.evaluation_from(*jax.jacfwd(_residual_c, has_aux=True)(c, v0, D, problem))
+
+
+def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evaluation:
+    """Residual at v and its Jacobian along the unit directions ``cols`` (indices into v, at most
+    K_DISC); jac is (n_res, len(cols)). Up to K directions use the first compiled function, more
+    the second (K_DISC tangents)."""
+    cols = list(cols)
+    if len(cols) > K_DISC:
+        raise ValueError(f"at most {K_DISC} free directions, got {len(cols)}")
+    D = np.zeros((N_ALL, K if len(cols) <= K else K_DISC))
+    for j, i in enumerate(cols):
+        D[i, j] = 1.0
+    out = _evaluate_ext(problem, jnp.asarray(v, dtype=float), jnp.asarray(D))
+    out = jax.tree_util.tree_map(np.asarray, out)
+    return eqx.tree_at(lambda o: o.jac, out, out.jac[:, : len(cols)])
+
+
+def initial_v(u_base: np.ndarray) -> np.ndarray:
+    v = np.zeros(N_ALL)
+    v[:N_BASE] = u_base
+    v[N_BASE:] = DEFAULT_EFFECT_VALUES / _SCALE
+    return v
+
+
+def _clip_effects(v: np.ndarray) -> np.ndarray:
+    v = v.copy()
+    lo, hi = _BOUNDS[:, 0] / _SCALE, _BOUNDS[:, 1] / _SCALE
+    v[N_BASE:] = np.clip(v[N_BASE:], lo, hi)
+    return v
