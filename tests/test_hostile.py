@@ -40,6 +40,7 @@ from cpasjax import montecarlo as mc
 from cpasjax.errors import DataError
 from cpasjax.flight import BET_COLUMNS, COLUMN_RANGES, SIGMA_RANGES, load_flight
 from cpasjax.model.simulate import Simulator
+from cpasjax.outputs import EVENT_NAMES
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
 CDT39 = FLIGHTS / "CDT39"
@@ -86,7 +87,7 @@ def cli_run(argv, capsys) -> tuple[int, str, str]:
     capsys.readouterr()
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(Simulator, "__call__", _no_simulation)
-        mp.setattr(mc, "lane_solver", _no_simulation)
+        mp.setattr(mc.solve, "lane_solver", _no_simulation)
         rc = cli.main([str(a) for a in argv])
     out, err = capsys.readouterr()
     return rc, out, err
@@ -651,7 +652,7 @@ def _fake_results(status, entered) -> dict:
     n = len(status)
     res = {"case_index": np.arange(n), "status": np.asarray(status), "steps": np.full(n, 100)}
     res["window_entered"] = np.asarray(entered, dtype=bool)
-    for k in mc.EVENT_NAMES:
+    for k in EVENT_NAMES:
         res["ev_" + k] = np.where(np.asarray(status) == 0, 1.0, np.nan)
     res["ev_ramp_clear_s"] = np.where(np.asarray(status) == 0, 0.0, np.nan)
     for k in mc.OUTPUT_NAMES:
@@ -950,7 +951,7 @@ def test_monte_carlo_interrupted_and_write_failures_resume_identical(
         real_npz(path, arrays)
 
     with monkeypatch.context() as mp:
-        mp.setattr(mc, "write_npz_atomic", killed_npz)
+        mp.setattr(mc.run, "write_npz_atomic", killed_npz)
         with pytest.raises(Killed):
             cli.main([*argv, "--out", str(out)])
     assert len(list((out / "chunks").glob("chunk_*.npz"))) == k_kill - 1
@@ -975,7 +976,7 @@ def test_monte_carlo_interrupted_and_write_failures_resume_identical(
         (full if "chunk_00001" in str(path) else atomic.atomic_write)(path, writer)
 
     with monkeypatch.context() as mp:
-        mp.setattr(mc, "atomic_write", chunk_writer)
+        mp.setattr(mc.store, "atomic_write", chunk_writer)
         capsys.readouterr()
         assert cli.main([*argv, "--out", str(out)]) == 2
         err = capsys.readouterr().err.strip().splitlines()

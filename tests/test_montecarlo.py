@@ -379,8 +379,10 @@ def test_failed_cases_counted_with_reason(tmp_path, monkeypatch):
     # CdS down to 1 % of nominal: the line tension never reaches half the weight on those cases.
     # Such a CdS is outside the dispersion bounds (rejected before compiling, tests/test_hostile);
     # the bound is widened here because this test is about how failed cases are counted.
-    bounds = mc.param_bounds
-    monkeypatch.setattr(mc, "param_bounds", lambda bag: {**bounds(bag), "cds_ft2": (1.0, 1000.0)})
+    bounds = mc.dispersions.param_bounds
+    monkeypatch.setattr(
+        mc.dispersions, "param_bounds", lambda bag: {**bounds(bag), "cds_ft2": (1.0, 1000.0)}
+    )
     doc["variables"]["cds_ft2"] = {"mode": "scale", "range": [0.01, 1.0]}
     f = tmp_path / "absurd.json"
     f.write_text(json.dumps(doc))
