@@ -204,7 +204,7 @@ def read_start_params(path: str, base, bag_strip_s: float | None = None):
     from cpasjax.inputs import read_params_file
 
     strip = float(base.t_inflation_s) if bag_strip_s is None else bag_strip_s
-    return read_params_file(path, base, strip, with_effect=False)[0]
+    return read_params_file(path, base, strip, with_effect=False).params
 
 
 def fit_provenance(args: argparse.Namespace) -> dict:
@@ -817,13 +817,13 @@ def effect_table2_text(res, doc: dict, line: str) -> str:
 
 
 def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
-    from cpasjax import log
-
     """``cpasjax fit --effect NAME``: the declared-model fit, then the nine parameters and the
-    effect's fields jointly; fit.json gains "effect" and "declared_model"."""
+    effect's fields jointly (:func:`cpasjax.close_loop.fit_with_effect`); fit.json gains
+    "effect" and "declared_model". Returns the exit status (0 converged, 1 not)."""
     from types import SimpleNamespace
 
     from cpasjax import close_loop as CL
+    from cpasjax import log
     from cpasjax.config import PARAM_UNITS
 
     opt = CL.CloseLoopOptions(

@@ -39,7 +39,7 @@ import traceback
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from .errors import DataError
 
@@ -328,14 +328,38 @@ def check_params(values: dict, bag_strip_s: float, source: str, prefix: str = ""
         check_value(source, prefix + k, v, *bounds[k], PARAM_UNITS[k])
 
 
-def read_params_file(path: str | Path, base, bag_strip_s: float, with_effect: bool = True):
-    """``--params``: ``{"name": value}`` or a fit.json (``parameters.name.value``; its
-    ``effect``, when ``with_effect``). Returns ``(Params, Effects | None)``; every value is checked
-    against its bounds, naming it."""
+class ParamsFile(NamedTuple):
+    """A ``--params`` file read once (:func:`read_params_file`)."""
+
+    params: Any
+    """Params: the file's values over ``base``."""
+    effects: Any
+    """Effects of a fit.json's ``effect`` (None: none, or not asked for)."""
+    line: str | None
+    """The ``line`` a fit.json was fitted with (None: not a fit.json, or none recorded)."""
+    doc: dict
+    """The parsed JSON object."""
+
+
+def read_params_file(
+    path: str | Path, base, bag_strip_s: float, with_effect: bool = True
+) -> ParamsFile:
+    """The one reader of parameter files (``--params``, :func:`cpasjax.load_fit`).
+
+    Arguments: ``path``: ``{"name": value}`` or a fit.json (``parameters.name.value``); ``base``:
+    the Params that fields the file lacks keep; ``bag_strip_s``: the observed bag strip that
+    t_inflation_s is bounded around [s, t-RC]; ``with_effect``: also read a fit.json's
+    ``effect``. Returns a :class:`ParamsFile`. Raises DataError naming the file, the field and
+    what was expected when it is not JSON, not an object, or a value is unknown or out of bounds.
+    """
+    doc = read_json_file(path, 'a JSON object {"name": value} or a fit.json')
+    return params_from_doc(doc, str(path), base, bag_strip_s, with_effect)
+
+
+def params_from_doc(doc, src: str, base, bag_strip_s: float, with_effect: bool = True):
+    """:func:`read_params_file` on a JSON document already read from ``src``."""
     from .config import Params
 
-    src = str(path)
-    doc = read_json_file(path, 'a JSON object {"name": value} or a fit.json')
     if not isinstance(doc, dict):
         raise DataError(src, None, f"is a JSON {json_type(doc)}", 'an object {"name": value}')
     prefix = ""
@@ -357,7 +381,10 @@ def read_params_file(path: str | Path, base, bag_strip_s: float, with_effect: bo
         check_params({k: v}, bag_strip_s, src, prefix)
         values[k] = v
     effects = _effect_of(doc, src) if with_effect else None
-    return Params.from_dict(values, base, source=src), effects
+    line = doc.get("line") if prefix else None
+    if line is not None and line not in ("lumped", "massless"):
+        raise DataError(src, "line", f"is {short(line)}", '"lumped" or "massless"')
+    return ParamsFile(Params.from_dict(values, base, source=src), effects, line, doc)
 
 
 def _effect_of(doc: dict, src: str):

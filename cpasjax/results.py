@@ -135,7 +135,7 @@ def load_fit(path: str | Path, flight=None) -> FitRecord:
     the bounds of t_inflation_s around the file's own value."""
     from . import api
     from .config import nominal_params
-    from .inputs import json_type, read_json_file, read_params_file
+    from .inputs import json_type, params_from_doc, read_json_file
 
     src = str(path)
     doc = read_json_file(path, "a fit.json written by cpasjax fit")
@@ -157,7 +157,8 @@ def load_fit(path: str | Path, flight=None) -> FitRecord:
         t_inf = raw.get("t_inflation_s")
         v = t_inf.get("value") if isinstance(t_inf, dict) else t_inf
         strip = float(v) if _num_or_none(v) is not None else float(base.t_inflation_s)
-    params, effects = read_params_file(path, base, strip, with_effect=True)
+    pf = params_from_doc(doc, src, base, strip, with_effect=True)
+    params, effects = pf.params, pf.effects
     sigma: dict[str, float | None] = {}
     sigma_white: dict[str, float | None] = {}
     eff = doc.get("effect") or {}  # a dict here: read_params_file checked it
@@ -173,7 +174,7 @@ def load_fit(path: str | Path, flight=None) -> FitRecord:
         path=Path(path),
         test_id=str(doc.get("flight", "")),
         configuration=doc.get("configuration"),
-        line=doc.get("line"),
+        line=pf.line,
         params=params,
         effect=eff.get("name") if isinstance(eff, dict) and eff else None,
         effects=effects,

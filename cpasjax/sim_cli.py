@@ -7,8 +7,6 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import DataError
-
 
 def add_simulate_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("flight_dir", metavar="FLIGHT_DIR")
@@ -27,28 +25,6 @@ def add_simulate_parser(p: argparse.ArgumentParser) -> None:
     )
 
 
-def read_effects_json(path):
-    """The ``effect`` of a fit.json written by ``cpasjax fit --effect`` as an Effects (None when
-    the file has none); every field checked against its bounds."""
-    from .inputs import _effect_of, read_json_file
-
-    doc = read_json_file(path, "a JSON object or a fit.json")
-    if not isinstance(doc, dict):
-        raise DataError(str(path), None, "is not a JSON object", 'an object {"name": value}')
-    return _effect_of(doc, str(path))
-
-
-def fit_line(path) -> str | None:
-    """The ``line`` a fit.json was fitted with (None: not a fit.json, or none recorded)."""
-    from .inputs import read_json_file
-
-    doc = read_json_file(path, "a JSON object or a fit.json")
-    line = doc.get("line") if isinstance(doc, dict) and "parameters" in doc else None
-    if line is not None and line not in ("lumped", "massless"):
-        raise DataError(str(path), "line", f"is {line!r}", '"lumped" or "massless"')
-    return line
-
-
 def cmd_simulate(args: argparse.Namespace) -> int:
     from . import api
     from .inputs import check_flight_model, check_out_dir, read_params_file
@@ -62,9 +38,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     effects = None
     line = args.line
     if args.params:
-        params, effects = read_params_file(args.params, params, fl.events["bag_strip_s"])
+        pf = read_params_file(args.params, params, fl.events["bag_strip_s"])
+        params, effects = pf.params, pf.effects
         if line == "auto":
-            line = fit_line(args.params) or "auto"
+            line = pf.line or "auto"
     line = api.resolve_line(line, fl.configuration)
     extra = "" if effects is None else " + the fit's effect"
     from . import log

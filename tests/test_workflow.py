@@ -19,6 +19,7 @@ from cpasjax import api, fit, flight_schema, provenance
 from cpasjax.cli import main
 from cpasjax.examples import copy_example, example_flights, example_path
 from cpasjax.inference.stats import wilson_interval
+from cpasjax.inputs import read_params_file
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHTS = ROOT / "flights"
@@ -283,7 +284,9 @@ def test_one_line_default_everywhere():
         p = argparse.ArgumentParser()
         add(p)
         assert p.parse_args([str(FLIGHTS / "CDT39"), "--out", "o"]).line == "auto", add
-    assert sim_cli.fit_line(RESULTS / "CDT35_tipoff_moment.json") == "massless"
+    base = cj.nominal_params_for(FLIGHTS / "CDT35")
+    pf = read_params_file(RESULTS / "CDT35_tipoff_moment.json", base, -2.4)
+    assert pf.line == "massless" and pf.effects is not None
 
 
 def test_every_help_has_an_example_and_exit_codes(capsys):
