@@ -22,15 +22,23 @@ from .model.simulate import SimOptions, Simulator, Solution
 
 @functools.lru_cache(maxsize=1)
 def reference() -> dict:
+    """The package's reference configuration (:func:`cpasjax.config.load_reference`), read once and
+    cached: every call returns the same dict.
+    """
     return load_reference()
 
 
 @functools.lru_cache(maxsize=1)
 def system() -> System:
+    """The :class:`System` of :func:`reference`, built once and cached."""
     return System.from_reference(reference())
 
 
 def as_flight(flight: Flight | str | Path) -> Flight:
+    """``flight`` itself if it is a :class:`Flight`, else the flight folder at that path read by
+    :func:`cpasjax.flight.load_flight` (which raises FileNotFoundError, NotADirectoryError or
+    DataError).
+    """
     return flight if isinstance(flight, Flight) else load_flight(flight)
 
 
@@ -129,6 +137,12 @@ def sim_options(line: str = "auto", **kw) -> SimOptions:
 
 
 def default_grid(t_start_s: float = -3.5, t_end_s: float = 7.0, rate_hz: float = 100.0):
+    """Uniform time grid at ``rate_hz`` (Hz) from ``t_start_s`` to ``t_end_s`` (s, t-RC).
+
+    Returns:
+        numpy array (n,), both ends included: n = round((t_end_s - t_start_s) x rate_hz) + 1,
+        times rounded to 1e-6 s.
+    """
     n = int(round((t_end_s - t_start_s) * rate_hz)) + 1
     return np.round(t_start_s + np.arange(n) / rate_hz, 6)
 

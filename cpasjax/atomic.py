@@ -31,6 +31,8 @@ def atomic_write(path: str | Path, writer: Callable[[str], None]) -> None:
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` as UTF-8 (newlines as given) through :func:`atomic_write`."""
+
     def w(tmp: str) -> None:
         with open(tmp, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)

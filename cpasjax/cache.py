@@ -33,6 +33,9 @@ def set_equinox_error_default() -> None:
 
 
 def default_cache_dir() -> Path:
+    """The cache folder: ``$CPASJAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/cpasjax/xla``, else
+    ``~/.cache/cpasjax/xla`` (not created here).
+    """
     if os.environ.get(ENV_DIR):
         return Path(os.environ[ENV_DIR]).expanduser()
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
@@ -40,6 +43,7 @@ def default_cache_dir() -> Path:
 
 
 def cache_disabled_by_env() -> bool:
+    """True where ``CPASJAX_NO_CACHE`` is anything but "", "0", "false" or "no" (any case)."""
     return os.environ.get(ENV_OFF, "").strip().lower() not in ("", "0", "false", "no")
 
 

@@ -67,9 +67,16 @@ class Params(eqx.Module):
     kcm_ptv: Any
 
     def to_dict(self) -> dict[str, float]:
+        """The parameters as {name: float}, in :data:`PARAM_NAMES` order and their units
+        (:data:`PARAM_UNITS`)."""
         return {k: float(getattr(self, k)) for k in PARAM_NAMES}
 
     def replace(self, **kw) -> Params:
+        """A copy with the parameters given by keyword replaced (values as float arrays).
+
+        Raises:
+            KeyError: a name that is not one of :data:`PARAM_NAMES`.
+        """
         for k in kw:
             if k not in PARAM_NAMES:
                 raise KeyError(f"unknown parameter {k!r}; expected one of {', '.join(PARAM_NAMES)}")
@@ -78,6 +85,16 @@ class Params(eqx.Module):
 
     @staticmethod
     def from_dict(d: dict[str, float], base: Params, source: str = "parameters") -> Params:
+        """``base`` with the values of ``d`` replaced.
+
+        Arguments:
+            d: parameter name -> value, in the parameter's unit (:data:`PARAM_UNITS`).
+            base: the values of the parameters not in ``d``.
+            source: the file or option named in errors.
+
+        Raises:
+            DataError: an unknown name, or a value that is not a finite number (bools refused).
+        """
         out = {}
         for k, v in d.items():
             if k not in PARAM_NAMES:
@@ -183,6 +200,13 @@ class System(eqx.Module):
 
     @staticmethod
     def from_reference(ref: dict | None = None) -> System:
+        """The System of a reference dict (default :func:`load_reference`, the package's copy).
+
+        Converts the file's units to the state-equation units (in -> ft, lbm -> slug, lbm in^2 ->
+        slug ft^2; line constants by Eqs. 13-14, 16, 19-21, per ft) and sets the constants the file
+        does not hold (lumped-mass damping ratio 0.3, friction reference speed 0.5 ft/s, hand-over
+        duration 1.2 s, release at 0.5 x weight).
+        """
         ref = load_reference() if ref is None else ref
         mp, geo, aero = ref["mass_properties"], ref["geometry"], ref["aerodynamics"]
         ch, ramp, logic = ref["extraction_parachute"], ref["ramp"], ref["separation_logic"]
@@ -276,17 +300,32 @@ class Conditions(eqx.Module):
     configuration: str = eqx.field(static=True, default="standard")
 
     def mated_mass_slug(self):
+        """Mated mass, slug."""
         return self.mated_mass_lbm / LBM_PER_SLUG
 
     def density(self, alt_ft):
+        """Air density at altitude ``alt_ft`` (ft), slug/ft^3: linear in the day-of-flight table
+        (its end values outside it)."""
         return jnp.interp(alt_ft, self.density_alt_ft, self.density_slug_per_ft3)
 
     def aircraft_rate_rps(self, t_s):
+        """Aircraft pitch rate at ``t_s`` (s, t-RC axis), rad/s: linear in the ``ac_rate_*``
+        table (deg/s), 0 outside it."""
         q = jnp.interp(t_s, self.ac_rate_t_rc_s, self.ac_rate_dps, left=0.0, right=0.0)
         return jnp.radians(q)
 
 
 def standard_density_table(alt_lo_ft=0.0, alt_hi_ft=60000.0, step_ft=250.0):
+    """US 1976 standard-atmosphere density on a regular altitude grid.
+
+    Arguments:
+        alt_lo_ft: first altitude, ft.
+        alt_hi_ft: last altitude, ft.
+        step_ft: grid spacing, ft.
+
+    Returns:
+        (alt_ft, rho_slug_per_ft3): numpy arrays of shape (n,), ft and slug/ft^3.
+    """
     alt = np.arange(alt_lo_ft, alt_hi_ft + step_ft, step_ft)
     rho = np.asarray(atmosphere.density_slug_per_ft3(jnp.asarray(alt)))
     return alt, rho
@@ -371,6 +410,29 @@ def make_conditions(
     aircraft_rate=None,
     bag_strip_s=-2.5,
 ) -> Conditions:
+    """Conditions of a flight from its Table 1 values and its day-of-flight tables.
+
+    Tables are padded to :data:`DENSITY_ROWS` / :data:`RATE_ROWS` knots (one compiled simulator
+    serves every flight); the logic window comes from the reference file's ``separation_logic``;
+    no CPSS CG offset; the separation command frame is left to the logic (NaN).
+
+    Arguments:
+        ref: the reference dict (:func:`load_reference`).
+        altitude_ft: altitude, ft.
+        velocity_fps: velocity, ft/s.
+        ramp_angle_deg: ramp angle, deg.
+        mated_mass_lbm: mated mass, lbm.
+        mated_iyy_lbm_in2: mated pitch inertia Iyy, lbm in^2.
+        configuration: one of :data:`CONFIGURATIONS`.
+        density_table: (altitudes ft, densities slug/ft^3) arrays; default
+            :func:`standard_density_table`.
+        aircraft_rate: (times s t-RC, pitch rates deg/s) arrays; default
+            :func:`mean_aircraft_rate` with first motion 0.3 s after ``bag_strip_s``.
+        bag_strip_s: bag strip (inflation start), s t-RC.
+
+    Raises:
+        DataError: an unknown ``configuration``.
+    """
     if configuration not in CONFIGURATIONS:
         raise DataError(
             "conditions",

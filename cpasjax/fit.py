@@ -261,22 +261,40 @@ class Target:
 
     test_id: str
     configuration: str
+    """"standard" or "backstop_reposition"."""
     line_load_instrumented: bool
+    """The flight has a measured extraction-line load (loads.csv)."""
     t_s: np.ndarray
+    """(N_FRAMES_PAD,) frame times, s on the flight's t-RC axis (padding continues the frame
+    spacing past the last real frame)."""
     n_frames: int
+    """Real (unpadded) frames at the start of the grid."""
     values: np.ndarray
+    """(C, N_FRAMES_PAD) measured channels in BET units (pitch_deg, q_dps, ax_g, az_g, vx_fps,
+    vz_fps earth frame x forward / z down, line_load_lbf), channel order :data:`CHANNELS`."""
     sigma: np.ndarray
+    """(C, N_FRAMES_PAD) 1-sigma noise of each value, same units (meta.json; line load: a
+    fraction of the reading with a floor)."""
     present: np.ndarray
+    """(C, N_FRAMES_PAD) bool: the value enters the fit."""
     event_obs_s: np.ndarray
+    """(E,) observed event times, s t-RC, order :data:`EVENTS` (NaN where not observed)."""
     event_sigma_s: np.ndarray
+    """(E,) their 1-sigma, s."""
     event_present: np.ndarray
+    """(E,) bool: the event time enters the fit."""
     phase_times_s: Mapping[str, float]
     """Observed first_motion_s, ramp_clear_s, physical_separation_s (phase weights)."""
     window_s: tuple[float, float]
+    """Fitted time window (s, t-RC)."""
     conditions: Conditions
+    """The flight's conditions (Table 1, day-of-flight tables, logic window)."""
     nominal: Params
+    """The reference nominal parameters for this flight."""
     bounds: Bounds
+    """Physical bounds of the nine parameters (t_inflation_s around the observed bag strip)."""
     synthetic: bool = False
+    """Made by :func:`target_from_evaluation` / :func:`synthetic_target` (not measured)."""
 
     def channel(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(time, values, present) of a channel on the real (unpadded) frames."""
@@ -397,19 +415,30 @@ def target_from_flight(
 
 
 class Problem(eqx.Module):
-    """Everything the compiled function reads: simulator, padded conditions, data arrays."""
+    """Everything the compiled residual reads: the simulator and a :class:`Target`'s data as
+    jax arrays (a pytree: another flight of the same configuration and grid size reuses the
+    compiled function, :func:`cpasjax.close_loop.bind_target`)."""
 
     simulator: Simulator
     conditions: Conditions
     t_s: Any
+    """(N_FRAMES_PAD,) frame times, s t-RC."""
     values: Any
+    """(C, N_FRAMES_PAD) data, BET units (0 where not present)."""
     inv_sigma: Any
+    """(C, N_FRAMES_PAD) 1 / sigma, per BET unit (0 where not present)."""
     present: Any
+    """(C, N_FRAMES_PAD) bool."""
     event_obs_s: Any
+    """(E,) observed event times, s t-RC."""
     event_inv_sigma: Any
+    """(E,) 1 / sigma_t, 1/s (0 where not present)."""
     event_present: Any
+    """(E,) bool."""
     lo: Any
+    """(9,) lower physical bounds of the parameters (PARAM_NAMES order, PARAM_UNITS)."""
     hi: Any
+    """(9,) upper physical bounds."""
 
     @property
     def bounds(self) -> Bounds:
@@ -437,7 +466,11 @@ def make_problem(target: Target, options: FitOptions | None = None) -> Problem:
 
 
 class Evaluation(eqx.Module):
-    """One residual + Jacobian evaluation (numpy after :func:`evaluate`)."""
+    """One residual + Jacobian evaluation (numpy after :func:`evaluate`).
+
+    n_res = C * N_FRAMES_PAD + E: the standardized frame residuals channel-major (channel i,
+    frame k at i * N_FRAMES_PAD + k), then the E event residuals (:func:`residual_of_solution`).
+    """
 
     e: Any  # (n_res,) standardized residual (sim - data) / sigma, frames then events
     jac: Any  # (n_res, 9) d e / d u (unconstrained parameters)

@@ -215,6 +215,7 @@ def meta_json_schema() -> dict[str, Any]:
 
 
 def main() -> int:
+    """Write :func:`meta_json_schema` to stdout as indented JSON; returns the exit status 0."""
     sys.stdout.write(json.dumps(meta_json_schema(), indent=2) + "\n")
     return 0
 

@@ -48,14 +48,17 @@ def _ready() -> logging.Logger:
 
 
 def info(msg: str) -> None:
+    """Log ``msg`` at INFO (progress: shown unless ``-q``) on the ``cpasjax`` logger."""
     _ready().info(msg)
 
 
 def debug(msg: str) -> None:
+    """Log ``msg`` at DEBUG (details: shown at ``-v``) on the ``cpasjax`` logger."""
     _ready().debug(msg)
 
 
 def warning(msg: str) -> None:
+    """Log ``msg`` at WARNING (shown even at ``-q``) on the ``cpasjax`` logger."""
     _ready().warning(msg)
 
 
@@ -87,9 +90,11 @@ class Progress:
 
     @property
     def stream(self):
+        """The output stream: the one given, else the ``sys.stderr`` of the moment."""
         return self._stream if self._stream is not None else sys.stderr
 
     def text(self) -> str:
+        """The bar line: label, bar, k/n, elapsed s, ETA and the note."""
         import time
 
         el = time.perf_counter() - self.t0
@@ -107,11 +112,13 @@ class Progress:
         print("\r" + t.ljust(self._drawn), end="", file=self.stream, flush=True)
 
     def update(self, n: int = 1) -> None:
+        """Advance by ``n`` steps (at most to ``total``); redraw where active."""
         self.k = min(self.k + n, self.total)
         if self.active:
             self._draw()
 
     def close(self) -> None:
+        """End the bar's line where it was drawn; it is not drawn again."""
         if self.active:
             print(file=self.stream, flush=True)
             self.active = False

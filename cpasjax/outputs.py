@@ -46,6 +46,12 @@ def _num(x):
 
 
 def trajectory_csv(sol: Solution) -> str:
+    """The trajectory as CSV text (trajectory.csv), one row per output frame.
+
+    Columns ``time_s`` (s, t-RC axis) then :data:`CHANNELS` (units in the names; vx / vz in the
+    earth frame, x forward, z down; see :class:`Solution`), with a fixed number of decimals per
+    column. A cell is empty where the frame is not valid or the value is not finite.
+    """
     t = np.asarray(sol.t_s)
     valid = np.asarray(sol.valid)
     cols = {c: np.asarray(sol.channels[c]) for c in CHANNELS}
@@ -60,6 +66,14 @@ def trajectory_csv(sol: Solution) -> str:
 
 
 def events_dict(sol: Solution) -> dict:
+    """Events and derived outputs of a simulation as a JSON-ready dict (events.json).
+
+    Returns:
+        dict: the :data:`EVENT_NAMES` times (s, t-RC axis), ``min_pitch_deg``, ``max_q_dps``
+        (deg/s), window entry (flag, pitch deg, rate deg/s), hand-over alpha (deg), class, pitch
+        (deg) and rate (deg/s), ``peak_loads_lbf`` (extraction line, reposition line, sling per
+        leg; lbf), the status text and the solver steps; None for a non-finite number.
+    """
     ev = {k: _num(sol.events[k]) for k in EVENT_NAMES}
     out = dict(ev)
     o = {k: _num(v) for k, v in sol.outputs.items()}
@@ -118,6 +132,13 @@ def _event_lines(ax, sol: Solution):
 
 
 def window_box(ax, system=None):
+    """Draw the logic window (pitch box x pitch-rate box) as a red rectangle on ``ax``.
+
+    Arguments:
+        ax: matplotlib Axes with pitch (deg) on x and pitch rate (deg/s) on y.
+        system: the :class:`~cpasjax.config.System` whose ``pitch_box_deg`` (deg) and
+            ``rate_box_dps`` (deg/s) are drawn (default :func:`cpasjax.api.system`).
+    """
     from matplotlib.patches import Rectangle
 
     from .api import system as _system
@@ -135,6 +156,21 @@ def window_box(ax, system=None):
 def plot_simulation(
     sol: Solution, plot_dir: Path, flight: Flight | None = None, label: str = "cpasjax"
 ) -> list[Path]:
+    """Standard plots of a simulation as PNG files in ``plot_dir`` (created if needed).
+
+    ``pitch_rate_vs_time.png`` (pitch, deg, and pitch rate, deg/s, vs s from ramp clear),
+    ``pitch_vs_rate.png`` (phase plane with the logic window and the window entry) and
+    ``line_load.png`` (line loads, lbf); the flight's BET is drawn beside where given.
+
+    Arguments:
+        sol: the simulation.
+        plot_dir: output folder.
+        flight: the flight whose BET is drawn (optional).
+        label: legend label of the simulation.
+
+    Returns:
+        The paths of the three files.
+    """
     import matplotlib
 
     matplotlib.use("Agg")

@@ -74,6 +74,15 @@ class PhaseSpec:
 
 
 def rot(theta):
+    """Body-to-earth rotation matrix R(theta) = [[cos, sin], [-sin, cos]] (module doc).
+
+    Arguments:
+        theta: pitch angle(s), rad, shape (...).
+
+    Returns:
+        R, shape (..., 2, 2): ``R @ v`` is the earth-frame [x, z] (x forward, z down) of the
+        body-frame vector ``v``.
+    """
     c, s = jnp.cos(theta), jnp.sin(theta)
     return jnp.stack([jnp.stack([c, s], -1), jnp.stack([-s, c], -1)], -2)
 
@@ -84,10 +93,28 @@ def cross_q(q, r):
 
 
 def moment(r, f):
+    """Planar moment M = r_z F_x - r_x F_z of the force F applied at offset r (nose-up positive).
+
+    Arguments:
+        r: offset(s) of the point of application from the moment centre, ft, earth frame [x, z]
+            (x forward, z down), shape (..., 2).
+        f: force(s), lbf, same frame, shape (..., 2).
+
+    Returns:
+        M, lbf ft, shape (...).
+    """
     return r[..., 1] * f[..., 0] - r[..., 0] * f[..., 1]
 
 
 def body_axes(theta):
+    """Earth-frame unit vectors of the body x and z axes at pitch ``theta`` (columns of ``rot``).
+
+    Arguments:
+        theta: body pitch angle(s), rad, shape (...).
+
+    Returns:
+        (ex, ez), each shape (..., 2), earth frame [x, z] (x forward, z down).
+    """
     c, s = jnp.cos(theta), jnp.sin(theta)
     ex = jnp.stack([c, -s], -1)
     ez = jnp.stack([s, c], -1)
@@ -129,6 +156,17 @@ def effective_conditions(cond: Conditions, effects: Effects | None, system: Syst
 
 
 def body_props(spec: PhaseSpec, system: System, cond: Conditions):
+    """Mass, pitch inertia and CG of the bodies of a phase (:func:`cpasjax.config.mass_split`).
+
+    Arguments:
+        spec: the phase (its ``n_bodies``: 1 mated, 2 after separation).
+        system: the reference-file constants.
+        cond: the flight's conditions (mated mass and Iyy, CPSS CG offset).
+
+    Returns:
+        (mass, iyy, cg): mass (nb,) slug, Iyy (nb,) slug ft^2, CG (nb, 2) body-frame [x, z] ft
+        from the CPSS origin; the mated body alone, or the PTV (index 0) and the CPSS (index 1).
+    """
     ms = mass_split(system, cond)
     if spec.n_bodies == 1:
         mass = jnp.stack([ms.mated_mass_slug])

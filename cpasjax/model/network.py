@@ -20,6 +20,17 @@ LINE_MODELS = ("lumped", "massless")
 
 @dataclass(frozen=True)
 class Network:
+    """Line network of one stage: free point masses (nodes) joined by tension-only segments.
+
+    Built by :func:`build_network`; static numpy data (equality and hash by identity). Columns of
+    ``incidence`` (n_segments, M) are the nodes, then the attach points (M = n_nodes + nA).
+    Per-segment arrays have shape (n_segments,): unstretched length ``seg_l0_ft`` (ft) and the
+    constants of Eqs. 15 and 21, A (lbf/ft^2), B (lbf/ft) and c (lbf s/ft); ``seg_line`` names
+    the line of each segment. ``node_mass_slug``: (n_nodes,) slug. Attach points are on body
+    ``attach_body`` at body-frame [x, z] ft from the CPSS origin. ``probes``: load name ->
+    (segment index, divisor of the segment tension).
+    """
+
     node_names: tuple[str, ...]
     node_mass_slug: np.ndarray
     drag_node: int  # index of the chute node (drag at its Cp)
@@ -37,16 +48,20 @@ class Network:
 
     @property
     def n_nodes(self) -> int:
+        """Number of free point-mass nodes."""
         return len(self.node_names)
 
     @property
     def n_segments(self) -> int:
+        """Number of line segments (rows of ``incidence``)."""
         return self.incidence.shape[0]
 
     def node(self, name: str) -> int:
+        """Index of the node ``name`` (ValueError where it is not a node)."""
         return self.node_names.index(name)
 
     def segments_of(self, line: str) -> list[int]:
+        """Indices of the segments of ``line`` ("ext", "kev" or "sling"), start to end."""
         return [i for i, n in enumerate(self.seg_line) if n == line]
 
     def __hash__(self):

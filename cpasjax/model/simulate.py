@@ -113,15 +113,29 @@ class Solution(eqx.Module):
     """
 
     t_s: Any
+    """(N,) output grid, s t-RC (as given)."""
     valid: Any
+    """(N,) bool: the frame lies inside the simulated span (inflation start to hand-over)."""
     channels: dict
+    """name -> (N,) or (N, n_segments): pitch_deg, q_dps (measured rate where a sensor effect
+    is on), ax_g / az_g (body-axis specific force, g), vx_fps / vz_fps (earth frame, x forward,
+    z down), x_ft (from the ramp edge at ramp clear), alt_ft, line loads (lbf) and the rest
+    named above."""
     loads_t_s: Any
+    """(M,) the loads grid, s t-RC (None without one)."""
     loads: dict
+    """name -> (M,) line loads, lbf, on the loads grid."""
     events: dict
+    """name -> () event time, s t-RC (NaN where it did not happen): bag_strip_s ... end_s."""
     outputs: dict
+    """name -> () derived scalars: min_pitch_deg, max_q_dps, window_entry_pitch_deg / _q_dps,
+    handover_alpha_deg / _pitch_deg / _q_dps, peak_*_lbf."""
     status: Any
+    """() int: :class:`Status` (0 ok)."""
     window_entered: Any
+    """() bool: the logic window was entered before it closed."""
     steps: Any
+    """() int: solver steps (accepted + rejected) over all phases."""
 
     def status_message(self) -> str:
         return STATUS.get(int(self.status), "unknown")

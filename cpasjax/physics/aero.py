@@ -24,6 +24,14 @@ class AeroTable(eqx.Module):
     cm_nd: jnp.ndarray
 
     def coefficients(self, alpha_deg):
+        """CA, CN and Cm at the angle of attack ``alpha_deg`` (deg, wrapped to [-180, 180)).
+
+        Linear interpolation in the table; Cm is the table's (``cm_scale`` is applied by the caller,
+        :func:`body_aero`).
+
+        Returns:
+            (CA, CN, Cm), nondimensional, each of the shape of ``alpha_deg``.
+        """
         a = wrap_deg(alpha_deg)
         return (
             jnp.interp(a, self.alpha_deg, self.ca_nd),
@@ -39,6 +47,19 @@ def wake_blend(d_ft, wake_distance_ft):
 
 
 def effective_cmq(qd, cmq_wake, cmq):
+    """Pitch-damping derivative blended by the wake factor: (1 - QD) Cmq_wake + QD Cmq.
+
+    The Cmq of Eq. 8 near the aircraft (MODEL.md Sec. 5): QD (:func:`wake_blend`) is 0 within
+    0.8 D of the ramp edge and 1 beyond 1.2 D.
+
+    Arguments:
+        qd: wake blend QD, 0..1 (nondimensional).
+        cmq_wake: Cmq inside the aircraft wake, nondimensional.
+        cmq: Cmq in free stream, nondimensional.
+
+    Returns:
+        The effective Cmq, nondimensional.
+    """
     return (1.0 - qd) * cmq_wake + qd * cmq
 
 

@@ -6,14 +6,38 @@ import math
 
 
 def projected_diameter_ft(d0_ft):
+    """Projected diameter Dp = 0.70 D0 of the extraction parachute (paper Eq. 23).
+
+    Arguments:
+        d0_ft: nominal diameter D0, ft.
+
+    Returns:
+        Dp, ft.
+    """
     return 0.70 * d0_ft  # Eq. 23
 
 
 def reefed_diameter_ft(reefing_line_length_ft):
+    """Reefed diameter D_r = L / pi of a skirt held by a reefing line of length L (paper Eq. 24).
+
+    Arguments:
+        reefing_line_length_ft: reefing line length L, ft.
+
+    Returns:
+        D_r, ft.
+    """
     return reefing_line_length_ft / math.pi  # Eq. 24
 
 
 def cp_aft_of_skirt_ft(dp_ft):
+    """Distance of the centre of pressure aft of the skirt, 0.163 Dp (paper Eq. 25).
+
+    Arguments:
+        dp_ft: projected diameter Dp, ft (:func:`projected_diameter_ft`).
+
+    Returns:
+        Distance along the chute centreline, ft (away from the confluence).
+    """
     return 0.163 * dp_ft  # Eq. 25
 
 

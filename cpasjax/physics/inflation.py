@@ -10,10 +10,34 @@ import jax.numpy as jnp
 
 
 def fill_time_s(n_fill, d0_ft, v_i_fps):
+    """Fill time t_f = n D0 / V_i of the extraction parachute (paper Eq. 28).
+
+    Arguments:
+        n_fill: fill constant n, nondimensional.
+        d0_ft: nominal diameter D0, ft.
+        v_i_fps: inflation velocity V_i, ft/s (the simulator gives the flight's velocity).
+
+    Returns:
+        t_f, s after the inflation start.
+    """
     return n_fill * d0_ft / v_i_fps  # Eq. 28
 
 
 def time_to_peak_s(t_f_s, ck, expopen, cds_ft2, cds_prev_ft2=0.0):
+    """Time t_fp at which the growth of Eq. 27 reaches the peak Ck CdS (paper Eq. 31).
+
+    t_fp = t_f ((Ck CdS - CdS_prev) / (CdS - CdS_prev))^(1 / expopen).
+
+    Arguments:
+        t_f_s: fill time t_f, s (:func:`fill_time_s`).
+        ck: opening-load (overshoot) factor Ck, nondimensional.
+        expopen: exponent of the drag-area growth, nondimensional.
+        cds_ft2: fully open drag area CdS, ft^2.
+        cds_prev_ft2: drag area at the inflation start, ft^2 (default 0).
+
+    Returns:
+        t_fp, s after the inflation start.
+    """
     ratio = (ck * cds_ft2 - cds_prev_ft2) / (cds_ft2 - cds_prev_ft2)
     return t_f_s * ratio ** (1.0 / expopen)  # Eq. 31
 

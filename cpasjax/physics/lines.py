@@ -15,10 +15,28 @@ IN_PER_FT = 12.0
 
 
 def linear_stiffness_lbf_per_in(rated_load_lbf, max_deflection_in):
+    """Linear line stiffness k = rated load / maximum deflection (paper Eq. 10).
+
+    Arguments:
+        rated_load_lbf: rated load of the line, lbf.
+        max_deflection_in: deflection at the rated load, in.
+
+    Returns:
+        Stiffness k, lbf/in.
+    """
     return rated_load_lbf / max_deflection_in  # Eq. 10
 
 
 def linear_force_lbf(k_linear_lbf_per_in, deflection_in):
+    """Linear line force P = k d (paper Eq. 11).
+
+    Arguments:
+        k_linear_lbf_per_in: stiffness k, lbf/in (:func:`linear_stiffness_lbf_per_in`).
+        deflection_in: line stretch d, in (scalar or array).
+
+    Returns:
+        Force P, lbf, of the shape of ``deflection_in``.
+    """
     return k_linear_lbf_per_in * deflection_in  # Eq. 11
 
 
@@ -30,31 +48,102 @@ def nonlinear_coefficients(rated_load_lbf, max_deflection_in, n):
 
 
 def nonlinear_force_lbf(a, b, deflection):
+    """Non-linear line force P = A d^2 + B d (paper Eq. 15).
+
+    The units only need to agree: A lbf/in^2, B lbf/in and d in (as the paper prints them and
+    :func:`nonlinear_coefficients` returns them), or A lbf/ft^2, B lbf/ft and d ft.
+
+    Arguments:
+        a: quadratic coefficient A, lbf/in^2 (or lbf/ft^2).
+        b: linear coefficient B, lbf/in (or lbf/ft).
+        deflection: line stretch d, in (or ft); scalar or array.
+
+    Returns:
+        Force P, lbf, of the shape of ``deflection``.
+    """
     return a * deflection**2 + b * deflection  # Eq. 15
 
 
 def nonlinear_stiffness(a, b, deflection):
+    """Stiffness of the non-linear line k = A d + B (paper Eq. 16; the secant P / d of Eq. 15).
+
+    Arguments:
+        a: quadratic coefficient A, lbf/in^2 (or lbf/ft^2).
+        b: linear coefficient B, lbf/in (or lbf/ft).
+        deflection: line stretch d, in (or ft); scalar or array.
+
+    Returns:
+        Stiffness k, lbf/in (or lbf/ft), of the shape of ``deflection``.
+    """
     return a * deflection + b  # Eq. 16
 
 
 def natural_frequency_hz(k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
+    """Undamped natural frequency f_n = sqrt(k / m) / (2 pi) of a mass on a line (paper Eq. 17).
+
+    Arguments:
+        k_lbf_per_in: line stiffness k, lbf/in.
+        mass_lbm: attached mass, lbm (m = mass_lbm / g / 12, lbf s^2/in).
+        g_fps2: gravity of that conversion, ft/s^2 (default the paper's 32.174).
+
+    Returns:
+        f_n, Hz (a Python float).
+    """
     m_lbf_s2_per_in = mass_lbm / g_fps2 / IN_PER_FT
     return math.sqrt(k_lbf_per_in / m_lbf_s2_per_in) / (2.0 * math.pi)  # Eq. 17
 
 
 def log_decrement(alpha_per_s):
+    """Logarithmic decrement delta = 1 / alpha (paper Eq. 19).
+
+    Arguments:
+        alpha_per_s: the paper's damping constant alpha of the line, 1/s (the reference file's
+            ``damping_reference.alpha_per_s``).
+
+    Returns:
+        delta, nondimensional (Table 4's ``log_decrement_nd``).
+    """
     return 1.0 / alpha_per_s  # Eq. 19
 
 
 def damping_ratio(log_dec):
+    """Damping ratio zeta = delta / (2 pi) from the logarithmic decrement delta (paper Eq. 20).
+
+    Arguments:
+        log_dec: logarithmic decrement delta, nondimensional (:func:`log_decrement`).
+
+    Returns:
+        zeta, nondimensional.
+    """
     return log_dec / (2.0 * math.pi)  # Eq. 20
 
 
 def critical_damping_lbf_s_per_in(k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
+    """Critical damping c_cr = 2 sqrt(k m) of a mass on a line (a column of paper Table 4).
+
+    Arguments:
+        k_lbf_per_in: line stiffness k, lbf/in.
+        mass_lbm: attached mass, lbm (m = mass_lbm / g / 12, lbf s^2/in).
+        g_fps2: gravity of that conversion, ft/s^2 (default the paper's 32.174).
+
+    Returns:
+        c_cr, lbf s/in (a Python float).
+    """
     return 2.0 * math.sqrt(k_lbf_per_in * mass_lbm / g_fps2 / IN_PER_FT)
 
 
 def damping_coefficient_lbf_s_per_in(zeta, k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
+    """Line damping coefficient c = 2 zeta sqrt(k m) (paper Eq. 21).
+
+    Arguments:
+        zeta: damping ratio, nondimensional (:func:`damping_ratio`).
+        k_lbf_per_in: line stiffness k, lbf/in.
+        mass_lbm: attached mass, lbm (m = mass_lbm / g / 12, lbf s^2/in).
+        g_fps2: gravity of that conversion, ft/s^2 (default the paper's 32.174).
+
+    Returns:
+        c, lbf s/in (a Python float; the state equations use 12 c, lbf s/ft).
+    """
     return 2.0 * zeta * math.sqrt(k_lbf_per_in * mass_lbm / g_fps2 / IN_PER_FT)  # Eq. 21
 
 
