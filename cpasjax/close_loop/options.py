@@ -71,7 +71,10 @@ class CloseLoopOptions:
     ``ladder_probe_iter`` LM iterations, the cheapest probe continued when it beats the
     projected refit. () turns it off. A 2,000 lbf downdraft (4 scale units) leaves the
     projected refit stalled at 337 lbf, cost 3,321 vs 679 from a start at 2,000 lbf."""
-    ladder_probe_iter: int = 3
+    ladder_probe_iter: int = 8
+    """LM iterations of each ladder probe (stopping earlier at a small gain). 3 was too few: on
+    the unseen downdraft flight the 2,000 lbf probe was at cost 31,091 after 3 iterations,
+    above the projected refit's 4,132, and was dropped; after 8 it is at 679."""
     frame_search_candidates: int = 2
     """How many library candidates (the lowest BICs among those that beat the baseline by the
     margin) get the command-frame search; every other one that beats it and whose refit stalled
