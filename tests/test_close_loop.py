@@ -16,23 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TRUTH
 
 import cpasjax as cj
 from cpasjax import close_loop as cl
 from cpasjax import close_loop_cli, fit
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
-TRUTH = {
-    "cds_ft2": 440.0,
-    "n_fill": 4.6,
-    "expopen": 1.15,
-    "ck": 1.17,
-    "t_inflation_s": -2.43,
-    "cmq_wake": 5.5,
-    "cmq": 0.6,
-    "wake_distance_in": 1100.0,
-    "kcm_ptv": 0.95,
-}
 #: The fast tier: massless line (a same-model synthetic flight), two candidates, 4 LM iterations
 #: that stop at the first small gain, the command-frame search one frame each way after the
 #: baseline and the best candidate (the default: two frames, two candidates; the search itself is

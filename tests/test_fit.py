@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TRUTH
 
 import cpasjax as cj
 from cpasjax import fit, fit_cli
@@ -24,18 +25,6 @@ FLIGHTS = Path(__file__).parent.parent / "flights"
 #: model_form off: the model-form term is checked by test_model_form_shift_is_the_refit_difference
 #: and by fits/coverage.py; here it would only add compiles.
 OPT = fit.FitOptions(line="massless", verbose=False, model_form=False)
-#: Known parameters of the synthetic flight (near CDT39's reconstruction, all inside the bounds).
-TRUTH = {
-    "cds_ft2": 440.0,
-    "n_fill": 4.6,
-    "expopen": 1.15,
-    "ck": 1.17,
-    "t_inflation_s": -2.43,
-    "cmq_wake": 5.5,
-    "cmq": 0.6,
-    "wake_distance_in": 1100.0,
-    "kcm_ptv": 0.95,
-}
 #: Recovery tolerance: |fit - truth| <= REL_TOL x max(|truth|, 5 % of the bound range)
 #: (and <= 3 sigma); t_inflation (a time) within T_TOL_S.
 REL_TOL = 0.05
