@@ -684,6 +684,16 @@ def test_cli_writes_fit_json_and_report(tmp_path: Path, capsys) -> None:
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary files left"
     assert "wrote" in capsys.readouterr().out
+    # the CLI runs the API: fit.fit with the same options gives the same numbers, to the bit
+    api = fit.fit(
+        fit.target_from_flight(cj.load_flight(FLIGHTS / "CDT39")),
+        free=["cmq_wake", "kcm_ptv"],
+        options=fit.FitOptions(line="massless", max_iter=1, model_form=False, verbose=False),
+    )
+    for k in cj.PARAM_NAMES:
+        assert doc["parameters"][k]["value"] == float(api.values[k]), k
+    for k in ("cmq_wake", "kcm_ptv"):
+        assert doc["parameters"][k]["sigma"] == api.sigmas[k], k
 
 
 def test_cli_data_errors_exit_2(tmp_path: Path, capsys) -> None:
