@@ -242,3 +242,48 @@ def test_gradient_matches_finite_differences_and_vmap_equals_loop():
     vm = np.asarray(jax.vmap(final_pitch)(batch))
     loop = np.array([float(final_pitch(b)) for b in batch])
     np.testing.assert_allclose(vm, loop, rtol=1e-10, atol=1e-10)
+
+
+def test_body_on_an_undamped_3d_line_conserves_energy():
+    """A body hung from a fixed point by one undamped non-linear line attached off its CG
+    (spherical elastic pendulum with rotation): kinetic + gravity + elastic energy
+    (A d^3 / 3 + B d^2 / 2, the line taut throughout) is conserved; with damping it falls."""
+    a_c, b_c, l0 = 40.0, 3000.0, 20.0
+    r_att = jnp.array([1.5, 0.3, -1.0])
+    anchor = jnp.array([0.0, 0.0, -25.0])
+
+    def make(c):
+        def rhs(t, y, args):
+            p, v = r6.body_point(y, r_att)
+            f = r6.segment_force_lbf(p, v, anchor, jnp.zeros(3), l0, a_c, b_c, c)
+            m = jnp.cross(r_att, r6.dcm(y.quat).T @ f)
+            return r6.rigid_body_rhs(y, BODY, f, m, g_fps2=G)
+
+        return rhs
+
+    def energy(y):
+        p, _ = r6.body_point(y, r_att)
+        d = jnp.linalg.norm(anchor - p) - l0
+        return (
+            r6.kinetic_energy(y, BODY)
+            - BODY.mass_slug * G * y.pos_ft[2]
+            + a_c * d**3 / 3.0
+            + b_c * d**2 / 2.0
+        )
+
+    y0 = r6.Body6(
+        jnp.array([6.0, -4.0, 0.0]),
+        jnp.array([0.0, 8.0, 0.0]),
+        r6.quat_from_euler(0.1, 0.2, -0.1),
+        jnp.array([0.2, -0.1, 0.3]),
+    )
+    ts = jnp.linspace(0.0, 6.0, 61)
+    ys = _solve(make(0.0), y0, 6.0, ts)
+    e = np.asarray(jax.vmap(energy)(ys))
+    stretch = np.asarray(
+        jax.vmap(lambda y: jnp.linalg.norm(anchor - r6.body_point(y, r_att)[0]) - l0)(ys)
+    )
+    assert stretch.min() > 0.05, stretch.min()  # taut: the smooth slack gate is not involved
+    assert np.max(np.abs(e - e[0])) < 1e-6 * abs(e[0]), np.max(np.abs(e - e[0]))
+    e_damped = np.asarray(jax.vmap(energy)(_solve(make(200.0), y0, 6.0, ts)))
+    assert e_damped[-1] < e_damped[0] - 0.01 * abs(e_damped[0])

@@ -31,11 +31,14 @@ from typing import Any
 import equinox as eqx
 import jax.numpy as jnp
 
+from ..physics.lines import segment_tension_lbf
+
 __all__ = [
     "NORM_GAIN_PER_S",
     "Body6",
     "RigidBody6",
     "angular_momentum_earth",
+    "body_point",
     "dcm",
     "euler_deg",
     "from_planar",
@@ -43,6 +46,7 @@ __all__ = [
     "quat_from_euler",
     "quat_mul",
     "rigid_body_rhs",
+    "segment_force_lbf",
     "to_planar",
 ]
 
@@ -208,3 +212,23 @@ def to_planar(y: Body6) -> dict[str, Any]:
         "roll_rad": roll,
         "yaw_rad": yaw,
     }
+
+
+def body_point(y: Body6, r_body_ft):
+    """Earth position (ft) and velocity (ft/s) of a body-fixed point ``r_body_ft`` (3,), given
+    relative to the CG in body axes: p = pos + R r, v = vel + R (omega x r)."""
+    R = dcm(y.quat)
+    return y.pos_ft + R @ r_body_ft, y.vel_fps + R @ jnp.cross(y.omega_rps, r_body_ft)
+
+
+def segment_force_lbf(p_a, v_a, p_b, v_b, l0_ft, a_lbf_per_ft2, b_lbf_per_ft, c_lbf_s_per_ft):
+    """Force on end ``a`` of a line segment from a to b in 3-D (earth frame, lbf): the planar
+    model's tension-only law (paper Eqs. 15, 21; :func:`cpasjax.physics.lines.
+    segment_tension_lbf`) of the stretch |b - a| - l0 and its rate, along the unit vector a -> b.
+    End b takes the opposite force."""
+    d = p_b - p_a
+    length = jnp.sqrt(jnp.sum(d * d) + 1e-12)
+    u = d / length
+    rate = jnp.dot(v_b - v_a, u)
+    tension = segment_tension_lbf(length - l0_ft, rate, a_lbf_per_ft2, b_lbf_per_ft, c_lbf_s_per_ft)
+    return tension * u
