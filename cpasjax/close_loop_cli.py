@@ -83,10 +83,12 @@ def _error(message: str) -> None:
 
 
 def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically."""
     atomic_write_text(path, text)
 
 
 def write_json(path: Path, obj) -> None:
+    """Write ``obj`` as JSON (non-finite numbers as null) to ``path`` atomically."""
     atomic_write_json(path, obj)
 
 
@@ -96,6 +98,8 @@ def report_dict(result) -> dict:
 
 
 def make_plots(result, out: Path) -> list[tuple[str, str]]:
+    """The close-the-loop figures of ``result`` in ``out`` (pitch before / after, residuals,
+    discrepancy); returns (caption, file name) per figure."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -198,6 +202,8 @@ def _yn(x) -> str:
 
 
 def report_markdown(result, files, *, line: str) -> str:
+    """report.md of a close-the-loop run: the verdict, RMS before and after, every candidate's BIC,
+    size, honest sigma and convergence, the discrepancy, the figures."""
     from . import close_loop as cl
     from .close_loop import _fmt_shape
 
@@ -323,6 +329,8 @@ def report_markdown(result, files, *, line: str) -> str:
 
 
 def run_close_loop(args: argparse.Namespace) -> int:
+    """``cpasjax close-loop FLIGHT --out DIR``: run :func:`cpasjax.close_loop.close_loop` and write
+    report.json, report.md and the figures. Returns the exit status."""
     import cpasjax as cj
 
     from . import close_loop as cl

@@ -220,10 +220,12 @@ def default_bounds(bag_strip_s: float) -> Bounds:
 
 
 def params_to_vector(p: Params) -> np.ndarray:
+    """The nine parameters as a (9,) vector in PARAM_NAMES order (physical units, PARAM_UNITS)."""
     return np.array([float(getattr(p, k)) for k in PARAM_NAMES], dtype=float)
 
 
 def params_from_vector(x) -> Params:
+    """Params from a (9,) vector in PARAM_NAMES order (physical units; traced values allowed)."""
     return Params(**{k: x[i] for i, k in enumerate(PARAM_NAMES)})
 
 
@@ -234,6 +236,8 @@ def to_physical(u, bounds: Bounds):
 
 
 def dphysical_du(u, bounds: Bounds) -> np.ndarray:
+    """d x / d u of the bounded map x = lo + (hi - lo) sigmoid(u), per parameter, (9,) (physical
+    unit per unit of the unconstrained coordinate)."""
     lo, hi = np.asarray(bounds.lo), np.asarray(bounds.hi)
     s = 0.5 * (1.0 + np.tanh(0.5 * np.asarray(u, dtype=float)))  # sigmoid, no overflow
     return (hi - lo) * s * (1.0 - s)
@@ -654,6 +658,7 @@ def stage_weights(target: Target, weighting: str = "joint") -> np.ndarray:
 
 
 def t_len(target: Target) -> int:
+    """Number of frames of the target's (padded) grid."""
     return int(target.t_s.shape[0])
 
 
@@ -751,6 +756,9 @@ class FitOptions:
 
 @dataclass
 class StageResult:
+    """One LM stage of the staged fit: its free parameters, iterations and evaluations, cost at
+    start and end, convergence (scaled gradient, Gauss-Newton step in sigma) and what stopped it."""
+
     name: str
     free: tuple[str, ...]
     iterations: int

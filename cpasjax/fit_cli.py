@@ -189,6 +189,7 @@ def _error(message: str) -> None:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically."""
     atomic_write_text(path, text)
 
 
@@ -219,6 +220,8 @@ def fit_provenance(args: argparse.Namespace) -> dict:
 
 
 def parse_free(text: str | None):
+    """``--free a,b,...`` as a list of parameter names (None: all nine); DataError naming an
+    unknown name."""
     from cpasjax.config import PARAM_NAMES
     from cpasjax.errors import DataError
 
@@ -462,6 +465,7 @@ def identifiability_markdown(ident: dict | None, profile: dict | None) -> list[s
 
 
 def profile_markdown(profile: dict) -> list[str]:
+    """report.md lines of the cost profile along the worst-determined direction."""
     comb = ", ".join(f"{v:+.2f} {k}" for k, v in profile["combination"].items())
     md = [
         "",
@@ -521,6 +525,8 @@ def start_search_text(ss) -> str:
 
 
 def report_markdown(result, files, *, line: str, command: str = "", profile=None) -> str:
+    """report.md of a reconstruction fit: the Table 2 form with honest and white sigmas, the
+    convergence criteria, the start and command-frame searches, identifiability and the figures."""
     from cpasjax import fit as F
     from cpasjax.config import PARAM_NAMES, PARAM_UNITS
 

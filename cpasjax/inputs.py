@@ -489,6 +489,8 @@ def check_flight_model(flight) -> None:
 
 
 def print_error(message: str) -> None:
+    """One ``error: ...`` line on stderr (the hostile-input contract: one line, then the exit
+    status)."""
     print(f"error: {message}", file=sys.stderr, flush=True)
 
 

@@ -129,6 +129,8 @@ def add_montecarlo_parser(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
+    """``cpasjax montecarlo FLIGHT --n N --out DIR``: run :func:`cpasjax.montecarlo.run_montecarlo`
+    and print its summary. Returns the exit status."""
     from . import log
     from . import montecarlo as mc
 
@@ -223,6 +225,8 @@ def add_window_tune_parser(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_window_tune(args: argparse.Namespace) -> int:
+    """``cpasjax window-tune FLIGHT --out DIR``: run :func:`cpasjax.montecarlo.tune_window` and
+    print the tuned window. Returns the exit status."""
     from . import log
     from . import montecarlo as mc
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 
 def add_simulate_parser(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``cpasjax simulate``."""
     p.add_argument("flight_dir", metavar="FLIGHT_DIR")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument(
@@ -26,6 +27,9 @@ def add_simulate_parser(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    """``cpasjax simulate FLIGHT --out DIR``: one simulation (nominal or ``--params``) written as
+    trajectory.csv, events.json and plots. Returns the exit status (1: the solve failed, with
+    why)."""
     from . import api
     from .inputs import check_flight_model, check_out_dir, read_params_file
     from .model.simulate import STATUS

@@ -29,6 +29,9 @@ from .residual import evaluate_ext
 
 
 def segments(target: fit.Target) -> dict[str, tuple[float, float]]:
+    """The residual-analysis segments of a flight (s, t-RC): locked, deck, the tip-off window
+    around ramp clear, free mated to the (observed) separation command, to physical separation,
+    separated; name -> (start, end)."""
     pt = target.phase_times_s
     rc = pt["ramp_clear_s"]
     j = fit.EVENTS.index("separation_command_s")
@@ -125,6 +128,7 @@ def analyse(
 
 
 def seg_len(ab, target):
+    """Length (s) of the segment ``ab`` inside the target's grid and fit window (0 if outside)."""
     a, b = ab
     a = max(a, float(target.t_s[0]))
     b = min(b, float(target.window_s[1]))

@@ -51,10 +51,10 @@ def _ridge_gn_start(v, cols, ev, w, prior):
 
 
 def spline_shape(v: np.ndarray) -> dict[str, Any]:
-    from ..model.effects import SPLINE_SPAN_S, cubic_bspline_basis
-
     """Fitted discrepancy histories on t-RC: the pitch moment (lbf ft) and the body-z normal
     force (lbf), their weights and when each peaks."""
+    from ..model.effects import SPLINE_SPAN_S, cubic_bspline_basis
+
     wts = v[SPLINE_IDX] * _SCALE[SPLINE_IDX[0] - N_BASE]
     fw = v[FORCE_IDX] * _SCALE[FORCE_IDX[0] - N_BASE]
     ts = np.round(np.linspace(*spline_support_s(), 743), 6)

@@ -31,6 +31,9 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class CloseLoopOptions:
+    """Options of :func:`cpasjax.close_loop.close_loop` and :func:`fit_with_effect` (defaults: what
+    ``cpasjax close-loop`` runs)."""
+
     line: str = "auto"
     """Extraction-line model: "auto" (:func:`cpasjax.fit.default_line`: the declared lumped-mass
     lines), "lumped" or "massless" (the paper's simple model: cheaper, biased)."""
@@ -107,6 +110,10 @@ class CloseLoopOptions:
 
 @dataclass
 class Fitted:
+    """One scored fit of close-the-loop (baseline, a library candidate, the discrepancy, or a
+    nested fit): its vector v, evaluation, chi2 / k / BIC (under the noise model once scored),
+    RMS per channel (BET units), fitted effect values and base parameters, LM outcome."""
+
     name: str
     v: np.ndarray
     ev: fit.Evaluation
@@ -165,6 +172,10 @@ def _score(f: Fitted, noise: NoiseModel, w: np.ndarray) -> Fitted:
 
 @dataclass
 class CloseLoopResult:
+    """Everything a close-the-loop run found: the scored fits, the verdict
+    (``identified_effect``), the augmented model, the noise model and the analysis (report.json is
+    :meth:`to_dict`)."""
+
     test_id: str
     n_residuals: int
     baseline: Fitted

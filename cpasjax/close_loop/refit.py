@@ -22,6 +22,9 @@ from .residual import _clip_effects, evaluate_ext
 
 @dataclass
 class LMResult:
+    """Outcome of :func:`lm`: the end point v, its evaluation and cost, iterations and evaluations,
+    the stop message, convergence and its criteria, what stopped it."""
+
     v: np.ndarray
     ev: fit.Evaluation
     cost: float

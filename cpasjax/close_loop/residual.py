@@ -30,6 +30,8 @@ _TRACES = {"ext": 0}
 
 
 def trace_count() -> int:
+    """How many times the extended residual + Jacobian was traced in this process (no-recompile
+    checks)."""
     return _TRACES["ext"]
 
 
@@ -103,6 +105,8 @@ def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evalu
 
 
 def initial_v(u_base: np.ndarray) -> np.ndarray:
+    """The extended vector v of base coordinates ``u_base`` (fit's unconstrained space) with every
+    effect at its default (off)."""
     v = np.zeros(N_ALL)
     v[:N_BASE] = u_base
     v[N_BASE:] = DEFAULT_EFFECT_VALUES / _SCALE

@@ -63,6 +63,8 @@ class NoiseModel:
 
 
 def white_noise_model(w: np.ndarray, n_rows: int) -> NoiseModel:
+    """The noise model that counts every weighted residual as independent (tau = 1 per channel):
+    the BIC of the white-residual assumption, for comparison."""
     used = w > 0
     n = {name: int(used[a:b].sum()) for a, b, name in fit.residual_blocks(n_rows)}
     return NoiseModel({c: 1.0 for c in n}, n, "white", used.astype(float))

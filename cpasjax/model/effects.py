@@ -230,5 +230,6 @@ def spline_support_s(n=N_SPLINE):
 
 
 def spline_centers_s(n=N_SPLINE):
+    """Centres (s, t-RC) of the ``n`` cubic B-spline basis functions of the discrepancy terms."""
     h = (SPLINE_SPAN_S[1] - SPLINE_SPAN_S[0]) / (n - 3)
     return SPLINE_SPAN_S[0] + h * (np.arange(n) - 1.0)
