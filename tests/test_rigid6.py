@@ -152,9 +152,9 @@ def _loaded(t, y, args):
 
 
 @eqx.filter_jit
-def _fly(y0, body):
+def _fly(y0, body, field=_loaded):
     return diffrax.diffeqsolve(
-        diffrax.ODETerm(_loaded),
+        diffrax.ODETerm(field),
         diffrax.Tsit5(),
         0.0,
         3.0,
@@ -206,19 +206,7 @@ def test_mirror_in_the_xz_plane_mirrors_the_result():
     q_m = r6.quat_from_euler(-jnp.radians(e[0]), jnp.radians(e[1]), -jnp.radians(e[2]))
     w = y0.omega_rps
     y0m = r6.Body6(S @ y0.pos_ft, S @ y0.vel_fps, q_m, jnp.stack([-w[0], w[1], -w[2]]))
-    a = _fly(y0, BODY)
-    b = diffrax.diffeqsolve(
-        diffrax.ODETerm(mirrored),
-        diffrax.Tsit5(),
-        0.0,
-        3.0,
-        1e-3,
-        y0m,
-        BODY,
-        saveat=diffrax.SaveAt(t1=True),
-        stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-10),
-        max_steps=100_000,
-    ).ys
+    a, b = _fly(y0, BODY), _fly(y0m, BODY, mirrored)
     np.testing.assert_allclose(np.asarray(S @ a.pos_ft[0]), np.asarray(b.pos_ft[0]), atol=1e-7)
     ea, eb = np.asarray(r6.euler_deg(a.quat[0])), np.asarray(r6.euler_deg(b.quat[0]))
     np.testing.assert_allclose(ea * np.array([-1, 1, -1]), eb, atol=1e-7)
