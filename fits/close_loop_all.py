@@ -129,13 +129,16 @@ def main(argv=None) -> int:
     ap.add_argument("--tables-only", action="store_true", help="rebuild the tables only")
     a = ap.parse_args(argv)
     note = (
-        f"Line model {a.line} (auto: massless on standard flights, lumped on backstop-reposition "
-        f"ones), every {a.stride}. BET frame, baseline started at "
+        f"This run: line model {a.line} (auto: the declared lumped lines), every {a.stride}. BET "
+        "frame, baseline started at "
         + ("fits/results/<flight>.json" if a.start == "fits" else "the nominal parameters")
-        + f", LM max {a.max_iter} iterations per refit, top {a.candidates} projected candidates "
-        f"refitted; BIC margin {cl.BIC_MARGIN}. RMS of sim - BET over the fit window; 'after' = "
-        "the selected (augmented) model; nested_dbic = BIC drop when the spline discrepancy is "
-        "fitted on top of the best library effect (> margin: the effect is not adequate)."
+        + f", LM max {a.max_iter} iterations per refit, "
+        + ("every library effect" if a.candidates is None else f"the top {a.candidates}")
+        + f" refitted; BIC margin {cl.BIC_MARGIN}. A row from an earlier run keeps that run's "
+        "settings (its line column; its report.json). RMS of sim - BET over the fit window; "
+        "'after' = the selected (augmented) model; nested_dbic = BIC drop when the spline "
+        "discrepancy is fitted on top of the best library effect (> margin: the effect is not "
+        "adequate)."
     )
     names = [] if a.tables_only else a.flights.split(",")
     if a.tables_only:
