@@ -33,6 +33,14 @@ from cpasjax.model import simulate as S
 from cpasjax.model.dynamics import evaluate
 
 ROOT = Path(__file__).resolve().parent.parent
+#: The events the peer times (the sequence's switches and the command).
+PEER_EVENTS = (
+    "first_motion_s",
+    "ramp_clear_s",
+    "window_entry_s",
+    "separation_command_s",
+    "physical_separation_s",
+)
 
 
 class Phase:
@@ -40,8 +48,7 @@ class Phase:
     run's Context is an argument, set in ``ctx`` before the phase is integrated)."""
 
     def __init__(self, spec, y_like, params, cond, system, event_fn=None):
-        flat0, self.unravel = ravel_pytree(y_like)
-        self.n = flat0.size
+        _, self.unravel = ravel_pytree(y_like)
         self.ctx = None
 
         def f(t, yf, ctx):
@@ -69,13 +76,13 @@ class Phase:
         return np.asarray(self.jac(t, yf, self.ctx))
 
 
-def peer(fl, method: str, rtol: float, atol: float, cache: dict):
-    """One run of the scipy peer (``cache``: the phases' compiled functions, kept between runs).
-    Returns (events dict, stats dict)."""
-    system = cj.api.system()
+def peer(fl, sim, method: str, rtol: float, atol: float, cache: dict):
+    """One run of the scipy peer on ``sim``'s phases (``cache``: the phases' compiled functions,
+    kept between runs; only the integration is inside the timed run). Returns (events dict,
+    stats dict)."""
+    system = sim.system
     cond = cj.conditions_from_flight(fl)
     params = cj.nominal_params_for(fl)
-    sim = cj.make_simulator(fl.configuration, cj.sim_options("lumped"))
     pre, window_spec, sep_spec = sim.phases()
     t0 = float(params.t_inflation_s)
     y, ctx = S._initial_state(pre[0].network, system, cond, params.t_inflation_s)
@@ -111,14 +118,7 @@ def peer(fl, method: str, rtol: float, atol: float, cache: dict):
     y = S._separate(y, system, cond)
     t_end = t_sep + float(system.handover_duration_s)
     run("separated", sep_spec, None, y, ctx, t_sep, t_end)
-    events = {
-        "first_motion_s": t_fm,
-        "ramp_clear_s": t_rc,
-        "window_entry_s": t_in,
-        "separation_command_s": t_cmd,
-        "physical_separation_s": t_sep,
-    }
-    return events, stats
+    return dict(zip(PEER_EVENTS, (t_fm, t_rc, t_in, t_cmd, t_sep), strict=True)), stats
 
 
 def main(argv=None) -> int:
@@ -147,19 +147,18 @@ def main(argv=None) -> int:
             t1 = time.perf_counter()
             sol = jax.block_until_ready(sim(params, cond, ts))
             walls.append(time.perf_counter() - t1)
-        ev = {k: float(sol.events[k]) for k in ("first_motion_s", "ramp_clear_s")}
-        ev |= {k: float(sol.events[k]) for k in ("window_entry_s", "separation_command_s")}
-        ev["physical_separation_s"] = float(sol.events["physical_separation_s"])
+        ev = {k: float(sol.events[k]) for k in PEER_EVENTS}
         rows.append((label, min(walls), int(sol.steps), None, ev))
 
+    sim = cj.make_simulator(fl.configuration, cj.sim_options("lumped"))
     cache: dict = {}
     t1 = time.perf_counter()
-    peer(fl, a.method, a.rtol, a.rtol, cache)  # first run: compiles every phase's functions
+    peer(fl, sim, a.method, a.rtol, a.rtol, cache)  # first run: compiles every phase's functions
     first = time.perf_counter() - t1
     walls, out = [], None
     for _ in range(max(1, min(a.repeats, 2))):
         t1 = time.perf_counter()
-        out = peer(fl, a.method, a.rtol, a.rtol, cache)
+        out = peer(fl, sim, a.method, a.rtol, a.rtol, cache)
         walls.append(time.perf_counter() - t1)
     print(f"scipy peer: first run (compile included) {first:.1f} s")
     ev_p, st = out

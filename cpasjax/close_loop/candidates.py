@@ -24,13 +24,12 @@ from .coords import (
     effect_indices,
     values_dict,
 )
-from .options import Fitted, _chi2
+from .options import CloseLoopOptions, Fitted, _chi2
 from .refit import _ridge, lm
 from .residual import _clip_effects
 from .stats import _base_values, effect_covariance, excess_share
 
 if TYPE_CHECKING:
-    from .options import CloseLoopOptions
     from .refit import LMResult
 
 
@@ -95,7 +94,7 @@ def _refit_with(
     strict=False,
     ftol=1e-4,
     ladder: Sequence[float] = (),
-    probe_iter: int = 3,
+    probe_iter: int = CloseLoopOptions.ladder_probe_iter,
 ):
     """LM over the base + ``name``'s coordinates from the projected start ``v_base + step``
     (restarting at the baseline when that start is worse); where the projection is flat at zero
@@ -182,7 +181,7 @@ def _ladder_refit(rc, v_base, step, amp, levels, probe_iter, run, name, probe):
         r = run(best.v, f"{name} (ladder)")
         n_eval += r.evaluations
         best = r if _usable(r) and r.cost <= best.cost else best
-    return (best if best.cost < rc.cost else rc), n_eval
+    return best, n_eval
 
 
 def _frame_searched(

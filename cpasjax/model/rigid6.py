@@ -131,13 +131,17 @@ def quat_from_euler(roll_rad, pitch_rad, yaw_rad):
     )
 
 
+def _roll_yaw_rad(R):
+    """Roll and yaw (rad) of the 3-2-1 sequence from the rotation matrix R (..., 3, 3)."""
+    return jnp.arctan2(R[..., 2, 1], R[..., 2, 2]), jnp.arctan2(R[..., 1, 0], R[..., 0, 0])
+
+
 def euler_deg(quat):
     """(roll, pitch, yaw) of the 3-2-1 sequence, deg, (..., 3): an output only (singular at
     pitch +-90 deg, where the attitude itself stays well defined in the quaternion)."""
     R = dcm(quat)
     pitch = jnp.arcsin(jnp.clip(-R[..., 2, 0], -1.0, 1.0))
-    roll = jnp.arctan2(R[..., 2, 1], R[..., 2, 2])
-    yaw = jnp.arctan2(R[..., 1, 0], R[..., 0, 0])
+    roll, yaw = _roll_yaw_rad(R)
     return jnp.degrees(jnp.stack([roll, pitch, yaw], axis=-1))
 
 
@@ -196,8 +200,7 @@ def to_planar(y: Body6) -> dict[str, Any]:
     """The planar projection: x_ft, z_ft, theta_rad, vx_fps, vz_fps, q_rps, and the out-of-plane
     residue (y_ft, vy_fps, p_rps, r_rps, roll_rad, yaw_rad) that a planar run keeps at zero."""
     R = dcm(y.quat)
-    roll = jnp.arctan2(R[..., 2, 1], R[..., 2, 2])
-    yaw = jnp.arctan2(R[..., 1, 0], R[..., 0, 0])
+    roll, yaw = _roll_yaw_rad(R)
     return {
         "x_ft": y.pos_ft[..., 0],
         "z_ft": y.pos_ft[..., 2],

@@ -614,9 +614,9 @@ class _PhaseRunner:
         """One phase's diffeqsolve from ``ta`` (state ``y``) to its event or ``tb``; its frames
         and span recorded. Returns (t_end, y_end, triggered)."""
         opt = self.sim.static_options
-        tol = self.deck_rtol if spec.kind == "deck" else None
+        deck = spec.kind == "deck"
         ctrl = diffrax.PIDController(
-            rtol=self.rtol if tol is None else tol, atol=self.atol if tol is None else tol
+            rtol=self.deck_rtol if deck else self.rtol, atol=self.deck_rtol if deck else self.atol
         )
         args = (self.params, self.cond, self.system, ctx, None)
         subs = [
