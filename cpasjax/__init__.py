@@ -39,7 +39,8 @@ from .config import (  # noqa: E402
     nominal_params,
 )
 from .errors import CpasError, DataError, SolveError  # noqa: E402
-from .flight import Flight, load_flight  # noqa: E402
+from .io.flight import Flight, load_flight  # noqa: E402
+from .io.results import FitRecord, MonteCarloRun, load_fit, load_montecarlo  # noqa: E402
 from .model.dynamics import State  # noqa: E402
 from .model.effects import LIBRARY as EFFECT_LIBRARY  # noqa: E402
 from .model.effects import SPECS as EFFECT_SPECS  # noqa: E402
@@ -53,7 +54,6 @@ from .model.simulate import (  # noqa: E402
     handover_class,
 )
 from .params import PARAM_SPECS, TABLE2_KEYS, ParamSpec  # noqa: E402
-from .results import FitRecord, MonteCarloRun, load_fit, load_montecarlo  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = [

@@ -15,7 +15,7 @@ from .config import (
     make_conditions,
     nominal_params,
 )
-from .flight import Flight, load_flight
+from .io.flight import Flight, load_flight
 from .model.effects import Effects
 from .model.simulate import SimOptions, Simulator, Solution
 
@@ -36,7 +36,7 @@ def system() -> System:
 
 def as_flight(flight: Flight | str | Path) -> Flight:
     """``flight`` itself if it is a :class:`Flight`, else the flight folder at that path read by
-    :func:`cpasjax.flight.load_flight` (which raises FileNotFoundError, NotADirectoryError or
+    :func:`cpasjax.io.flight.load_flight` (which raises FileNotFoundError, NotADirectoryError or
     DataError).
     """
     return flight if isinstance(flight, Flight) else load_flight(flight)

@@ -4,7 +4,7 @@ Subcommands are registered in :data:`SUBCOMMANDS`. To add one, write ``_add_<nam
 its arguments to a new subparser) and ``_cmd_<name>(args) -> int`` (runs it, returns the exit
 status), and append a :class:`Subcommand` to the tuple.
 
-Exit status (:data:`cpasjax.inputs.EXIT_TEXT`, in every ``--help``): 0 success; 1 the
+Exit status (:data:`cpasjax.io.inputs.EXIT_TEXT`, in every ``--help``): 0 success; 1 the
 subcommand's own "did not finish" (fit not converged, Monte Carlo chunks failed, simulation
 failed); 2 bad input or unusable path (one line naming the file, field/column, row and what was
 expected); 3 internal error (one line; the traceback too with ``--debug``); 130 interrupted.
@@ -22,8 +22,8 @@ import numpy as np
 
 from cpasjax import __version__
 from cpasjax.errors import DataError
-from cpasjax.flight import BET_FILE, LOADS_FILE, Channels, Flight, load_flight
-from cpasjax.inputs import (
+from cpasjax.io.flight import BET_FILE, LOADS_FILE, Channels, Flight, load_flight
+from cpasjax.io.inputs import (
     EXIT_BAD_INPUT,
     EXIT_INTERNAL,
     EXIT_OK,

@@ -12,7 +12,7 @@ Registration (cli.py ``Subcommand`` pattern)::
                run=cmd_close_loop)
 
 Exit status: 0 done, 2 bad input (data error, missing folder, bad --params, --out not writable),
-3 internal error (:data:`cpasjax.inputs.EXIT_TEXT`, from ``cli.main``).
+3 internal error (:data:`cpasjax.io.inputs.EXIT_TEXT`, from ``cli.main``).
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write, atomic_write_json, atomic_write_text
 from .fit_cli import _LABELS
-from .inputs import (
+from .io.atomic import atomic_write, atomic_write_json, atomic_write_text
+from .io.inputs import (
     EXIT_BAD_INPUT,
     EXIT_OK,
     ascii_int,

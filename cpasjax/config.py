@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import DataError
-from .flight import CONFIGURATIONS  # noqa: F401  (re-exported: one definition, the flight format's)
+from .io.flight import CONFIGURATIONS  # noqa: F401  (re-exported: one definition, the flight format's)
 from .params import PARAM_NAMES, PARAM_UNITS  # noqa: F401  (re-exported: the one parameter table)
 from .physics import atmosphere, lines
 from .physics.aero import AeroTable

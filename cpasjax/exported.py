@@ -45,8 +45,8 @@ import jax
 import numpy as np
 
 from . import log as _log
-from .atomic import atomic_write
 from .cache import cache_disabled_by_env, default_cache_dir
+from .io.atomic import atomic_write
 
 ENV_OFF = "CPASJAX_NO_EXPORT_CACHE"
 SUFFIX = ".jaxexport"

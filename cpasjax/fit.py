@@ -62,16 +62,59 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import api, inference, uncertainty
+from . import api, inference
 from . import params as _params
-from .config import PARAM_NAMES, PARAM_UNITS, Conditions, Params
+from .config import PARAM_NAMES, PARAM_UNITS, Params
 from .errors import DataError
-from .exported import cached_jit
-from .flight import Flight
+from .inference import problem as _problem
+from .inference.covariance import (  # noqa: F401  (re-exported: fit's public names)
+    AT_BOUND_FRACTION,
+    CORR_MAX,
+    REL_SIGMA_MAX,
+    SV_FLAG,
+    SV_RTOL,
+    covariance,
+    covariance_of,
+)
+from .inference.problem import (  # noqa: F401
+    CHANNELS,
+    EVENTS,
+    INVALID_PENALTY,
+    N_FRAMES_PAD,
+    Evaluation,
+    Problem,
+    Target,
+    _line_load_sigma,
+    add_noise,
+    command_frames,
+    evaluate,
+    evaluation_from,
+    residual,
+    residual_blocks,
+    residual_of_solution,
+    restandardize,
+    target_from_evaluation,
+    target_from_flight,
+    trace_count,
+)
+from .inference.space import (  # noqa: F401
+    BOUND_EPS,
+    BOUNDS,
+    PAPER_NAMES,
+    Bounds,
+    default_bounds,
+    dphysical_du,
+    params_from_vector,
+    params_to_vector,
+    to_physical,
+    to_unconstrained,
+)
+from .inference.stats import cost as _cost  # noqa: F401
+from .inference.stats import event_time_errors, rms  # noqa: F401
+from .io.flight import Flight
 from .model.simulate import FRAME_S, STATUS, Simulator
 
 __all__ = [
@@ -118,32 +161,9 @@ __all__ = [
     "with_command_frame",
 ]
 
-#: Fitted BET channels, in residual order.
-CHANNELS = ("pitch_deg", "q_dps", "ax_g", "az_g", "vx_fps", "vz_fps", "line_load_lbf")
-#: Fitted event times (meta.json names), in residual order. ramp_clear_s is 0 by definition.
-EVENTS = (
-    "first_motion_s",
-    "aft_edge_off_s",
-    "cg_over_edge_s",
-    "ramp_clear_s",
-    "confluence_release_s",
-    "separation_command_s",
-    "physical_separation_s",
-)
-#: Physical bounds (lo, hi; t_inflation_s relative to the observed bag strip) and the paper's
-#: names: from the one parameter table, :data:`cpasjax.params.PARAM_SPECS`.
-BOUNDS = _params.BOUNDS
-PAPER_NAMES = _params.PAPER_NAMES
-#: Fixed padded sizes shared by every flight (one compiled function per configuration).
-N_FRAMES_PAD = 768
-#: Standardized residual given to a data frame / event the simulation does not reach.
-INVALID_PENALTY = 30.0
 #: Largest believable |d e / d u| (standardized residual per unit of u). Sane fits stay below
 #: ~1e5; the massless line on backstop flights gives tangents growing like exp(16 t) to 1e24.
 JAC_MAX = 1e10
-#: Fraction of the range from a bound under which a start is pulled in / a value is "at bound".
-BOUND_EPS = 1e-4
-AT_BOUND_FRACTION = 1e-3
 
 #: Channel weights (multiply the standardized residual): pitch and rate are primary (VI.G).
 CHANNEL_WEIGHTS = {
@@ -179,28 +199,10 @@ JUMP_CHANNELS = {
 }
 JUMP_MASK_S = 0.04
 
-_TRACES = {"evaluate": 0}
-
-
-def trace_count() -> int:
-    """How many times the residual + Jacobian function has been traced (compiled) so far."""
-    return _TRACES["evaluate"]
-
 
 # ---------------------------------------------------------------------------------------------
 # Parameters and bounds
 # ---------------------------------------------------------------------------------------------
-
-
-class Bounds(eqx.Module):
-    """Lower and upper physical bounds of the 9 parameters (PARAM_NAMES order)."""
-
-    lo: Any
-    hi: Any
-
-    def as_dict(self) -> dict[str, tuple[float, float]]:
-        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
-        return {k: (float(lo[i]), float(hi[i])) for i, k in enumerate(PARAM_NAMES)}
 
 
 def default_line(configuration: str) -> str:
@@ -209,45 +211,10 @@ def default_line(configuration: str) -> str:
     return api.default_line(configuration)
 
 
-def default_bounds(bag_strip_s: float) -> Bounds:
-    """:data:`BOUNDS` with t_inflation_s around the observed bag strip."""
-    lo = np.array([BOUNDS[k][0] for k in PARAM_NAMES], dtype=float)
-    hi = np.array([BOUNDS[k][1] for k in PARAM_NAMES], dtype=float)
-    i = PARAM_NAMES.index("t_inflation_s")
-    lo[i] += bag_strip_s
-    hi[i] += bag_strip_s
-    return Bounds(lo=jnp.asarray(lo), hi=jnp.asarray(hi))
-
-
-def params_to_vector(p: Params) -> np.ndarray:
-    """The nine parameters as a (9,) vector in PARAM_NAMES order (physical units, PARAM_UNITS)."""
-    return np.array([float(getattr(p, k)) for k in PARAM_NAMES], dtype=float)
-
-
-def params_from_vector(x) -> Params:
-    """Params from a (9,) vector in PARAM_NAMES order (physical units; traced values allowed)."""
-    return Params(**{k: x[i] for i, k in enumerate(PARAM_NAMES)})
-
-
-def to_physical(u, bounds: Bounds):
-    """x = lo + (hi - lo) sigmoid(u) (jnp or numpy)."""
-    lo, hi = jnp.asarray(bounds.lo), jnp.asarray(bounds.hi)
-    return lo + (hi - lo) * jax.nn.sigmoid(u)
-
-
-def dphysical_du(u, bounds: Bounds) -> np.ndarray:
-    """d x / d u of the bounded map x = lo + (hi - lo) sigmoid(u), per parameter, (9,) (physical
-    unit per unit of the unconstrained coordinate)."""
-    lo, hi = np.asarray(bounds.lo), np.asarray(bounds.hi)
-    s = 0.5 * (1.0 + np.tanh(0.5 * np.asarray(u, dtype=float)))  # sigmoid, no overflow
-    return (hi - lo) * s * (1.0 - s)
-
-
-def to_unconstrained(x, bounds: Bounds) -> np.ndarray:
-    """Inverse of :func:`to_physical`; values at or beyond a bound are pulled BOUND_EPS inside."""
-    lo, hi = np.asarray(bounds.lo), np.asarray(bounds.hi)
-    f = np.clip((np.asarray(x, dtype=float) - lo) / (hi - lo), BOUND_EPS, 1.0 - BOUND_EPS)
-    return np.log(f / (1.0 - f))
+def make_problem(target: Target, options: FitOptions | None = None) -> Problem:
+    """Bind a target to the shared simulator of its configuration with ``options``' simulator
+    settings (:meth:`FitOptions.sim_options`; default FitOptions())."""
+    return _problem.make_problem(target, (options or FitOptions()).sim_options())
 
 
 # ---------------------------------------------------------------------------------------------
@@ -255,317 +222,9 @@ def to_unconstrained(x, bounds: Bounds) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, eq=False)
-class Target:
-    """What a fit matches: BET-like channels on a fixed padded grid plus event times.
-
-    Arrays are ``(len(CHANNELS), N_FRAMES_PAD)`` / ``(len(EVENTS),)``; ``present`` is False where
-    a value is missing, outside the window, in the padding, or a channel is not fitted.
-    """
-
-    test_id: str
-    configuration: str
-    """"standard" or "backstop_reposition"."""
-    line_load_instrumented: bool
-    """The flight has a measured extraction-line load (loads.csv)."""
-    t_s: np.ndarray
-    """(N_FRAMES_PAD,) frame times, s on the flight's t-RC axis (padding continues the frame
-    spacing past the last real frame)."""
-    n_frames: int
-    """Real (unpadded) frames at the start of the grid."""
-    values: np.ndarray
-    """(C, N_FRAMES_PAD) measured channels in BET units (pitch_deg, q_dps, ax_g, az_g, vx_fps,
-    vz_fps earth frame x forward / z down, line_load_lbf), channel order :data:`CHANNELS`."""
-    sigma: np.ndarray
-    """(C, N_FRAMES_PAD) 1-sigma noise of each value, same units (meta.json; line load: a
-    fraction of the reading with a floor)."""
-    present: np.ndarray
-    """(C, N_FRAMES_PAD) bool: the value enters the fit."""
-    event_obs_s: np.ndarray
-    """(E,) observed event times, s t-RC, order :data:`EVENTS` (NaN where not observed)."""
-    event_sigma_s: np.ndarray
-    """(E,) their 1-sigma, s."""
-    event_present: np.ndarray
-    """(E,) bool: the event time enters the fit."""
-    phase_times_s: Mapping[str, float]
-    """Observed first_motion_s, ramp_clear_s, physical_separation_s (phase weights)."""
-    window_s: tuple[float, float]
-    """Fitted time window (s, t-RC)."""
-    conditions: Conditions
-    """The flight's conditions (Table 1, day-of-flight tables, logic window)."""
-    nominal: Params
-    """The reference nominal parameters for this flight."""
-    bounds: Bounds
-    """Physical bounds of the nine parameters (t_inflation_s around the observed bag strip)."""
-    synthetic: bool = False
-    """Made by :func:`target_from_evaluation` / :func:`synthetic_target` (not measured)."""
-
-    def channel(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(time, values, present) of a channel on the real (unpadded) frames."""
-        i = CHANNELS.index(name)
-        n = self.n_frames
-        return self.t_s[:n], self.values[i, :n], self.present[i, :n]
-
-
-def _line_load_sigma(reading, fraction, floor_lbf):
-    return np.maximum(fraction * np.abs(np.nan_to_num(reading)), floor_lbf)
-
-
-def target_from_flight(
-    flight: Flight | str,
-    *,
-    stride: int = 1,
-    t_range_s: tuple[float, float] | None = None,
-    window_end_margin_s: float = 0.2,
-    line_load_floor_lbf: float = 100.0,
-    event_sigma_s: float = 0.01,
-) -> Target:
-    """The fit target of a flight folder: BET channels, meta.json sigmas, observed events.
-
-    ``stride``: every stride-th BET frame; ``t_range_s`` (A, B): only frames with A <= t <= B
-    (s, t-RC; the observed event times stay in the target, the simulation still starts at
-    first motion). A BET of more than :data:`N_FRAMES_PAD` frames needs one of them."""
-    fl = api.as_flight(flight)
-    bet = fl.bet
-    if int(stride) < 1:
-        raise DataError("--stride", None, f"is {stride}", "an integer >= 1")
-    t_all = np.asarray(bet.time_s, dtype=float)
-    keep = np.zeros(t_all.size, dtype=bool)
-    keep[:: int(stride)] = True
-    if t_range_s is not None:
-        a, b = (float(x) for x in t_range_s)
-        if not (math.isfinite(a) and math.isfinite(b) and a < b):
-            raise DataError("--t-range", None, f"is {a:g},{b:g}", "A,B with A < B (s, t-RC)")
-        keep &= (t_all >= a - 1e-9) & (t_all <= b + 1e-9)
-    sel = np.flatnonzero(keep)
-    t = t_all[sel]
-    n = t.size
-    if n < 2:
-        raise DataError(
-            str(fl.path / "bet.csv"),
-            "time_s",
-            f"{n} frame{'' if n == 1 else 's'} selected (stride {stride}, t-range {t_range_s})",
-            "at least 2 frames: a wider --t-range or a smaller --stride",
-        )
-    if n > N_FRAMES_PAD:
-        raise DataError(
-            str(fl.path / "bet.csv"),
-            "time_s",
-            f"{n} frames selected (stride {stride})",
-            f"at most {N_FRAMES_PAD} frames: fit every K-th frame (--stride K, "
-            f"K >= {-(-t_all.size // N_FRAMES_PAD)}) or a time window (--t-range=A,B)",
-        )
-    dt = (t[1] - t[0]) if n > 1 else 0.01
-    t_pad = np.concatenate([t, t[-1] + dt * np.arange(1, N_FRAMES_PAD - n + 1)])
-    ev = fl.events
-    t_hi = ev["end_of_data_s"] - window_end_margin_s
-    if t_range_s is not None:
-        t_hi = min(t_hi, float(t_range_s[1]))
-    window = (float(t[0]), float(t_hi))
-    in_win = np.zeros(N_FRAMES_PAD, dtype=bool)
-    in_win[:n] = t <= t_hi + 1e-9
-    C = len(CHANNELS)
-    values = np.full((C, N_FRAMES_PAD), np.nan)
-    sigma = np.ones((C, N_FRAMES_PAD))
-    present = np.zeros((C, N_FRAMES_PAD), dtype=bool)
-    for i, name in enumerate(CHANNELS):
-        v = np.asarray(bet.values[name], dtype=float)[sel]
-        m = np.asarray(bet.mask[name], dtype=bool)[sel]
-        if name == "line_load_lbf":
-            if not fl.line_load_instrumented:
-                continue
-            frac = float(fl.sensors.get("line_load_lbf_sigma_fraction", 0.01))
-            s = _line_load_sigma(v, frac, line_load_floor_lbf)
-        else:
-            s = np.full(n, float(fl.sensors[name]))
-        values[i, :n] = v
-        sigma[i, :n] = np.where(s > 0, s, 1.0)
-        present[i, :n] = m & in_win[:n] & (s > 0)
-    E = len(EVENTS)
-    ev_obs = np.zeros(E)
-    ev_present = np.zeros(E, dtype=bool)
-    for j, name in enumerate(EVENTS):
-        if name in ev and np.isfinite(ev[name]):
-            ev_obs[j] = ev[name]
-            ev_present[j] = True
-    cond = api.conditions_from_flight(fl)  # fixed table lengths (config.DENSITY_ROWS, RATE_ROWS)
-    return Target(
-        test_id=fl.test_id,
-        configuration=fl.configuration,
-        line_load_instrumented=bool(fl.line_load_instrumented),
-        t_s=t_pad,
-        n_frames=n,
-        values=values,
-        sigma=sigma,
-        present=present,
-        event_obs_s=ev_obs,
-        event_sigma_s=np.full(E, float(event_sigma_s)),
-        event_present=ev_present,
-        phase_times_s={
-            "first_motion_s": float(ev["first_motion_s"]),
-            "ramp_clear_s": float(ev["ramp_clear_s"]),
-            "physical_separation_s": float(ev["physical_separation_s"]),
-        },
-        window_s=window,
-        conditions=cond,
-        nominal=api.nominal_params_for(fl),
-        bounds=default_bounds(float(ev["bag_strip_s"])),
-    )
-
-
 # ---------------------------------------------------------------------------------------------
 # Problem: the single compiled residual + Jacobian function
 # ---------------------------------------------------------------------------------------------
-
-
-class Problem(eqx.Module):
-    """Everything the compiled residual reads: the simulator and a :class:`Target`'s data as
-    jax arrays (a pytree: another flight of the same configuration and grid size reuses the
-    compiled function, :func:`cpasjax.close_loop.bind_target`)."""
-
-    simulator: Simulator
-    conditions: Conditions
-    t_s: Any
-    """(N_FRAMES_PAD,) frame times, s t-RC."""
-    values: Any
-    """(C, N_FRAMES_PAD) data, BET units (0 where not present)."""
-    inv_sigma: Any
-    """(C, N_FRAMES_PAD) 1 / sigma, per BET unit (0 where not present)."""
-    present: Any
-    """(C, N_FRAMES_PAD) bool."""
-    event_obs_s: Any
-    """(E,) observed event times, s t-RC."""
-    event_inv_sigma: Any
-    """(E,) 1 / sigma_t, 1/s (0 where not present)."""
-    event_present: Any
-    """(E,) bool."""
-    lo: Any
-    """(9,) lower physical bounds of the parameters (PARAM_NAMES order, PARAM_UNITS)."""
-    hi: Any
-    """(9,) upper physical bounds."""
-
-    @property
-    def bounds(self) -> Bounds:
-        return Bounds(lo=self.lo, hi=self.hi)
-
-
-def make_problem(target: Target, options: FitOptions | None = None) -> Problem:
-    """Bind a target to the shared simulator of its configuration and the fit's SimOptions."""
-    opt = options or FitOptions()
-    sim = api.make_simulator(target.configuration, opt.sim_options())
-    f = lambda a: jnp.asarray(a)  # noqa: E731
-    return Problem(
-        simulator=sim,
-        conditions=target.conditions,
-        t_s=f(target.t_s),
-        values=f(np.where(target.present, target.values, 0.0)),
-        inv_sigma=f(np.where(target.present, 1.0 / target.sigma, 0.0)),
-        present=f(target.present),
-        event_obs_s=f(target.event_obs_s),
-        event_inv_sigma=f(np.where(target.event_present, 1.0 / target.event_sigma_s, 0.0)),
-        event_present=f(target.event_present),
-        lo=f(target.bounds.lo),
-        hi=f(target.bounds.hi),
-    )
-
-
-class Evaluation(eqx.Module):
-    """One residual + Jacobian evaluation (numpy after :func:`evaluate`).
-
-    n_res = C * N_FRAMES_PAD + E: the standardized frame residuals channel-major (channel i,
-    frame k at i * N_FRAMES_PAD + k), then the E event residuals (:func:`residual_of_solution`).
-    """
-
-    e: Any  # (n_res,) standardized residual (sim - data) / sigma, frames then events
-    jac: Any  # (n_res, 9) d e / d u (unconstrained parameters)
-    channels: Any  # (C, N) simulated channels (NaN where not valid)
-    valid: Any  # (N,) simulation valid
-    events: Any  # (E,) simulated event times
-    status: Any
-    steps: Any
-    frames: Any = None  # (2,) command and window entry, frames after ramp clear (command_frames)
-
-    def finite(self) -> bool:
-        return bool(np.all(np.isfinite(self.e)) and np.all(np.isfinite(self.jac)))
-
-
-def _residual(u, problem: Problem):
-    x = to_physical(u, problem.bounds)
-    sol = problem.simulator(params_from_vector(x), problem.conditions, problem.t_s)
-    return residual_of_solution(sol, problem)
-
-
-def residual_of_solution(sol, problem: Problem):
-    """The standardized residual of a simulation against ``problem``'s data, and the aux tuple
-    of :func:`evaluation_from`. Frames (channel-major, (C * N,)) where the data are present:
-    (sim - data) / sigma, INVALID_PENALTY where the simulation is not valid there; then the
-    observed events: (t_sim - t_obs) / sigma_t [s / s]. Used by the reconstruction fit and by
-    close-the-loop's extended residual alike."""
-    sim = jnp.stack([sol.channels[c] for c in CHANNELS])
-    ok = problem.present & sol.valid[None, :] & jnp.isfinite(sim)
-    sim0 = jnp.where(ok, sim, 0.0)
-    e = jnp.where(
-        ok,
-        (sim0 - problem.values) * problem.inv_sigma,
-        jnp.where(problem.present, INVALID_PENALTY, 0.0),
-    )
-    ev = jnp.stack([jnp.asarray(sol.events[k], dtype=float) for k in EVENTS])
-    ok_ev = problem.event_present & jnp.isfinite(ev)
-    ev0 = jnp.where(ok_ev, ev, 0.0)
-    e_ev = jnp.where(
-        ok_ev,
-        (ev0 - problem.event_obs_s) * problem.event_inv_sigma,
-        jnp.where(problem.event_present, INVALID_PENALTY, 0.0),
-    )
-    res = jnp.concatenate([e.reshape(-1), e_ev])
-    return res, (res, sim, sol.valid, ev, sol.status, sol.steps, command_frames(sol))
-
-
-def command_frames(sol):
-    """(separation command, window entry) in avionics frames after ramp clear (NaN entry: a
-    held command frame came first)."""
-    rc = sol.events["ramp_clear_s"]
-    f = jnp.stack([sol.events["separation_command_s"] - rc, sol.events["window_entry_s"] - rc])
-    return jax.lax.stop_gradient(f / FRAME_S)
-
-
-def evaluation_from(jac, aux) -> Evaluation:
-    """An Evaluation from a Jacobian and the aux tuple of a residual function (this module's
-    and close-the-loop's: res, channels, valid, events, status, steps, command frames)."""
-    res, sim, valid, ev, status, steps, frames = aux
-    return Evaluation(
-        e=res,
-        jac=jac,
-        channels=sim,
-        valid=valid,
-        events=ev,
-        status=status,
-        steps=steps,
-        frames=frames,
-    )
-
-
-@cached_jit(name="fit-evaluate")
-def _evaluate(problem: Problem, u):
-    _TRACES["evaluate"] += 1
-    return evaluation_from(*jax.jacfwd(_residual, has_aux=True)(u, problem))
-
-
-@cached_jit(name="fit-residual")
-def _residual_only(problem: Problem, u):
-    return _residual(u, problem)[0]
-
-
-def residual(problem: Problem, u) -> np.ndarray:
-    """The standardized residual alone (primal simulation only; a separate compiled function,
-    for derivative-free comparisons)."""
-    return np.asarray(_residual_only(problem, jnp.asarray(u, dtype=float)))
-
-
-def evaluate(problem: Problem, u) -> Evaluation:
-    """Standardized residual, its Jacobian in ``u`` and the simulation, as numpy (one call)."""
-    out = _evaluate(problem, jnp.asarray(u, dtype=float))
-    return jax.tree_util.tree_map(np.asarray, out)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -785,11 +444,6 @@ class StageResult:
         return dataclasses.asdict(self) | {"free": list(self.free)}
 
 
-def _cost(e, w):
-    r = w * e
-    return 0.5 * float(r @ r)
-
-
 def levenberg_marquardt(
     fun: Callable[[np.ndarray], Evaluation],
     u0: np.ndarray,
@@ -875,112 +529,6 @@ def levenberg_marquardt(
 # ---------------------------------------------------------------------------------------------
 # Uncertainty
 # ---------------------------------------------------------------------------------------------
-
-SV_RTOL = 1e-10
-SV_FLAG = 1e-3
-REL_SIGMA_MAX = 0.5
-CORR_MAX = 0.95
-
-
-def covariance(
-    ev: Evaluation, w: np.ndarray, u: np.ndarray, free: np.ndarray, bounds: Bounds
-) -> dict[str, Any]:
-    """Covariance of the free parameters at ``u``, in physical units.
-
-    ``cov`` / ``sigma``: the output-error covariance corrected for coloured residuals
-    (:func:`cpasjax.uncertainty.output_error_covariance`, per-channel residual autocorrelation);
-    ``cov_white`` / ``sigma_white``: the plain s^2 (J^T J)^-1 bound, s^2 = sum of the weighted
-    squared residuals / (n - p), which assumes independent residuals and is too small when they
-    are coloured. Also ``identifiability`` (singular directions), ``lags`` (autocorrelation
-    truncation per channel, frames), flags of poorly determined parameters.
-    """
-    idx = np.flatnonzero(free)
-    p = idx.size
-    x = np.asarray(to_physical(jnp.asarray(u), bounds))
-    lo, hi = np.asarray(bounds.lo), np.asarray(bounds.hi)
-    names = [PARAM_NAMES[i] for i in idx]
-    out: dict[str, Any] = {"names": names, "flags": {}}
-    if p == 0:
-        out.update(
-            cov=np.zeros((0, 0)),
-            cov_white=np.zeros((0, 0)),
-            sigma={},
-            sigma_white={},
-            method=uncertainty.METHOD,
-            lags={},
-            identifiability=None,
-            corr=np.zeros((0, 0)),
-            s2=float("nan"),
-            singular_values=[],
-        )
-        return out
-    D = dphysical_du(u, bounds)[idx]
-    Jx = (w[:, None] * ev.jac[:, idx]) / D[None, :]  # d(w e)/dx
-    core = covariance_of(Jx, w, ev.e, names)
-    corr = core["corr"]
-    sig = np.array([core["sigma"][k] for k in names])
-    scale = np.linalg.norm(Jx, axis=0)
-    scale = np.where(scale > 0, scale, 1.0)
-    _, S, Vt = np.linalg.svd(Jx / scale, full_matrices=False)
-    smax = float(S.max()) if S.size else 0.0
-    flags: dict[str, list[str]] = {k: [] for k in names}
-    for j, k in enumerate(names):
-        i = idx[j]
-        rng = hi[i] - lo[i]
-        frac = (x[i] - lo[i]) / rng
-        if frac < AT_BOUND_FRACTION or frac > 1.0 - AT_BOUND_FRACTION:
-            flags[k].append("at a bound")
-        # scale of "relative": |value|, but at least 5 % of the range (values near 0); a time
-        # (t_inflation) is judged against 5 % of its range only
-        ref = 0.05 * rng if k == "t_inflation_s" else max(abs(x[i]), 0.05 * rng)
-        if sig[j] > REL_SIGMA_MAX * ref:
-            flags[k].append(f"relative sigma {sig[j] / ref:.0%} > {REL_SIGMA_MAX:.0%}")
-        for m in range(p):
-            if m != j and abs(corr[j, m]) > CORR_MAX:
-                flags[k].append(f"|corr| with {names[m]} = {abs(corr[j, m]):.3f} > {CORR_MAX}")
-    for s_i, v in zip(S, Vt, strict=True):
-        if s_i <= SV_FLAG * smax:
-            for j in np.flatnonzero(np.abs(v) > 0.3):
-                flags[names[j]].append(f"tiny singular value {s_i / smax:.1e} (relative)")
-    out.update(
-        core,
-        singular_values=[float(s / smax) for s in S],
-        flags={k: v for k, v in flags.items() if v},
-    )
-    return out
-
-
-def covariance_of(Jx: np.ndarray, w: np.ndarray, e: np.ndarray, names: Sequence[str]) -> dict:
-    """The one covariance of a fit's coordinates (reconstruction and close-the-loop alike).
-
-    Arguments: ``Jx`` (n_res, p): d(w e)/dx of the weighted standardized residual in the
-    coordinates' physical units; ``w`` (n_res,) the weights; ``e`` (n_res,) the residual at the
-    optimum (frames channel-major, then events); ``names`` (p,). Returns ``cov`` / ``sigma``: the
-    output-error covariance corrected for the residuals' autocorrelation per channel
-    (:func:`cpasjax.uncertainty.output_error_covariance`, the honest one); ``cov_white`` /
-    ``sigma_white``: the plain s^2 (J^T J)^-1; ``corr``, ``s2``, ``method``, ``lags`` and
-    ``identifiability`` (singular directions in these names)."""
-    names = list(names)
-    oe = uncertainty.output_error_covariance(Jx, w, e, residual_blocks(e.size), len(names))
-    cov, cov_white = oe["cov"], oe["cov_white"]
-    sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    sig_white = np.sqrt(np.maximum(np.diag(cov_white), 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(sig, sig)
-    corr = np.where(np.isfinite(corr), corr, 0.0)
-    np.fill_diagonal(corr, 1.0)
-    return {
-        "names": names,
-        "cov": cov,
-        "cov_white": cov_white,
-        "sigma": {k: float(x) for k, x in zip(names, sig, strict=True)},
-        "sigma_white": {k: float(x) for k, x in zip(names, sig_white, strict=True)},
-        "corr": corr,
-        "s2": oe["s2"],
-        "method": oe["method"],
-        "lags": oe["lags"],
-        "identifiability": uncertainty.identifiability(Jx, names),
-    }
 
 
 @dataclass(frozen=True)
@@ -1144,14 +692,6 @@ def with_model_form(cov: dict[str, Any], mf: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def residual_blocks(n_rows: int) -> list[tuple[int, int, str]]:
-    """Row blocks of a residual vector: each channel's frames (time order), then the events."""
-    n_ev = len(EVENTS)
-    n_t = (n_rows - n_ev) // len(CHANNELS)
-    blocks = [(i * n_t, (i + 1) * n_t, c) for i, c in enumerate(CHANNELS)]
-    return blocks + [(n_rows - n_ev, n_rows, "events")]
-
-
 # ---------------------------------------------------------------------------------------------
 # Synthetic targets
 # ---------------------------------------------------------------------------------------------
@@ -1189,100 +729,6 @@ def synthetic_target(
     )
 
 
-def target_from_evaluation(
-    target: Target,
-    ev: Evaluation,
-    *,
-    seed: int = 0,
-    noise: bool = True,
-    line_load_fraction: float = 0.01,
-    line_load_floor_lbf: float = 100.0,
-) -> Target:
-    """``target`` with the simulated channels and events of ``ev`` as its data (the synthetic
-    flight of :func:`synthetic_target` and of close_loop.synthetic_with_effect), its phase times
-    those of the simulated events."""
-    sim = np.asarray(ev.channels, dtype=float)
-    sigma = target.sigma.copy()
-    il = CHANNELS.index("line_load_lbf")
-    sigma[il] = _line_load_sigma(sim[il], line_load_fraction, line_load_floor_lbf)
-    ok = target.present & np.isfinite(sim) & ev.valid[None, :]
-    ev_t = np.asarray(ev.events, dtype=float)
-    ev_ok = target.event_present & np.isfinite(ev_t)
-    # the phase times (stage weights, JUMP_CHANNELS masks) are those of the synthetic flight:
-    # the template's would leave a jump channel unmasked on the synthetic event's frame, a cost
-    # discontinuity (measured: ax 0.04 -> 29 sigma at first motion for a 0.002 step in u)
-    phase = dict(target.phase_times_s)
-    for k in phase:
-        if k in EVENTS and np.isfinite(ev_t[EVENTS.index(k)]):
-            phase[k] = float(ev_t[EVENTS.index(k)])
-    clean = dataclasses.replace(
-        target,
-        values=np.where(ok, sim, np.nan),
-        sigma=np.where(ok, sigma, 1.0),
-        present=ok,
-        event_obs_s=np.where(ev_ok, ev_t, 0.0),
-        event_present=ev_ok,
-        phase_times_s=phase,
-        synthetic=True,
-    )
-    return add_noise(clean, seed) if noise else clean
-
-
-def add_noise(target: Target, seed: int, correlation_s: float = 0.0) -> Target:
-    """Gaussian noise at the target's own sigmas on every present value and event.
-
-    ``correlation_s`` > 0: coloured frame noise, a first-order Gauss-Markov process per channel
-    (autocorrelation exp(-|dt| / correlation_s), same marginal sigma), the kind of residual that
-    model error leaves; 0: white.
-    """
-    rng = np.random.default_rng(seed)
-    z = rng.standard_normal(target.values.shape)
-    if correlation_s > 0.0:
-        dt = np.diff(target.t_s, prepend=target.t_s[0])
-        phi = np.exp(-np.abs(dt) / correlation_s)
-        for k in range(1, z.shape[1]):
-            z[:, k] = phi[k] * z[:, k - 1] + np.sqrt(1.0 - phi[k] ** 2) * z[:, k]
-    vals = target.values + z * target.sigma
-    ev = target.event_obs_s + rng.standard_normal(target.event_obs_s.shape) * target.event_sigma_s
-    return dataclasses.replace(
-        target,
-        values=np.where(target.present, vals, np.nan),
-        event_obs_s=np.where(target.event_present, ev, 0.0),
-    )
-
-
-def restandardize(ev: Evaluation, old: Target, new: Target) -> Evaluation:
-    """``ev`` (an evaluation against ``old``) re-expressed against ``new`` without simulating.
-
-    Only the data may differ (e.g. two :func:`add_noise` realisations): the sigmas and the
-    present masks must be the same, so the Jacobian is unchanged. Same formula as the compiled
-    residual (penalty where data exist but the simulation is not valid).
-    """
-    same = (
-        np.array_equal(old.sigma, new.sigma)
-        and np.array_equal(old.present, new.present)
-        and np.array_equal(old.event_present, new.event_present)
-        and np.array_equal(old.event_sigma_s, new.event_sigma_s)
-    )
-    if not same:
-        raise ValueError("restandardize needs targets with the same sigmas and masks")
-    sim = np.asarray(ev.channels, dtype=float)
-    ok = new.present & np.asarray(ev.valid, dtype=bool)[None, :] & np.isfinite(sim)
-    e = np.where(
-        ok,
-        (np.where(ok, sim, 0.0) - np.where(new.present, new.values, 0.0)) / new.sigma,
-        np.where(new.present, INVALID_PENALTY, 0.0),
-    )
-    t = np.asarray(ev.events, dtype=float)
-    ok_ev = new.event_present & np.isfinite(t)
-    e_ev = np.where(
-        ok_ev,
-        (np.where(ok_ev, t, 0.0) - new.event_obs_s) / new.event_sigma_s,
-        np.where(new.event_present, INVALID_PENALTY, 0.0),
-    )
-    return eqx.tree_at(lambda v: v.e, ev, np.concatenate([e.reshape(-1), e_ev]))
-
-
 # ---------------------------------------------------------------------------------------------
 # Fit
 # ---------------------------------------------------------------------------------------------
@@ -1308,7 +754,7 @@ class FitResult:
     values: dict[str, float]
     sigmas: dict[str, float | None]
     """1-sigma of the free parameters (output-error, corrected for coloured residuals: see
-    :mod:`cpasjax.uncertainty`); None for fixed ones."""
+    :mod:`cpasjax.inference.uncertainty`); None for fixed ones."""
     free: tuple[str, ...]
     correlation_names: list[str]
     correlation: np.ndarray
@@ -1395,28 +841,6 @@ class FitResult:
             "definition": "scaled gradient max_i |g_i| / (sqrt(A_ii) s); Gauss-Newton step "
             "max_i |delta_i| / sigma_white_i; converged only when both are within tolerance",
         }
-
-
-def rms(target: Target, ev: Evaluation) -> dict[str, float]:
-    """RMS of sim - data per channel over the frames where both are present (the channels'
-    units; the line load only where the flight has it)."""
-    out = {}
-    for i, c in enumerate(CHANNELS):
-        if c == "line_load_lbf" and not target.line_load_instrumented:
-            continue
-        ok = target.present[i] & ev.valid & np.isfinite(ev.channels[i])
-        d = ev.channels[i][ok] - target.values[i][ok]
-        out[c] = float(np.sqrt(np.mean(d * d))) if d.size else float("nan")
-    return out
-
-
-def event_time_errors(target: Target, ev: Evaluation) -> dict[str, float]:
-    """Simulated - observed time (s) of every observed event (NaN where the simulation has none)."""
-    return {
-        k: float(ev.events[j] - target.event_obs_s[j])
-        for j, k in enumerate(EVENTS)
-        if target.event_present[j]
-    }
 
 
 def _free_mask(names: Sequence[str]) -> np.ndarray:
@@ -1983,7 +1407,7 @@ def profile_direction(
     points: Sequence[float] = PROFILE_POINTS,
 ) -> dict:
     """The cost along the ``direction``-th worst-determined direction of ``ident``
-    (:func:`cpasjax.uncertainty.identifiability` over the names of ``Jx`` = d(w e)/dx), at
+    (:func:`cpasjax.inference.uncertainty.identifiability` over the names of ``Jx`` = d(w e)/dx), at
     ``points`` honest sigmas of that combination, beside the white quadratic model.
 
     The displacement is the unit singular direction v in column-scaled units mapped to physical

@@ -14,7 +14,7 @@ Registration (cli.py ``Subcommand`` pattern)::
 
 Exit status: 0 converged, 1 fit finished without converging (outputs still written, the reason in
 fit.json ``message``), 2 bad input (data error, missing folder, bad --params / --free / --effect,
---out not writable), 3 internal error (:data:`cpasjax.inputs.EXIT_TEXT`).
+--out not writable), 3 internal error (:data:`cpasjax.io.inputs.EXIT_TEXT`).
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_savefig, atomic_write_json, atomic_write_text
-from .inputs import EXIT_BAD_INPUT, EXIT_OK, EXIT_TEXT, ascii_int, run_guarded, short
-from .inputs import EXIT_FAILED as EXIT_NOT_CONVERGED  # 1: a result that did not converge
+from .io.atomic import atomic_savefig, atomic_write_json, atomic_write_text
+from .io.inputs import EXIT_BAD_INPUT, EXIT_OK, EXIT_TEXT, ascii_int, run_guarded, short
+from .io.inputs import EXIT_FAILED as EXIT_NOT_CONVERGED  # 1: a result that did not converge
 
 FIT_HELP = "fit the nine reconstruction parameters of a flight (staged Levenberg-Marquardt)"
 
@@ -202,7 +202,7 @@ def read_start_params(path: str, base, bag_strip_s: float | None = None):
     """Start parameters from ``{"name": value}`` or a fit.json (``parameters.name.value``), each
     checked against its bounds (t_inflation_s around ``bag_strip_s``, default
     ``base.t_inflation_s``: the observed bag strip for nominal parameters)."""
-    from cpasjax.inputs import read_params_file
+    from cpasjax.io.inputs import read_params_file
 
     strip = float(base.t_inflation_s) if bag_strip_s is None else bag_strip_s
     return read_params_file(path, base, strip, with_effect=False).params
@@ -676,8 +676,7 @@ def run_fit(args: argparse.Namespace) -> int:
     """The work of ``cpasjax fit`` (errors propagate)."""
     import cpasjax as cj
     from cpasjax import fit as F
-    from cpasjax import log
-    from cpasjax.inputs import check_flight_model, check_out_dir
+    from cpasjax.io.inputs import check_flight_model, check_out_dir
     from cpasjax.model.effects import EFFECT_PARAMS
 
     check_out_dir(args.out)
@@ -715,16 +714,7 @@ def run_fit(args: argparse.Namespace) -> int:
         if free is not None:
             raise cj.DataError("--free", None, "cannot be combined with --effect", "one of them")
         return run_effect_fit(args, target, start, line)
-    opt = F.FitOptions(
-        line=line,
-        max_iter=args.max_iter,
-        verbose=not args.quiet,
-        log=log.info,
-        log_detail=log.debug,
-        progress_bar=True,
-        model_form=not getattr(args, "no_model_form", False),
-        frame_search=getattr(args, "frame_search", 2),
-    )
+    opt = F.FitOptions(**_option_kwargs(args, line))
     multi = None
     if starts > 1:
         multi = F.multistart(
@@ -822,17 +812,11 @@ def effect_table2_text(res, doc: dict, line: str) -> str:
     return "\n".join(rows)
 
 
-def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
-    """``cpasjax fit --effect NAME``: the declared-model fit, then the nine parameters and the
-    effect's fields jointly (:func:`cpasjax.close_loop.fit_with_effect`); fit.json gains
-    "effect" and "declared_model". Returns the exit status (0 converged, 1 not)."""
-    from types import SimpleNamespace
-
-    from cpasjax import close_loop as CL
+def _option_kwargs(args, line: str) -> dict:
+    """The options ``cpasjax fit`` gives FitOptions and, with ``--effect``, CloseLoopOptions."""
     from cpasjax import log
-    from cpasjax.config import PARAM_UNITS
 
-    opt = CL.CloseLoopOptions(
+    return dict(
         line=line,
         max_iter=args.max_iter,
         verbose=not args.quiet,
@@ -842,6 +826,18 @@ def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
         model_form=not getattr(args, "no_model_form", False),
         frame_search=getattr(args, "frame_search", 2),
     )
+
+
+def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
+    """``cpasjax fit --effect NAME``: the declared-model fit, then the nine parameters and the
+    effect's fields jointly (:func:`cpasjax.close_loop.fit_with_effect`); fit.json gains
+    "effect" and "declared_model". Returns the exit status (0 converged, 1 not)."""
+    from types import SimpleNamespace
+
+    from cpasjax import close_loop as CL
+    from cpasjax.config import PARAM_UNITS
+
+    opt = CL.CloseLoopOptions(**_option_kwargs(args, line))
     res = CL.fit_with_effect(target, args.effect, start=start, options=opt)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -900,7 +896,7 @@ def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    """``cpasjax fit``: returns the exit status (:data:`cpasjax.inputs.EXIT_TEXT`): data errors
+    """``cpasjax fit``: returns the exit status (:data:`cpasjax.io.inputs.EXIT_TEXT`): data errors
     and unusable paths -> one line on stderr, 2; an internal error -> one line, 3."""
     return run_guarded(lambda: run_fit(args), debug=bool(getattr(args, "debug", False)))
 

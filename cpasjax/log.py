@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import time
 
 __all__ = ["configure", "debug", "info", "logger", "warning"]
 
@@ -72,7 +73,6 @@ class Progress:
     WIDTH = 24
 
     def __init__(self, total: int, label: str, stream=None, hide_at_debug: bool = False):
-        import time
 
         self.total = max(int(total), 1)
         self.label = label
@@ -95,7 +95,6 @@ class Progress:
 
     def text(self) -> str:
         """The bar line: label, bar, k/n, elapsed s, ETA and the note."""
-        import time
 
         el = time.perf_counter() - self.t0
         done = int(self.WIDTH * self.k / self.total)

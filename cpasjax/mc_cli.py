@@ -11,7 +11,7 @@ Registered in :mod:`cpasjax.cli` as::
 
 Exit status: 0 success, 1 some chunks failed to run (completed chunks are kept: rerun the same
 command), 2 bad input (DataError, raised to ``cli.main``), 3 internal error
-(:data:`cpasjax.inputs.EXIT_TEXT`).
+(:data:`cpasjax.io.inputs.EXIT_TEXT`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .inputs import ascii_float, ascii_int
+from .io.inputs import ascii_float, ascii_int
 
 MONTECARLO_HELP = "dispersed Monte Carlo of a flight: cases.csv, summary.json, plots (resumable)"
 WINDOW_TUNE_HELP = "tune the separation logic window for heat-shield-forward hand-overs"

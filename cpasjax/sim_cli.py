@@ -31,9 +31,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     trajectory.csv, events.json and plots. Returns the exit status (1: the solve failed, with
     why)."""
     from . import api
-    from .inputs import check_flight_model, check_out_dir, read_params_file
+    from .io.inputs import check_flight_model, check_out_dir, read_params_file
+    from .io.outputs import write_simulation
     from .model.simulate import STATUS
-    from .outputs import write_simulation
 
     check_out_dir(args.out)
     fl = api.as_flight(args.flight_dir)

@@ -25,7 +25,7 @@ from pathlib import Path
 import cpasjax as cj
 from cpasjax import close_loop as cl
 from cpasjax import close_loop_cli, fit
-from cpasjax.atomic import atomic_write_text
+from cpasjax.io.atomic import atomic_write_text
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHTS = ("CDT39", "CDT311", "CDT33", "CDT35", "CDT37", "CDT310", "CDT315")

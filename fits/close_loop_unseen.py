@@ -28,7 +28,7 @@ from pathlib import Path
 import cpasjax as cj
 from cpasjax import close_loop as cl
 from cpasjax import fit, synthetic
-from cpasjax.atomic import atomic_write_text, json_safe
+from cpasjax.io.atomic import atomic_write_text, json_safe
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "fits" / "results" / "close_loop_unseen"

@@ -37,7 +37,7 @@ import numpy as np
 import cpasjax as cj
 from cpasjax import close_loop as CL
 from cpasjax import fit, synthetic
-from cpasjax.atomic import atomic_write_text
+from cpasjax.io.atomic import atomic_write_text
 
 ROOT = Path(__file__).resolve().parent.parent
 TEMPLATES = {

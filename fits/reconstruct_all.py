@@ -32,7 +32,7 @@ from pathlib import Path
 
 import cpasjax as cj
 from cpasjax import fit
-from cpasjax.atomic import atomic_write_text, json_safe
+from cpasjax.io.atomic import atomic_write_text, json_safe
 
 ROOT = Path(__file__).resolve().parent.parent
 ORDER = ("CDT33", "CDT35", "CDT37", "CDT39", "CDT310", "CDT311", "CDT315")

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from cpasjax import cli
-from cpasjax.flight import BET_COLUMNS, LOADS_COLUMNS
+from cpasjax.io.flight import BET_COLUMNS, LOADS_COLUMNS
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
 ALL_FLIGHTS = sorted(p.name for p in FLIGHTS.iterdir() if (p / "meta.json").exists())

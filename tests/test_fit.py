@@ -19,7 +19,7 @@ from helpers import TRUTH
 
 import cpasjax as cj
 from cpasjax import fit, fit_cli
-from cpasjax.atomic import json_safe
+from cpasjax.io.atomic import json_safe
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
 #: model_form off: the model-form term is checked by test_model_form_shift_is_the_refit_difference
@@ -115,7 +115,7 @@ def test_parameter_table_is_the_one_source() -> None:
 def test_json_safe_is_strict_json(tmp_path: Path) -> None:
     """The one output sanitiser: NaN/inf -> null, numpy scalars and arrays -> Python, written
     atomically as strict JSON."""
-    from cpasjax.atomic import atomic_write_json
+    from cpasjax.io.atomic import atomic_write_json
 
     doc = {
         "a": np.float64("nan"),
@@ -285,7 +285,7 @@ def test_profile_direction_of_a_linear_model_is_the_white_parabola() -> None:
     """On a linear least-squares problem with white residuals the re-evaluated cost along the
     worst direction is exactly 0.5 (alpha sigma_h / sigma_w)^2 s^2, and with the white
     covariance as the 'honest' one sigma_h = sigma_w (checks the direction/scale mapping)."""
-    from cpasjax import uncertainty
+    from cpasjax.inference import uncertainty
 
     rng = np.random.default_rng(3)
     n, names = 200, ["a", "b", "c"]

@@ -1,4 +1,4 @@
-"""Flight folder reader and validator (cpasjax.flight).
+"""Flight folder reader and validator (cpasjax.io.flight).
 
 Each bad-input test writes a corrupted copy of a shipped flight into tmp_path and checks that the
 message names the file, the column or field, the row (1-based file line, header = 1) and what was
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from cpasjax.errors import DataError
-from cpasjax.flight import (
+from cpasjax.io.flight import (
     BET_COLUMNS,
     LOADS_COLUMNS,
     OPTIONAL_EVENTS,

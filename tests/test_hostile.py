@@ -35,12 +35,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cpasjax import atomic, cli, flight, inputs
+from cpasjax import cli
 from cpasjax import montecarlo as mc
 from cpasjax.errors import DataError
-from cpasjax.flight import BET_COLUMNS, COLUMN_RANGES, SIGMA_RANGES, load_flight
+from cpasjax.io import atomic, flight, inputs
+from cpasjax.io.flight import BET_COLUMNS, COLUMN_RANGES, SIGMA_RANGES, load_flight
+from cpasjax.io.outputs import EVENT_NAMES
 from cpasjax.model.simulate import Simulator
-from cpasjax.outputs import EVENT_NAMES
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
 CDT39 = FLIGHTS / "CDT39"

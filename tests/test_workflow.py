@@ -15,11 +15,13 @@ import numpy as np
 import pytest
 
 import cpasjax as cj
-from cpasjax import api, fit, flight_schema, provenance
+from cpasjax import api, fit, provenance
 from cpasjax.cli import main
 from cpasjax.examples import copy_example, example_flights, example_path
 from cpasjax.inference.stats import wilson_interval
-from cpasjax.inputs import read_params_file
+from cpasjax.io import flight as flight_io
+from cpasjax.io import flight_schema
+from cpasjax.io.inputs import read_params_file
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHTS = ROOT / "flights"
@@ -40,7 +42,7 @@ def _validator():
 def test_shipped_schema_is_current_and_accepts_the_shipped_flights():
     shipped = json.loads((ROOT / "docs" / "meta.schema.json").read_text())
     assert shipped == flight_schema.meta_json_schema(), (
-        "docs/meta.schema.json is stale: python -m cpasjax.flight_schema > docs/meta.schema.json"
+        "docs/meta.schema.json is stale: python -m cpasjax.io.flight_schema > docs/meta.schema.json"
     )
     v = _validator()
     for d in sorted(FLIGHTS.iterdir()):
@@ -128,7 +130,7 @@ def test_hand_written_flight_passes_check(tmp_path, capsys):
         "loads_file": None,
         "sensors": {
             "sample_rate_hz": 100.0,
-            **{c: {"sigma": s} for c, s in ref.sensors.items() if c in cj.flight.SIGMA_RANGES},
+            **{c: {"sigma": s} for c, s in ref.sensors.items() if c in flight_io.SIGMA_RANGES},
             "line_load_lbf": {"sigma_fraction_of_reading": 0.01},
             "loads_csv": None,
         },

@@ -38,15 +38,23 @@ Pieces:
 
 Modules (every public name is re-exported here): ``coords`` (the extended vector v), ``residual``
 (the compiled residual + Jacobian), ``refit`` (LM over a direction set), ``analysis`` (residual
-analysis, projection), ``options`` (CloseLoopOptions, Fitted, CloseLoopResult), ``stats`` (noise
-model, excess share, honest covariance), ``candidates`` (candidate refits: projected and ladder
-starts, command-frame search, significance), ``discrepancy`` (the spline discrepancy),
+analysis, projection), ``options`` (CloseLoopOptions, Fitted, CloseLoopResult), ``stats`` (the
+honest covariance; noise model and excess share: :mod:`cpasjax.inference.stats`),
+``candidates`` (candidate refits: projected and ladder starts, command-frame search,
+significance), ``discrepancy`` (the spline discrepancy),
 ``selection`` (the verdict as a pure function, :func:`_decide`), ``loop`` (the orchestrator,
 :func:`close_loop`), ``effect_fit`` (a reconstruction with one library effect),
 ``synthetic_data`` (same-model synthetic flights)."""
 
 from __future__ import annotations
 
+from ..inference.stats import (  # noqa: F401
+    NoiseModel,
+    excess_share,
+    noise_model,
+    q_noise_dps,
+    white_noise_model,
+)
 from ..model.effects import EFFECT_PARAMS, LIBRARY  # noqa: F401 (the library, for callers)
 from .analysis import (  # noqa: F401
     _gn_reduction,
@@ -152,14 +160,9 @@ from .selection import (  # noqa: F401
     _select,
 )
 from .stats import (  # noqa: F401
-    NoiseModel,
     _base_values,
     _coord_names_scales,
     effect_covariance,
-    excess_share,
-    noise_model,
-    q_noise_dps,
-    white_noise_model,
 )
 from .synthetic_data import (  # noqa: F401
     synthetic_with_effect,

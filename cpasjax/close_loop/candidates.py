@@ -8,8 +8,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import fit
+from ..inference.stats import excess_share
 from ..model.effects import (
     N_SPLINE,
+    SPLINE_SPAN_S,
+    cubic_bspline_basis,
     spline_centers_s,
     spline_support_s,
 )
@@ -27,7 +30,7 @@ from .coords import (
 from .options import CloseLoopOptions, Fitted, _chi2
 from .refit import _ridge, lm
 from .residual import _clip_effects
-from .stats import _base_values, effect_covariance, excess_share
+from .stats import _base_values, effect_covariance
 
 if TYPE_CHECKING:
     from .refit import LMResult
@@ -52,7 +55,6 @@ def _ridge_gn_start(v, cols, ev, w, prior):
 def spline_shape(v: np.ndarray) -> dict[str, Any]:
     """Fitted discrepancy histories on t-RC: the pitch moment (lbf ft) and the body-z normal
     force (lbf), their weights and when each peaks."""
-    from ..model.effects import SPLINE_SPAN_S, cubic_bspline_basis
 
     wts = v[SPLINE_IDX] * _SCALE[SPLINE_IDX[0] - N_BASE]
     fw = v[FORCE_IDX] * _SCALE[FORCE_IDX[0] - N_BASE]

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import fit, inference
-from ..config import PARAM_NAMES, Params
+from ..config import PARAM_NAMES, PARAM_UNITS, Params
 from ..errors import DataError
 from ..model.effects import (
     EFFECT_PARAMS,
@@ -62,7 +62,6 @@ class EffectFit:
 
     def to_dict(self) -> dict[str, Any]:
         """fit.json layout (+ "effect" and the declared-model baseline for comparison)."""
-        from ..config import PARAM_UNITS
 
         params = {
             k: {

@@ -1,15 +1,20 @@
-"""The close-the-loop orchestrator: baseline, analysis, discrepancy, candidates, selection."""
+"""The close-the-loop orchestrator: a short run of named stages over one context (baseline,
+analysis, discrepancy with the noise model, candidates, frame search, selection), in the style of
+brax's ``generalized/pipeline.py`` step."""
 
 from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .. import fit, inference
 from ..config import Params
+from ..inference.stats import excess_share, noise_model, q_noise_dps
 from ..model.effects import (
     LIBRARY,
 )
@@ -27,25 +32,35 @@ from .effect_fit import _baseline_fit, _start_v
 from .options import CloseLoopOptions, Fitted, _chi2, _score
 from .residual import bind_target, make_ext_problem
 from .selection import _fmt_rms, _select
-from .stats import _base_values, excess_share, noise_model, q_noise_dps
+from .stats import _base_values
 
 if TYPE_CHECKING:
     from .options import CloseLoopResult
 
 
-def close_loop(
-    flight_or_target,
-    *,
-    start: Params | None = None,
-    options: CloseLoopOptions | None = None,
-    problem: fit.Problem | None = None,
-) -> CloseLoopResult:
-    """Baseline fit, residual analysis and projection, discrepancy, every library candidate
-    refitted, selection under the residuals' own noise model (:class:`NoiseModel`) with
-    physical significance, and the augmented model of a flight (or a fit.Target)."""
-    t0 = time.perf_counter()
+@dataclass(frozen=True)
+class _Context:
+    """What every stage reads: the flight's target, the bound problem, the options, the joint
+    weights ``w`` (n_res,), N (fitted residuals), ln N, the pitch-rate noise sd (deg/s) and the
+    progress sinks."""
+
+    target: fit.Target
+    problem: fit.Problem
+    opt: CloseLoopOptions
+    w: np.ndarray
+    N: int
+    lnN: float
+    sigma_q: float
+    say: Callable[[str], None]
+    lm_say: Any
+
+    @property
+    def line(self) -> str:
+        return self.problem.simulator.static_options.line
+
+
+def _context(flight_or_target, options, problem) -> _Context:
     opt = options or CloseLoopOptions()
-    say = opt.say
     target = (
         flight_or_target
         if isinstance(flight_or_target, fit.Target)
@@ -57,165 +72,209 @@ def close_loop(
         )
     else:  # reuse its simulator (and compiled function) with this target's data
         problem = bind_target(problem, target)
-    line = problem.simulator.static_options.line
     w = fit.stage_weights(target, "joint")
     N = int(np.sum(w > 0))
-    lnN = math.log(N)
-    sigma_q = q_noise_dps(target)
-    v, search = _start_v(problem, target, start, w, opt.start_search, say)
     lm_say = inference.Reporter(opt.say_detail, bar=opt.progress_bar) if opt.verbose else None
+    return _Context(target, problem, opt, w, N, math.log(N), q_noise_dps(target), opt.say, lm_say)
 
-    # 1. baseline
-    say(f"[close-loop {target.test_id}] stage 1/5: baseline fit (9 parameters, {line} line)")
-    v, cur, res, _ = _baseline_fit(problem, target, v, opt, lm_say, strict=opt.strict)
+
+def _baseline(c: _Context, v: np.ndarray) -> Fitted:
+    """Stage 1: the nine base parameters fitted, then the command-frame search."""
+    c.say(f"[close-loop {c.target.test_id}] stage 1/5: baseline fit (9 parameters, {c.line} line)")
+    v, _, res, _ = _baseline_fit(c.problem, c.target, v, c.opt, c.lm_say, strict=c.opt.strict)
 
     def baseline_fitted(rc) -> Fitted:
-        c2 = _chi2(rc.ev, w)
+        c2 = _chi2(rc.ev, c.w)
         return Fitted(
             "baseline",
             rc.v.copy(),
             rc.ev,
             c2,
             N_BASE,
-            c2 + N_BASE * lnN,
-            rms(target, rc.ev),
+            c2 + N_BASE * c.lnN,
+            rms(c.target, rc.ev),
             {},
-            _base_values(target, rc.v),
+            _base_values(c.target, rc.v),
             rc.message,
             rc.criteria,
             converged=bool(rc.converged),
         )
 
     baseline, _, _ = _frame_searched(
-        problem,
+        c.problem,
         baseline_fitted(res),
         list(range(N_BASE)),
-        w,
+        c.w,
         baseline_fitted,
-        opt,
-        lm_say,
-        opt.max_iter,
+        c.opt,
+        c.lm_say,
+        c.opt.max_iter,
         "baseline",
     )
-    v_base, chi2_0 = baseline.v.copy(), baseline.chi2
-    say(f"  baseline chi2 {chi2_0:.1f} (N {N}), rms " + _fmt_rms(baseline.rms))
+    c.say(f"  baseline chi2 {baseline.chi2:.1f} (N {c.N}), rms " + _fmt_rms(baseline.rms))
+    return baseline
 
-    # 2. analysis + projection
-    say("stage 2/5: residual analysis and projection onto the candidate library")
-    proj, ev_lib = project_candidates(target, problem, v_base, w)
-    analysis = analyse(target, problem, v_base, w, ev_lib)
+
+def _analysis(c: _Context, baseline: Fitted) -> tuple[dict, dict, list[str]]:
+    """Stage 2: the residual analysis and the Gauss-Newton projection onto every candidate;
+    the library ranked by predicted chi^2 reduction (the projection only orders them)."""
+    c.say("stage 2/5: residual analysis and projection onto the candidate library")
+    proj, ev_lib = project_candidates(c.target, c.problem, baseline.v, c.w)
+    analysis = analyse(c.target, c.problem, baseline.v, c.w, ev_lib)
     ranked = sorted(LIBRARY, key=lambda n: -proj[n]["predicted_chi2_reduction"])
     for n in ranked + ["spline_discrepancy", "bet_time_offset"]:
-        say(
+        c.say(
             f"  {n:24s} predicted chi2 reduction {proj[n]['predicted_chi2_reduction']:10.1f} "
             f"({proj[n]['fraction']:.1%})"
         )
+    return proj, analysis, ranked
 
-    # 3. discrepancy, and the noise model from what it leaves
-    say("stage 3/5: ridge-regularised spline pitch moment + normal force (joint with the base)")
-    ev_s = proj["spline_discrepancy"].pop("_ev")
+
+def _discrepancy(c: _Context, baseline: Fitted, proj: dict):
+    """Stage 3: the ridge-regularised spline discrepancy, and the noise model from what it
+    leaves; the baseline and the discrepancy scored with it."""
+    c.say("stage 3/5: ridge-regularised spline pitch moment + normal force (joint with the base)")
     disc, shape = _fit_discrepancy(
-        problem,
-        target,
-        v_base,
+        c.problem,
+        c.target,
+        baseline.v.copy(),
         "",
-        w,
-        lnN,
-        opt,
-        lm_say,
-        chi2_0,
+        c.w,
+        c.lnN,
+        c.opt,
+        c.lm_say,
+        baseline.chi2,
         baseline.rms,
-        start=ev_s,
+        start=proj["spline_discrepancy"].pop("_ev"),
         ev_ref=baseline.ev,
     )
-    noise = noise_model(disc.ev, w, "spline_discrepancy residual")
-    baseline, disc = _score(baseline, noise, w), _score(disc, noise, w)
-    disc.significance = {"excess_q_share": excess_share(baseline.rms, disc.rms, sigma_q)}
-    say(
+    noise = noise_model(disc.ev, c.w, "spline_discrepancy residual")
+    baseline, disc = _score(baseline, noise, c.w), _score(disc, noise, c.w)
+    disc.significance = {"excess_q_share": excess_share(baseline.rms, disc.rms, c.sigma_q)}
+    c.say(
         "  noise model: tau "
-        + ", ".join(f"{c} {t:.2f}" for c, t in noise.tau.items())
-        + f" frames; N_eff {noise.n_eff:.0f} of {N}"
+        + ", ".join(f"{ch} {t:.2f}" for ch, t in noise.tau.items())
+        + f" frames; N_eff {noise.n_eff:.0f} of {c.N}"
     )
-    say(f"  discrepancy chi2 {disc.chi2:.1f} (edf {disc.k:.2f}), " + _fmt_shape(shape))
-    say("  rms " + _fmt_rms(disc.rms))
+    c.say(f"  discrepancy chi2 {disc.chi2:.1f} (edf {disc.k:.2f}), " + _fmt_shape(shape))
+    c.say("  rms " + _fmt_rms(disc.rms))
+    return baseline, disc, shape, noise
 
-    # 4. candidates: every library effect (the projection only orders them)
-    n_c = len(ranked) if opt.n_candidates is None else opt.n_candidates
-    say(f"stage 4/5: nonlinear refits of {n_c} library candidates")
+
+def _scored(c: _Context, f: Fitted, name: str, noise, baseline: Fitted) -> Fitted:
+    f = _score(f, noise, c.w)
+    f.significance = amplitude_significance(f, c.target, c.w, name, baseline.rms, c.sigma_q)
+    return f
+
+
+def _candidates(c: _Context, baseline: Fitted, proj: dict, ranked, noise) -> list[Fitted]:
+    """Stage 4: every library effect refitted (base + effect) from its projection and the
+    amplitude ladder, scored under the noise model with its physical significance."""
+    n_c = len(ranked) if c.opt.n_candidates is None else c.opt.n_candidates
+    c.say(f"stage 4/5: nonlinear refits of {n_c} library candidates")
     cands: list[Fitted] = []
     for n in ranked[:n_c]:
         f, _, _ = _refit_with(
-            problem,
-            target,
-            v_base,
+            c.problem,
+            c.target,
+            baseline.v.copy(),
             proj[n]["_step"],
             n,
-            w,
-            chi2_0,
-            lnN,
-            opt.max_iter,
-            lm_say,
-            strict=opt.strict,
-            ftol=opt.refit_ftol if opt.strict else 1e-4,
-            ladder=opt.ladder,
-            probe_iter=opt.ladder_probe_iter,
+            c.w,
+            baseline.chi2,
+            c.lnN,
+            c.opt.max_iter,
+            c.lm_say,
+            strict=c.opt.strict,
+            ftol=c.opt.refit_ftol if c.opt.strict else 1e-4,
+            ladder=c.opt.ladder,
+            probe_iter=c.opt.ladder_probe_iter,
         )
-        f = _score(f, noise, w)
-        f.significance = amplitude_significance(f, target, w, n, baseline.rms, sigma_q)
+        f = _scored(c, f, n, noise, baseline)
         cands.append(f)
-        say(
+        c.say(
             f"  {n}: BIC {f.bic:.1f} (baseline {baseline.bic:.1f}), z {f.significance['z']:.1f}, "
             f"excess q share {f.significance['excess_q_share']:.0%}, q rms {f.rms['q_dps']:.3f}, "
             f"{'converged' if f.converged else 'NOT converged'}; "
             + ", ".join(f"{a}={b}" for a, b in f.parameters.items())
         )
-    beat = sorted((c for c in cands if baseline.bic - c.bic > opt.bic_margin), key=lambda c: c.bic)
-    # the best few, and every refit that stalled at a command-frame boundary (its LM cannot
-    # cross it: the next frame's cost is another smooth piece)
-    contenders = beat[: opt.frame_search_candidates] + [
-        c for c in beat[opt.frame_search_candidates :] if c.stopped_by == "branch boundary"
-    ]
-    for c in contenders:
-        i = cands.index(c)
-        cols = list(range(N_BASE)) + effect_indices(c.name)
+    return cands
+
+
+def _frame_search(c: _Context, baseline: Fitted, cands: list[Fitted], noise) -> list[Fitted]:
+    """The command-frame search of the best few candidates that beat the baseline, and of every
+    refit that stalled at a command-frame boundary (its LM cannot cross it: the next frame's
+    cost is another smooth piece)."""
+    beat = sorted(
+        (f for f in cands if baseline.bic - f.bic > c.opt.bic_margin), key=lambda f: f.bic
+    )
+    k = c.opt.frame_search_candidates
+    contenders = beat[:k] + [f for f in beat[k:] if f.stopped_by == "branch boundary"]
+    out = list(cands)
+    for f0 in contenders:
         f, _, _ = _frame_searched(
-            problem,
-            c,
-            cols,
-            w,
-            lambda rc, n=c.name: _effect_fitted(n, rc, target, w, lnN),
-            opt,
-            lm_say,
-            opt.max_iter,
-            c.name,
+            c.problem,
+            f0,
+            list(range(N_BASE)) + effect_indices(f0.name),
+            c.w,
+            lambda rc, n=f0.name: _effect_fitted(n, rc, c.target, c.w, c.lnN),
+            c.opt,
+            c.lm_say,
+            c.opt.max_iter,
+            f0.name,
         )
-        if f is not c:
-            f = _score(f, noise, w)
-            f.significance = amplitude_significance(f, target, w, c.name, baseline.rms, sigma_q)
-            cands[i] = f
-            say(
-                f"  {c.name} after the frame search: BIC {f.bic:.1f}, z "
+        if f is not f0:
+            f = _scored(c, f, f0.name, noise, baseline)
+            out[cands.index(f0)] = f
+            c.say(
+                f"  {f0.name} after the frame search: BIC {f.bic:.1f}, z "
                 f"{f.significance['z']:.1f}, excess q share "
                 f"{f.significance['excess_q_share']:.0%}, q rms {f.rms['q_dps']:.3f}"
             )
+    return out
+
+
+def close_loop(
+    flight_or_target,
+    *,
+    start: Params | None = None,
+    options: CloseLoopOptions | None = None,
+    problem: fit.Problem | None = None,
+) -> CloseLoopResult:
+    """Close the loop on a flight: find the residual, trace it to an effect, report before/after.
+
+    Arguments:
+        flight_or_target: a :class:`~cpasjax.io.flight.Flight` or a :class:`cpasjax.fit.Target`.
+        start: parameters to start the baseline from (None: the options' start search).
+        options: :class:`CloseLoopOptions` (None: the defaults).
+        problem: an extended problem to reuse (its simulator and compiled function) with this
+            target's data.
+
+    Returns:
+        A :class:`CloseLoopResult`: the baseline, the discrepancy, every library candidate
+        refitted, the selection under the residuals' own noise model (:class:`NoiseModel`) with
+        physical significance, and the augmented model.
+    """
+    t0 = time.perf_counter()
+    c = _context(flight_or_target, options, problem)
+    v, search = _start_v(c.problem, c.target, start, c.w, c.opt.start_search, c.say)
+    baseline = _baseline(c, v)
+    proj, analysis, ranked = _analysis(c, baseline)
+    baseline, disc, shape, noise = _discrepancy(c, baseline, proj)
+    cands = _frame_search(c, baseline, _candidates(c, baseline, proj, ranked, noise), noise)
+    extra = dict(projection=proj, analysis=analysis, start_search=search, line=c.line, t0=t0)
     return _select(
-        target,
-        problem,
-        opt,
-        w,
-        lnN,
+        c.target,
+        c.problem,
+        c.opt,
+        c.w,
+        c.lnN,
         noise,
-        sigma_q,
+        c.sigma_q,
         baseline,
         disc,
         shape,
         cands,
-        lm_say,
-        dict(
-            projection=proj,
-            analysis=analysis,
-            start_search=search,
-            line=line,
-            t0=t0,
-        ),
+        c.lm_say,
+        extra,
     )

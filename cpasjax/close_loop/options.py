@@ -10,7 +10,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import api, fit
-from ..atomic import json_safe
+from ..inference.stats import white_noise_model
+from ..io.atomic import json_safe
 from .coords import (
     BIC_MARGIN,
     FORCE_PRIOR_LBF,
@@ -18,10 +19,9 @@ from .coords import (
     SIGNIFICANCE_SIGMA,
     SPLINE_PRIOR_LBF_FT,
 )
-from .stats import white_noise_model
 
 if TYPE_CHECKING:
-    from .stats import NoiseModel
+    from ..inference.stats import NoiseModel
 
 
 # ---------------------------------------------------------------------------------------------

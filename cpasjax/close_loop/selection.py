@@ -7,7 +7,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..atomic import json_safe
+from ..inference.stats import excess_share
+from ..io.atomic import json_safe
 from ..model.effects import (
     EFFECT_PARAMS,
 )
@@ -15,7 +16,6 @@ from .candidates import _fmt_shape, is_supported
 from .coords import CATEGORY
 from .discrepancy import PROFILE_SHARE, _fit_discrepancy, active_window_s, window_share
 from .options import CloseLoopResult, _score
-from .stats import excess_share
 
 if TYPE_CHECKING:
     from .options import CloseLoopOptions, Fitted

@@ -26,6 +26,7 @@ import optimistix as optx
 
 from ..config import Conditions, Params, System, mass_split
 from ..exported import cached_jit
+from ..io.flight import BET_COLUMNS
 from .dynamics import (
     Context,
     Effects,
@@ -66,17 +67,8 @@ _STATUS_TEXT = {
 STATUS = {int(k): v for k, v in _STATUS_TEXT.items()}
 WINDOW_NOT_ENTERED = 1  # flag bit in ``window_flag``: command at window close
 FRAME_S = 0.01
-CHANNELS = (
-    "pitch_deg",
-    "q_dps",
-    "ax_g",
-    "az_g",
-    "vx_fps",
-    "vz_fps",
-    "x_ft",
-    "alt_ft",
-    "line_load_lbf",
-)
+#: Solution channels: the bet.csv columns after time_s (one definition, the flight format's).
+CHANNELS = BET_COLUMNS[1:]
 
 
 class SimOptions(eqx.Module):
@@ -144,7 +136,7 @@ class Solution(eqx.Module):
         """The channels as an xarray Dataset over time_s (and case, for a vmapped batch; segment
         tensions get a segment axis), NaN where not valid, units as attributes; the events,
         outputs and status as attributes (a single run) or case variables (a batch)."""
-        from ..results import _need, unit_of_channel
+        from ..io.results import _need, unit_of_channel
 
         xr = _need("xarray")
         t = np.asarray(self.t_s)

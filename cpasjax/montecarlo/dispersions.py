@@ -9,9 +9,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from jax.scipy.special import ndtr, ndtri
 
+from ..config import PARAM_UNITS
 from ..errors import DataError
-from ..inputs import loads_json, param_bounds, read_json_file, short
+from ..io.inputs import loads_json, param_bounds, read_json_file, short
 from .common import ANCHORS, DEFAULT_DISPERSIONS, FORMAT, MODES, OTHER_BOUNDS, VARIABLES
 
 # ---------------------------------------------------------------------------------------------
@@ -41,7 +43,6 @@ class Variable:
         u = np.asarray(u, dtype=float)
         if self.distribution == "uniform":
             return self.low + (self.high - self.low) * u
-        from jax.scipy.special import ndtr, ndtri
 
         uu = np.clip(u, U_MIN, 1.0 - U_MIN)
         if self.distribution == "normal":
@@ -306,7 +307,6 @@ def check_dispersion_bounds(disp: Dispersions, nominal: dict, bag_strip_s: float
     nominal) within its bounds: :data:`cpasjax.fit.BOUNDS` for the nine parameters
     (t_inflation_s around the observed bag strip), :data:`OTHER_BOUNDS` for the others. DataError
     naming the variable otherwise (before anything is compiled)."""
-    from ..config import PARAM_UNITS
 
     pb = param_bounds(bag_strip_s)
     for v in disp.variables:

@@ -7,8 +7,12 @@ import functools
 import zlib
 from collections.abc import Iterable
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from jax.scipy.special import ndtr, ndtri
 
+from ..config import PARAM_NAMES, Conditions
 from .common import COND_VARS, PARAM_VARS
 from .dispersions import U_MIN, Dispersions
 
@@ -23,8 +27,6 @@ def _tag(name: str) -> int:
 
 @functools.lru_cache(maxsize=1)
 def _uniform_fn():
-    import jax
-    import jax.numpy as jnp
 
     def one(seed_key, index, tags):
         k = jax.random.fold_in(seed_key, index)
@@ -39,8 +41,6 @@ def uniforms(seed: int, case_index: np.ndarray, names: Iterable[str]) -> np.ndar
     """U(0, 1) draws, shape (cases, variables). Case i's draw of variable v uses the key
     ``fold_in(fold_in(PRNGKey(seed), i), crc32(v))``: it depends on (seed, i, v) only (integer
     threefry arithmetic, so the same bits whatever the batch)."""
-    import jax
-    import jax.numpy as jnp
 
     names = tuple(names)
     idx = np.asarray(case_index, dtype=np.int64)
@@ -73,7 +73,6 @@ def correlated_uniforms(u: np.ndarray, corr: np.ndarray | None) -> np.ndarray:
     have correlation rho exactly; for uniform ones (6 / pi) asin(rho / 2)."""
     if corr is None:
         return u
-    from jax.scipy.special import ndtr, ndtri
 
     L = np.linalg.cholesky(corr)
     z = np.asarray(ndtri(np.clip(u, U_MIN, 1.0 - U_MIN)))
@@ -106,14 +105,12 @@ def aircraft_rate_table(ref: dict, altitude_ft: float, first_motion_s: float, fa
 def condition_fields():
     """Names of the array fields of :class:`~cpasjax.config.Conditions` (all but
     ``configuration``), in declaration order."""
-    from ..config import Conditions
 
     return tuple(f.name for f in dataclasses.fields(Conditions) if f.name != "configuration")
 
 
 def param_fields():
     """Names of the fitted parameters (:data:`cpasjax.config.PARAM_NAMES`), in order."""
-    from ..config import PARAM_NAMES
 
     return tuple(PARAM_NAMES)
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_savefig
 from ..inference.stats import wilson_interval
+from ..io.atomic import atomic_savefig
 from .common import HANDOVER_CLASSES, OK
 from .prepare import Setup
 from .summary import handover_classes, outcomes
@@ -25,6 +25,26 @@ CLASS_COLOR = {
     "over_rotating": "tab:purple",
     "n/a": "0.5",
 }
+
+
+def class_scatter(ax, res: dict, okm: np.ndarray, cls: np.ndarray, interval: bool) -> None:
+    """Window-entry pitch (deg) vs pitch rate (deg/s) of the successful cases ``okm``, one colour
+    per hand-over class ``cls``; the legend counts each class (and its 95 % Wilson interval of
+    the fraction when ``interval``)."""
+    for c in HANDOVER_CLASSES:
+        m = okm & (cls == c)
+        label = f"{c.replace('_', ' ')} ({int(m.sum())}"
+        if interval:
+            iv = wilson_interval(int(m.sum()), int(okm.sum())) or (math.nan, math.nan)
+            label += f"; 95 % {iv[0]:.1%}-{iv[1]:.1%}"
+        ax.plot(
+            res["out_window_entry_pitch_deg"][m],
+            res["out_window_entry_q_dps"][m],
+            "o",
+            ms=4,
+            color=CLASS_COLOR[c],
+            label=label + ")",
+        )
 
 
 def _box(ax, pitch_box, rate_box, **kw):
@@ -109,17 +129,7 @@ def plot_montecarlo(res: dict, s: Setup, plot_dir: Path, max_traj: int = 50) -> 
     _save(fig, paths[-1])
 
     fig, ax = plt.subplots(figsize=(6.5, 5))
-    for c in HANDOVER_CLASSES:
-        m = okm & (cls == c)
-        iv = wilson_interval(int(m.sum()), int(okm.sum())) or (math.nan, math.nan)
-        ax.plot(
-            res["out_window_entry_pitch_deg"][m],
-            res["out_window_entry_q_dps"][m],
-            "o",
-            ms=4,
-            color=CLASS_COLOR[c],
-            label=f"{c.replace('_', ' ')} ({int(m.sum())}; 95 % {iv[0]:.1%}-{iv[1]:.1%})",
-        )
+    class_scatter(ax, res, okm, cls, interval=True)
     _box(ax, s.base_cond.pitch_box_deg, s.base_cond.rate_box_dps, label="logic window")
     ax.set_xlabel("window-entry pitch, deg")
     ax.set_ylabel("window-entry pitch rate, deg/s")

@@ -9,10 +9,13 @@ import math
 from pathlib import Path
 from typing import Any
 
+import diffrax
+import jax
 import numpy as np
 
+from .. import __version__, api
 from ..errors import DataError
-from ..inputs import read_json_file, short
+from ..io.inputs import check_flight_model, read_json_file, short
 from ..provenance import flight_inputs, provenance
 from .common import DEFAULT_LANES, GRID_RATE_HZ, RUN_FORMAT, TRAJECTORY_CASES
 from .dispersions import Dispersions, check_dispersion_bounds, load_dispersions
@@ -30,7 +33,7 @@ from .summary import case_record, status_text
 class Setup:
     """Everything a Monte Carlo or window-tune run fixes before it solves (made by :func:`setup`).
 
-    ``flight``: the :class:`~cpasjax.flight.Flight`; ``ref``: the reference dict; ``disp``: the
+    ``flight``: the :class:`~cpasjax.io.flight.Flight`; ``ref``: the reference dict; ``disp``: the
     dispersions; ``base_params`` / ``base_cond``: the flight's nominal Params and Conditions;
     ``nominal``: nominal value of every variable (:func:`nominal_values`); ``options``: the
     SimOptions; ``grid_spec``: output grid (start s t-RC, end s t-RC, rate Hz); ``lanes``: the
@@ -127,7 +130,7 @@ def setup(
     before the nominal inflation start to 7 s t-RC, :func:`make_grid`).
 
     Arguments:
-        flight_dir: flight folder or :class:`~cpasjax.flight.Flight`.
+        flight_dir: flight folder or :class:`~cpasjax.io.flight.Flight`.
         dispersions: dispersion file path, a :class:`Dispersions`, or None (the package's).
         seed: seed of the draws.
         line: line model ("auto", "lumped" or "massless").
@@ -137,10 +140,10 @@ def setup(
 
     Raises:
         DataError: ``lanes`` < 1, a bad dispersion file, a dispersed value out of bounds, or
-            mass properties the model cannot represent (:func:`cpasjax.inputs.check_flight_model`).
+            mass properties the model cannot represent
+            (:func:`cpasjax.io.inputs.check_flight_model`).
         ValueError: an unknown line model.
     """
-    from .. import api
 
     fl = api.as_flight(flight_dir)
     line = api.resolve_line(line, fl.configuration)
@@ -151,7 +154,6 @@ def setup(
     )
     if lanes < 1:
         raise DataError("--lanes", None, f"{lanes}", "a positive integer")
-    from ..inputs import check_flight_model
 
     check_flight_model(fl)
     p0 = api.nominal_params_for(fl)
@@ -185,10 +187,6 @@ def _flight_digest(fl) -> str:
 def run_arguments(s: Setup, batch: int) -> dict:
     """Everything that fixes a run's results (its fingerprint). Not in it: the number of cases
     (a run can be extended), workers, address, progress output."""
-    import diffrax
-    import jax
-
-    from .. import __version__
 
     return {
         "flight": s.flight.test_id,

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import log as _log
-from ..atomic import atomic_write_json, atomic_write_text
 from ..errors import DataError
-from ..inputs import check_out_dir
+from ..io.atomic import atomic_write_json, atomic_write_text
+from ..io.inputs import check_out_dir
 from .common import DEFAULT_BATCH, DEFAULT_LANES, OK, RUN_FORMAT, ChunksFailed, log
 from .executors import Executor, make_executor
 from .plots import plot_montecarlo

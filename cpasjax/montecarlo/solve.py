@@ -8,9 +8,15 @@ import math
 import os
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from ..outputs import EVENT_NAMES  # one definition (events.json's order)
+from .. import api
+from ..config import Conditions, Params
+from ..exported import cached_jit
+from ..io.outputs import EVENT_NAMES  # one definition (events.json's order)
+from ..model.simulate import SimOptions
 from .common import GRID_END_S, GRID_RATE_HZ, OUTPUT_NAMES
 
 # ---------------------------------------------------------------------------------------------
@@ -21,7 +27,6 @@ from .common import GRID_END_S, GRID_RATE_HZ, OUTPUT_NAMES
 def mc_options(line: str, **kw):
     """Simulator options of the Monte Carlo: the deck phase at the common tolerance (its tight
     default only serves forward sensitivities, which the Monte Carlo does not need)."""
-    from .. import api
 
     kw.setdefault("deck_rtol", 1e-6)
     return api.sim_options(line, **kw)
@@ -35,7 +40,6 @@ def options_dict(options) -> dict:
 def make_grid(t_start_s: float, rate_hz: float = GRID_RATE_HZ, t_end_s: float = GRID_END_S):
     """Output grid of the runs: 100 Hz frames from just before the inflation start to 7 s t-RC
     (min pitch, max rate and peak loads are taken on it)."""
-    from .. import api
 
     t0 = math.floor((t_start_s - 0.02) * rate_hz) / rate_hz
     return api.default_grid(t0, t_end_s, rate_hz)
@@ -43,7 +47,6 @@ def make_grid(t_start_s: float, rate_hz: float = GRID_RATE_HZ, t_end_s: float = 
 
 def _lanes(sim, ts, P, C):
     """The vmapped per-case function: per-case scalars and the pitch / rate histories."""
-    import jax
 
     def one(p, c):
         sol = sim(p, c, ts)
@@ -62,7 +65,6 @@ def _lanes(sim, ts, P, C):
 
 @functools.lru_cache(maxsize=1)
 def _lanes_jit():
-    from ..exported import cached_jit
 
     return cached_jit(_lanes, name="montecarlo-lanes")
 
@@ -72,10 +74,6 @@ def lane_solver(configuration: str, options_items: tuple, grid_spec: tuple):
     """``jit(vmap(sim))`` of (params, conditions) batches (:func:`_lanes`), one per process and
     (configuration, options, grid); compiled once per lane width, the traced program kept on
     disk (:mod:`cpasjax.exported`)."""
-    import jax.numpy as jnp
-
-    from .. import api
-    from ..model.simulate import SimOptions
 
     sim = api.make_simulator(configuration, SimOptions(**dict(options_items)))
     ts = jnp.asarray(api.default_grid(*grid_spec), dtype=float)
@@ -83,9 +81,6 @@ def lane_solver(configuration: str, options_items: tuple, grid_spec: tuple):
 
 
 def _to_pytrees(configuration, p: dict, c: dict, sel):
-    import jax.numpy as jnp
-
-    from ..config import Conditions, Params
 
     P = Params(**{k: jnp.asarray(v[sel]) for k, v in p.items()})
     C = Conditions(**{k: jnp.asarray(v[sel]) for k, v in c.items()}, configuration=configuration)
@@ -96,7 +91,6 @@ def solve_chunk(task: dict) -> dict:
     """Solve one chunk (a task). ``task``: configuration, options (items), grid (start, end,
     rate), lanes, case_index, params / conditions (name -> numpy array, leading axis = case),
     keep_trajectory (bool per case). Returns numpy arrays, one row per case."""
-    import jax
 
     fn = lane_solver(task["configuration"], task["options"], task["grid"])
     lanes = int(task["lanes"])

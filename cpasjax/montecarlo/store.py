@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write
 from ..errors import DataError
+from ..io.atomic import atomic_write
 from .common import log
 
 # ---------------------------------------------------------------------------------------------
@@ -22,7 +22,7 @@ def chunk_path(out_dir: Path, k: int) -> Path:
 
 def write_npz_atomic(path: Path, arrays: dict) -> None:
     """Write ``arrays`` (name -> numpy array) as an uncompressed .npz at ``path`` (no suffix added),
-    atomically (:func:`cpasjax.atomic.atomic_write`).
+    atomically (:func:`cpasjax.io.atomic.atomic_write`).
     """
 
     def w(tmp: str) -> None:

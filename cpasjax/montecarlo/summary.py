@@ -9,7 +9,9 @@ from typing import Any
 import numpy as np
 
 from ..inference.stats import wilson_interval
-from ..outputs import EVENT_NAMES  # one definition (events.json's order)
+from ..io.outputs import EVENT_NAMES  # one definition (events.json's order)
+from ..io.tables import csv_text
+from ..model.simulate import STATUS
 from .common import (
     HANDOVER_CLASSES,
     NON_FINITE_OUTPUT,
@@ -26,7 +28,6 @@ from .common import (
 def status_text(code: int) -> str:
     """Text of a solver status code (:data:`cpasjax.model.simulate.STATUS`), else
     "unknown status N"."""
-    from ..model.simulate import STATUS
 
     return STATUS.get(int(code), f"unknown status {int(code)}")
 
@@ -122,22 +123,18 @@ def _fmt(v) -> str:
         return str(int(v))
     if isinstance(v, (float, np.floating)):
         return f"{float(v):.10g}" if math.isfinite(v) else ""
-    s = str(v)
-    return f'"{s}"' if ("," in s or '"' in s) else s
+    return str(v)
 
 
 def columns_csv(cols: dict[str, np.ndarray]) -> str:
     """CSV text of columns (name -> (n,) array), one row per case.
 
     Bools as 1 / 0, floats to 10 significant digits (empty where not finite), strings quoted
-    where they hold a comma or a quote.
+    where they hold a comma, a quote or a line break (:func:`cpasjax.io.tables.csv_text`).
     """
     names = list(cols)
     n = len(next(iter(cols.values())))
-    lines = [",".join(names)]
-    for i in range(n):
-        lines.append(",".join(_fmt(cols[k][i]) for k in names))
-    return "\n".join(lines) + "\n"
+    return csv_text(names, ([_fmt(cols[k][i]) for k in names] for i in range(n)))
 
 
 def percentiles(x) -> dict | None:
@@ -170,7 +167,6 @@ def summarize(res: dict) -> dict:
     whose window was never entered is an outcome (the solver completed; the command came at
     window close): counted in ``counts.window_not_entered`` and ``outcomes``, not a failure.
     Failures (solver status, non-finite output) are counted by reason; neither is averaged in."""
-    from ..model.simulate import STATUS
 
     n = len(res["case_index"])
     oc = outcomes(res)

@@ -9,14 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write_json, atomic_write_text
 from ..errors import DataError
 from ..inference.stats import wilson_interval
-from ..inputs import check_out_dir
+from ..io.atomic import atomic_write_json, atomic_write_text
+from ..io.inputs import check_out_dir
 from .common import DEFAULT_BATCH, HANDOVER_CLASSES, NON_FINITE_OUTPUT, OK, log
 from .draws import build_batch, draw_inputs, with_window
 from .executors import make_executor
-from .plots import CLASS_COLOR, _box, _save
+from .plots import _box, _save, class_scatter
 from .prepare import _anchor_time, run_provenance, setup
 from .summary import case_columns, columns_csv, handover_classes, merge_chunks, outcomes
 
@@ -307,16 +307,7 @@ def plot_window_tune(table, before, after, plot_dir: Path, title: str) -> list[P
         res = e["res"]
         cls = handover_classes(res["out_handover_alpha_deg"])
         okm = outcomes(res) == OK
-        for c in HANDOVER_CLASSES:
-            m = okm & (cls == c)
-            ax.plot(
-                res["out_window_entry_pitch_deg"][m],
-                res["out_window_entry_q_dps"][m],
-                "o",
-                ms=4,
-                color=CLASS_COLOR[c],
-                label=f"{c.replace('_', ' ')} ({int(m.sum())})",
-            )
+        class_scatter(ax, res, okm, cls, interval=False)
         w = e["window"]
         _box(ax, w.pitch_box_deg, w.rate_box_dps)
         ax.set_title(

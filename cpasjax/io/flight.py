@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from cpasjax.errors import DataError
-from cpasjax.inputs import json_type as _json_type
-from cpasjax.inputs import loads_json, short
+from cpasjax.io.inputs import json_type as _json_type
+from cpasjax.io.inputs import loads_json, short
 from cpasjax.physics.atmosphere import MAX_ALTITUDE_FT, MIN_ALTITUDE_FT
 
 __all__ = [

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DataError
+from ..errors import DataError
 
 __all__ = ["FitRecord", "MonteCarloRun", "load_fit", "load_montecarlo", "unit_of_channel"]
 
@@ -84,7 +84,7 @@ class FitRecord:
 
     def table(self) -> list[dict[str, Any]]:
         """Paper-Table-2 rows: name, paper name, unit, value, sigma, sigma_white, free."""
-        from .params import PARAM_SPECS
+        from ..params import PARAM_SPECS
 
         specs = {p.name: p for p in PARAM_SPECS}
         rows = []
@@ -133,8 +133,8 @@ def load_fit(path: str | Path, flight=None) -> FitRecord:
     (a Flight or folder): the parameter bounds are checked against its observed bag strip and
     parameters the file lacks take its nominal values; without it, the reference nominals and
     the bounds of t_inflation_s around the file's own value."""
-    from . import api
-    from .config import nominal_params
+    from .. import api
+    from ..config import nominal_params
     from .inputs import json_type, params_from_doc, read_json_file
 
     src = str(path)
@@ -206,7 +206,7 @@ class MonteCarloRun:
 
 def load_montecarlo(path: str | Path) -> MonteCarloRun:
     """Read a ``cpasjax montecarlo`` output folder."""
-    from . import api
+    from .. import api
     from .inputs import read_json_file
 
     pd, xr = _need("pandas"), _need("xarray")

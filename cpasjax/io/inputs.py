@@ -1,7 +1,7 @@
 """The hostile-input edge of the command-line tools (GitHub issue 17).
 
 Everything a user hands to a ``cpasjax`` command passes through here, or through
-:mod:`cpasjax.flight` for a flight folder, *before* anything is compiled:
+:mod:`cpasjax.io.flight` for a flight folder, *before* anything is compiled:
 
 * :func:`read_text_file` / :func:`read_json_file`: a file that is missing, a folder, unreadable,
   larger than its limit, not UTF-8, empty, not JSON, nested deeper than :data:`MAX_JSON_DEPTH`,
@@ -41,7 +41,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .errors import DataError
+from ..errors import DataError
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -291,7 +291,7 @@ def _interval(lo, hi) -> str:
 def param_bounds(bag_strip_s: float) -> dict[str, tuple[float, float]]:
     """Physical bounds of the nine parameters for a flight (:data:`cpasjax.params.BOUNDS`,
     t_inflation_s around the observed bag strip)."""
-    from .params import BOUNDS
+    from ..params import BOUNDS
 
     out = dict(BOUNDS)
     lo, hi = out["t_inflation_s"]
@@ -317,7 +317,7 @@ def check_value(source: str, field: str, value: Any, lo: float, hi: float, unit:
 
 def check_params(values: dict, bag_strip_s: float, source: str, prefix: str = "") -> None:
     """Each of ``values`` (name -> number) is a known parameter within its bounds."""
-    from .config import PARAM_NAMES, PARAM_UNITS
+    from ..config import PARAM_NAMES, PARAM_UNITS
 
     bounds = param_bounds(bag_strip_s)
     for k, v in values.items():
@@ -358,7 +358,7 @@ def read_params_file(
 
 def params_from_doc(doc, src: str, base, bag_strip_s: float, with_effect: bool = True):
     """:func:`read_params_file` on a JSON document already read from ``src``."""
-    from .config import Params
+    from ..config import Params
 
     if not isinstance(doc, dict):
         raise DataError(src, None, f"is a JSON {json_type(doc)}", 'an object {"name": value}')
@@ -392,7 +392,7 @@ def _effect_of(doc: dict, src: str):
     eff = doc.get("effect")
     if eff is None or eff is False:
         return None
-    from .model.effects import EFFECT_PARAMS, Effects
+    from ..model.effects import EFFECT_PARAMS, Effects
 
     if not isinstance(eff, dict):
         raise DataError(

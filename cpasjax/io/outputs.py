@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_savefig, atomic_write_text
+from ..model.simulate import CHANNELS, STATUS, Solution, handover_class
+from ..provenance import flight_inputs, provenance
+from .atomic import atomic_savefig, atomic_write_text, json_safe
 from .flight import Flight
-from .model.simulate import CHANNELS, STATUS, Solution, handover_class
-from .provenance import flight_inputs, provenance
+from .tables import csv_text
 
 EVENT_NAMES = (
     "bag_strip_s",
@@ -40,11 +41,6 @@ _FMT = {
 }
 
 
-def _num(x):
-    x = float(x)
-    return None if not math.isfinite(x) else x
-
-
 def trajectory_csv(sol: Solution) -> str:
     """The trajectory as CSV text (trajectory.csv), one row per output frame.
 
@@ -55,14 +51,15 @@ def trajectory_csv(sol: Solution) -> str:
     t = np.asarray(sol.t_s)
     valid = np.asarray(sol.valid)
     cols = {c: np.asarray(sol.channels[c]) for c in CHANNELS}
-    lines = [",".join(("time_s",) + CHANNELS)]
-    for i in range(len(t)):
-        row = [_FMT["time_s"].format(t[i])]
-        for c in CHANNELS:
-            v = cols[c][i]
-            row.append(_FMT[c].format(v) if valid[i] and np.isfinite(v) else "")
-        lines.append(",".join(row))
-    return "\n".join(lines) + "\n"
+    rows = (
+        [_FMT["time_s"].format(t[i])]
+        + [
+            _FMT[c].format(cols[c][i]) if valid[i] and np.isfinite(cols[c][i]) else ""
+            for c in CHANNELS
+        ]
+        for i in range(len(t))
+    )
+    return csv_text(("time_s",) + CHANNELS, rows)
 
 
 def events_dict(sol: Solution) -> dict:
@@ -74,9 +71,9 @@ def events_dict(sol: Solution) -> dict:
         (deg) and rate (deg/s), ``peak_loads_lbf`` (extraction line, reposition line, sling per
         leg; lbf), the status text and the solver steps; None for a non-finite number.
     """
-    ev = {k: _num(sol.events[k]) for k in EVENT_NAMES}
+    ev = {k: json_safe(float(sol.events[k])) for k in EVENT_NAMES}
     out = dict(ev)
-    o = {k: _num(v) for k, v in sol.outputs.items()}
+    o = {k: json_safe(float(v)) for k, v in sol.outputs.items()}
     out.update(
         {
             "min_pitch_deg": o["min_pitch_deg"],
@@ -141,7 +138,7 @@ def window_box(ax, system=None):
     """
     from matplotlib.patches import Rectangle
 
-    from .api import system as _system
+    from ..api import system as _system
 
     s = system or _system()
     p0, p1 = (float(x) for x in s.pitch_box_deg)
