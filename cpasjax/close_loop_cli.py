@@ -229,7 +229,14 @@ def report_markdown(result, files, *, line: str) -> str:
     if ie.get("remainder"):
         title += f" (+ {ie['remainder']})"
     L += ["## Identified effect", "", f"**{title}** — {ie['description']}", ""]
-    if ie.get("parameters"):
+    if ie["name"] == "ambiguous":
+        L += [
+            f"- {n}: "
+            + ", ".join(f"{k} = {_f(v) if isinstance(v, float) else v}" for k, v in p.items())
+            for n, p in ie["parameters"].items()
+        ]
+        L.append("")
+    elif ie.get("parameters"):
         L += [
             f"- {k}: {v if not isinstance(v, float) else _f(v)}"
             for k, v in ie["parameters"].items()

@@ -51,6 +51,8 @@ def _size(d: dict) -> str:
     ie = d["identified_effect"]
     if ie["name"] == "none":
         return ""
+    if ie["name"] == "ambiguous":
+        return "tied: " + ", ".join(ie["candidates"])
     if ie["name"] == "unattributed":
         p = ie["parameters"]
         return (

@@ -271,6 +271,23 @@ def test_excess_share_and_decision_rules():
     assert cl._decide(base, flat_disc, None, None, opt) == "none"
     small = F(bic=900.0, significance={"excess_q_share": 0.1})
     assert cl._decide(base, small, None, None, opt) == "none"
+    # another supported effect within the margin: neither is named (a tie only matters where a
+    # name would be given)
+    assert cl._decide(base, disc, good, nested_flat, opt, tied=True) == "ambiguous"
+    assert cl._decide(base, disc, good, F(bic=920.0), opt, 0.1, True, tied=True) == "ambiguous"
+    assert cl._decide(base, disc, good, nested_more, opt, tied=True) == "unattributed"
+    assert cl._decide(base, flat_disc, None, None, opt, tied=True) == "none"
+    cg = F(name="cg_offset", bic=950.0, parameters={"cg_offset_in": [2.3, 1.5]}, significance={})
+    loa = F(
+        name="line_of_action_offset",
+        bic=955.0,
+        parameters={"line_offset_in": [0, 4.0]},
+        significance={},
+    )
+    ie = cl.ambiguous_effect(base, cg, [loa], nested_flat, opt.bic_margin)
+    assert ie["name"] == "ambiguous" and ie["candidates"] == ["cg_offset", "line_of_action_offset"]
+    assert ie["parameters"]["line_of_action_offset"] == {"line_offset_in": [0, 4.0]}
+    assert ie["delta_bic"] == 50.0 and ie["nested_discrepancy_delta_bic"] == 5.0
 
 
 def test_rate_gyro_lag_delays_the_measured_rate(base):

@@ -33,8 +33,10 @@ Pieces:
   not lower the BIC by more than BIC_MARGIN again, or, for a time-localised effect, when it is
   the larger part of what the nested fit gains (then qualified: its profile differs from the
   library form, or unattributed structure remains outside its window; :func:`_decide`).
-  "unattributed" when the discrepancy (alone or on top of the best library effect) is supported
-  and significant but no library effect is adequate; "none" otherwise.
+  "ambiguous" when another supported library effect comes within BIC_MARGIN of the one that would
+  be named (the data do not tell them apart: neither is named); "unattributed" when the
+  discrepancy (alone or on top of the best library effect) is supported and significant but no
+  library effect is adequate; "none" otherwise.
 
 Modules (every public name is re-exported here): ``coords`` (the extended vector v), ``residual``
 (the compiled residual + Jacobian), ``refit`` (LM over a direction set), ``analysis`` (residual
@@ -158,6 +160,7 @@ from .selection import (  # noqa: F401
     _decide,
     _fmt_rms,
     _select,
+    ambiguous_effect,
 )
 from .stats import (  # noqa: F401
     _base_values,
@@ -180,6 +183,7 @@ __all__ = [
     "NoiseModel",
     "SIGNIFICANCE_SIGMA",
     "SPLINE_PRIOR_LBF_FT",
+    "ambiguous_effect",
     "amplitude_significance",
     "analyse",
     "bind_target",

@@ -29,6 +29,7 @@ def _decide(
     opt: CloseLoopOptions,
     profile_share: float = 0.0,
     localised: bool = False,
+    tied: bool = False,
 ) -> str:
     """The verdict as a pure function of the scored fits: "library" (``best`` is named),
     "library_profile" (``best`` is named, but its time profile differs from the library form:
@@ -47,26 +48,58 @@ def _decide(
     the larger part (its own BIC gain over the baseline exceeds the nested spline's further
     gain): inside its window the remainder is its profile, outside it a separate, unattributed
     finding. An effect that acts over the whole flight (offsets, sensor terms) leaves no such
-    split: the verdict stays "unattributed"."""
+    split: the verdict stays "unattributed".
+
+    "ambiguous": the effect would be named, but another supported library effect (``tied``)
+    comes within the BIC margin of it - the data do not tell the two apart, so neither is named.
+    """
     lib_ok = best is not None and is_supported(baseline, best, opt)
     disc_ok = (
         baseline.bic - disc.bic > opt.bic_margin
         and disc.significance.get("excess_q_share", 0.0) >= opt.min_excess_share
     )
+    named = None
     if lib_ok and nested is not None and best.bic - nested.bic <= opt.bic_margin:
-        return "library"
-    if lib_ok and nested is not None and profile_share >= PROFILE_SHARE:
-        return "library_profile"
-    if (
+        named = "library"
+    elif lib_ok and nested is not None and profile_share >= PROFILE_SHARE:
+        named = "library_profile"
+    elif (
         lib_ok
         and nested is not None
         and localised
         and baseline.bic - best.bic > best.bic - nested.bic
     ):
-        return "library_remainder"
+        named = "library_remainder"
+    if named is not None:
+        return "ambiguous" if tied else named
     if disc_ok or lib_ok:
         return "unattributed"
     return "none"
+
+
+def ambiguous_effect(
+    baseline: Fitted, best: Fitted, rivals: list[Fitted], nested: Fitted | None, margin: float
+) -> dict:
+    """The identified-effect record of an "ambiguous" verdict: ``best`` and the supported
+    ``rivals`` within ``margin`` of its BIC, each with its parameters and significance; the
+    augmented model is ``best`` (the lowest BIC), none of them is named."""
+    tied = [best, *rivals]
+    ident = {
+        "name": "ambiguous",
+        "candidates": [c.name for c in tied],
+        "parameters": {c.name: c.parameters for c in tied},
+        "description": "supported library effects that the data do not tell apart: "
+        + ", ".join(f"{c.name} (BIC {c.bic:.1f})" for c in tied)
+        + f", within the margin {margin:g} of each other; none is named",
+        "category": None,
+        "delta_bic": baseline.bic - best.bic,
+        "significance": {c.name: c.significance for c in tied},
+        "best_library": best.name,
+        "augmented_model": best.name,
+    }
+    if nested is not None:
+        ident["nested_discrepancy_delta_bic"] = best.bic - nested.bic
+    return ident
 
 
 def _select(
@@ -114,8 +147,19 @@ def _select(
         prof = window_share(nested_shape["chi2_gain"], win)
         nested_shape["active_window_s"] = win
         nested_shape["gain_share_in_active_window"] = prof
+    rivals = sorted(
+        (c for c in signif if c.name != best.name and c.bic - best.bic <= opt.bic_margin),
+        key=lambda c: c.bic,
+    )
     verdict = _decide(
-        baseline, disc, best if signif else None, nested, opt, prof, localised=win is not None
+        baseline,
+        disc,
+        best if signif else None,
+        nested,
+        opt,
+        prof,
+        localised=win is not None,
+        tied=bool(rivals),
     )
     if verdict in ("library_profile", "library_remainder"):
         d_nested = best.bic - nested.bic
@@ -160,6 +204,8 @@ def _select(
             "nested_discrepancy_delta_bic": best.bic - nested.bic,
         }
         aug = best
+    elif verdict == "ambiguous":
+        ident, aug = ambiguous_effect(baseline, best, rivals, nested, opt.bic_margin), best
     elif verdict == "unattributed":
         pool = [m for m in (disc, nested) if m is not None]
         aug = min(pool, key=lambda m: m.bic)
