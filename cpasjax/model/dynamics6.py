@@ -1,0 +1,315 @@
+"""State equations of every phase in three dimensions (issue 16, step 4), pure ``f(t, y, args)``.
+
+The same phases, line networks, force laws and switches as :mod:`cpasjax.model.dynamics`, with
+the bodies as 6-DOF rigid bodies (:mod:`cpasjax.model.rigid6`), the line nodes and the chute node
+in 3-D, the aerodynamics in the plane of total incidence (:mod:`cpasjax.physics.aero6`) and the
+ramp contact at the platform's two sides with lateral guide rails
+(:mod:`cpasjax.physics.contact6`). Frames: the aircraft-carried inertial frame of the planar
+model (x forward, z down) with y to the right; body x forward, y right, z down; the aircraft
+pitches about y (deck angle, pitch rate as in the planar model).
+
+Exact reduction: with every out-of-plane quantity zero (lateral positions and velocities, roll,
+yaw, p, r) the derivative of a lifted planar state is the lifted planar derivative
+(:func:`lift`, :func:`project`; tests/test_dynamics6.py over every phase kind on states of a
+planar run). Inertia: the reference file gives Iyy only; ``System6`` takes Ixx and Izz as
+ratios to Iyy (default 1, products of inertia zero), which the reduction does not see.
+Effects (:mod:`cpasjax.model.effects`) are planar and not yet taken here.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ..config import Conditions, Params, System
+from ..physics.aero import effective_cmq, wake_blend
+from ..physics.aero6 import body_aero6
+from ..physics.contact6 import RampContact6, ramp_contacts6
+from ..physics.inflation import drag_area_ft2
+from ..physics.lines import segment_tension_lbf
+from . import rigid6 as r6
+from .dynamics import Context, PhaseSpec, State, aircraft, attach_points, body_props
+
+__all__ = ["State6", "System6", "evaluate6", "lift", "project"]
+
+IN_PER_FT = 12.0
+
+
+class State6(eqx.Module):
+    """Bodies (leading axis = body), line nodes, aircraft pitch, in 3-D."""
+
+    body_pos_ft: Any  # (nb, 3) CG position, aircraft-carried frame
+    body_quat: Any  # (nb, 4) body-to-earth attitude (w, x, y, z)
+    body_vel_fps: Any  # (nb, 3)
+    body_omega_rps: Any  # (nb, 3) body rates (p, q, r), body axes
+    node_pos_ft: Any  # (nn, 3), aircraft-carried frame
+    node_vel_fps: Any  # (nn, 3), relative to the aircraft-carried frame
+    theta_ac_rad: Any  # ()
+
+
+class System6(eqx.Module):
+    """What the 3-D model adds to :class:`~cpasjax.config.System` (model choices,
+    docs/model.md): the ramp contact geometry and the inertia ratios."""
+
+    contact: RampContact6
+    ixx_over_iyy: float = 1.0
+    izz_over_iyy: float = 1.0
+
+    @staticmethod
+    def from_system(
+        system: System,
+        platform_width_in: float = 108.0,
+        rail_gap_in: float = 0.5,
+        ixx_over_iyy: float = 1.0,
+        izz_over_iyy: float = 1.0,
+    ) -> System6:
+        """The 3-D additions for ``system``: platform width (in, default the standard airdrop
+        platform's 108 in), rail clearance a side (in), Ixx/Iyy and Izz/Iyy."""
+        a = jnp.asarray(system.aft_corner_ft)
+        contact = RampContact6(
+            k_lbf_per_ft=system.contact_k_lbf_per_ft,
+            c_lbf_s_per_ft=system.contact_c_lbf_s_per_ft,
+            mu=system.friction_mu,
+            v_ref_fps=system.friction_v_ref_fps,
+            aft_corner_ft=jnp.stack([a[0], 0.0 * a[0], a[1]]),
+            length_ft=system.platform_length_ft,
+            half_width_ft=0.5 * platform_width_in / IN_PER_FT,
+            rail_gap_ft=rail_gap_in / IN_PER_FT,
+        )
+        return System6(contact, ixx_over_iyy, izz_over_iyy)
+
+
+def _xz(v2):
+    """Planar (..., 2) [x, z] -> (..., 3) [x, 0, z]."""
+    return jnp.stack([v2[..., 0], 0.0 * v2[..., 0], v2[..., 1]], -1)
+
+
+def lift(y: State) -> State6:
+    """The 6-DOF state of a planar one: y = 0, no roll or yaw, p = r = 0."""
+    b = r6.from_planar(
+        y.body_pos_ft[:, 0],
+        y.body_pos_ft[:, 1],
+        y.body_theta_rad,
+        y.body_vel_fps[:, 0],
+        y.body_vel_fps[:, 1],
+        y.body_q_rps,
+    )
+    return State6(
+        body_pos_ft=b.pos_ft,
+        body_quat=b.quat,
+        body_vel_fps=b.vel_fps,
+        body_omega_rps=b.omega_rps,
+        node_pos_ft=_xz(y.node_pos_ft),
+        node_vel_fps=_xz(y.node_vel_fps),
+        theta_ac_rad=y.theta_ac_rad,
+    )
+
+
+def project(y6: State6) -> tuple[State, dict[str, Any]]:
+    """The planar projection of a 6-DOF state and its out-of-plane residue (lateral node and body
+    positions and velocities, roll, yaw, p, r), which a planar run keeps at zero."""
+    b = r6.to_planar(r6.Body6(y6.body_pos_ft, y6.body_vel_fps, y6.body_quat, y6.body_omega_rps))
+    planar = State(
+        body_pos_ft=jnp.stack([b["x_ft"], b["z_ft"]], -1),
+        body_theta_rad=b["theta_rad"],
+        body_vel_fps=jnp.stack([b["vx_fps"], b["vz_fps"]], -1),
+        body_q_rps=b["q_rps"],
+        node_pos_ft=y6.node_pos_ft[:, [0, 2]],
+        node_vel_fps=y6.node_vel_fps[:, [0, 2]],
+        theta_ac_rad=y6.theta_ac_rad,
+    )
+    residue = {k: b[k] for k in ("y_ft", "vy_fps", "p_rps", "r_rps", "roll_rad", "yaw_rad")}
+    residue["node_y_ft"] = y6.node_pos_ft[:, 1]
+    residue["node_vy_fps"] = y6.node_vel_fps[:, 1]
+    return planar, residue
+
+
+def evaluate6(
+    spec: PhaseSpec,
+    t,
+    y: State6,
+    params: Params,
+    cond: Conditions,
+    system: System,
+    system6: System6,
+    ctx: Context,
+):
+    """Time derivative of ``y`` (a :class:`State6`) and auxiliary outputs.
+
+    Arguments:
+        spec: the phase (kind, line network, number of bodies), as the planar model's.
+        t: time, s (flight t-RC axis).
+        y: the 3-D state.
+        params, cond, system, ctx: as :func:`cpasjax.model.dynamics.evaluate`.
+        system6: the 3-D additions (:class:`System6`).
+
+    Returns:
+        (dy, aux): the derivative as a :class:`State6`; aux with ``tension_lbf`` (S,),
+        ``cds_ft2``, ``qd``, ``alpha_total_deg`` (nb,), ``force_earth_lbf`` (nb, 3) and
+        ``moment_body_lbf_ft`` (nb, 3) on the bodies (gravity excluded).
+    """
+    net = spec.network
+    g = system.g_fps2
+    mass, iyy, cg2 = body_props(spec, system, cond)
+    cg = _xz(cg2)
+    nb = spec.n_bodies
+    R = r6.dcm(y.body_quat)  # (nb, 3, 3)
+    omega_e = jnp.einsum("bij,bj->bi", R, y.body_omega_rps)
+    # the aircraft's placement is planar: evaluated on the in-plane part of the state
+    y_ac = State(
+        body_pos_ft=y.body_pos_ft[:, [0, 2]],
+        body_theta_rad=jnp.zeros(nb),
+        body_vel_fps=y.body_vel_fps[:, [0, 2]],
+        body_q_rps=jnp.zeros(nb),
+        node_pos_ft=y.node_pos_ft[:, [0, 2]],
+        node_vel_fps=y.node_vel_fps[:, [0, 2]],
+        theta_ac_rad=y.theta_ac_rad,
+    )
+    q_ac, edge2, v_edge2, _, _ = aircraft(t, y_ac, cond, system, ctx, rate_on=spec.kind != "locked")
+    edge, v_edge = _xz(edge2), _xz(v_edge2)
+
+    def body_point(body, point_body_ft):
+        rel = jnp.einsum("...ij,...j->...i", R[body], point_body_ft - cg[body])
+        v = y.body_vel_fps[body] + jnp.cross(omega_e[body], rel)
+        return y.body_pos_ft[body] + rel, v, rel
+
+    # --- lines (Eqs. 15, 21): the planar network, node dimension 3 ------------------------
+    ab = jnp.asarray(net.attach_body)
+    r_att, v_att, rel_att = body_point(ab, _xz(attach_points(net, None)))
+    p_aug = jnp.concatenate([y.node_pos_ft, r_att], 0)
+    v_aug = jnp.concatenate([y.node_vel_fps, v_att], 0)
+    inc = jnp.asarray(net.incidence)
+    d = inc @ p_aug
+    dv = inc @ v_aug
+    length = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
+    u = d / length[:, None]
+    tension = segment_tension_lbf(
+        length - jnp.asarray(net.seg_l0_ft),
+        jnp.sum(dv * u, -1),
+        jnp.asarray(net.seg_a_lbf_per_ft2),
+        jnp.asarray(net.seg_b_lbf_per_ft),
+        jnp.asarray(net.seg_c_lbf_s_per_ft),
+    )  # Eqs. 15, 21
+    f_aug = -(inc.T @ (tension[:, None] * u))
+    f_nodes = f_aug[: net.n_nodes] - jnp.asarray(net.damping) @ v_aug
+    f_att = f_aug[net.n_nodes :]
+
+    # --- chute drag (Eqs. 27-31), the air at rest: carried-frame velocity -V0 x ------------------
+    k = net.drag_node
+    v_wind = jnp.stack([cond.velocity_fps, 0.0 * cond.velocity_fps, 0.0 * cond.velocity_fps])
+    v_c = y.node_vel_fps[k] + v_wind
+    speed_c = jnp.sqrt(jnp.sum(v_c * v_c) + 1e-12)
+    rho_c = cond.density(-(y.node_pos_ft[k, 2] + ctx.ac_z_ft))
+    cds = drag_area_ft2(
+        t - params.t_inflation_s,
+        params.cds_ft2,
+        params.n_fill,
+        params.expopen,
+        params.ck,
+        system.chute_d0_ft,
+        cond.velocity_fps,
+        system.t_k_s,
+    )
+    drag = -0.5 * rho_c * speed_c * cds * v_c
+    f_nodes = f_nodes + drag * (jnp.arange(net.n_nodes) == k)[:, None]
+    a_nodes = f_nodes / jnp.asarray(net.node_mass_slug)[:, None] + jnp.array([0.0, 0.0, g])
+
+    # --- bodies ----------------------------------------------------------------------------------
+    sel = (ab[None, :] == jnp.arange(nb)[:, None]).astype(float)
+    f_body = sel @ f_att
+    m_body_e = sel @ jnp.cross(rel_att, f_att)
+    aux = {"tension_lbf": tension, "cds_ft2": cds, "qd": jnp.zeros(()), "alpha_total_deg": None}
+
+    if spec.kind == "deck":
+        fc, mc = ramp_contacts6(
+            system6.contact,
+            y.body_pos_ft[0],
+            R[0],
+            y.body_vel_fps[0],
+            omega_e[0],
+            cg[0],
+            edge,
+            v_edge,
+            y.theta_ac_rad,
+            q_ac,
+        )
+        f_body = f_body.at[0].add(fc)
+        m_body_e = m_body_e.at[0].add(mc)
+    alphas = jnp.zeros(nb)
+    if spec.kind in ("free_mated", "separated"):
+        if nb == 1:
+            mrc = _xz(system.mated_mrc_ft)[None]
+            tables = (system.mated_aero,)
+            cm_scale = (1.0,)
+        else:
+            mrc = cg
+            tables = (system.ptv_aero, system.cpss_aero)
+            cm_scale = (params.kcm_ptv, 1.0)
+        r_mrc, v_mrc, rel_mrc = body_point(jnp.arange(nb), mrc)
+        out = []
+        for i in range(nb):
+            v_body = R[i].T @ (v_mrc[i] + v_wind)
+            rho = cond.density(-(r_mrc[i, 2] + ctx.ac_z_ft))
+            if nb == 1:
+                qd = wake_blend(edge[0] - r_mrc[i, 0], params.wake_distance_in / IN_PER_FT)
+                cmq = effective_cmq(qd, params.cmq_wake, params.cmq)  # Eq. 8 blended (MODEL 5)
+                aux["qd"] = qd
+            else:
+                cmq = 0.0
+            f_b, m_b, alpha_t, _ = body_aero6(
+                tables[i],
+                v_body,
+                rho,
+                system.sref_ft2,
+                system.lref_ft,
+                y.body_omega_rps[i],
+                cmq,
+                cm_scale[i],
+            )
+            f_e = R[i] @ f_b
+            f_body = f_body.at[i].add(f_e)
+            m_body_e = m_body_e.at[i].add(R[i] @ m_b + jnp.cross(rel_mrc[i], f_e))
+            out.append(alpha_t)
+        alphas = jnp.stack(out)
+    aux["alpha_total_deg"] = alphas
+    m_body_b = jnp.einsum("bji,bj->bi", R, m_body_e)  # R^T M: body axes
+    aux["force_earth_lbf"] = f_body
+    aux["moment_body_lbf_ft"] = m_body_b
+
+    if spec.kind == "locked":
+        d_pos = y.body_vel_fps
+        d_vel = jnp.zeros((nb, 3))
+        d_quat = jnp.zeros((nb, 4))
+        d_omega = jnp.zeros((nb, 3))
+    else:
+        ratios = jnp.array([system6.ixx_over_iyy, 1.0, system6.izz_over_iyy])
+        parts = []
+        for i in range(nb):
+            body = r6.RigidBody6(mass[i], jnp.diag(iyy[i] * ratios))
+            parts.append(
+                r6.rigid_body_rhs(
+                    r6.Body6(
+                        y.body_pos_ft[i], y.body_vel_fps[i], y.body_quat[i], y.body_omega_rps[i]
+                    ),
+                    body,
+                    f_body[i],
+                    m_body_b[i],
+                    g,
+                )
+            )  # Eqs. 4-7 in 3-D
+        d_pos = jnp.stack([p.pos_ft for p in parts])
+        d_vel = jnp.stack([p.vel_fps for p in parts])
+        d_quat = jnp.stack([p.quat for p in parts])
+        d_omega = jnp.stack([p.omega_rps for p in parts])
+    dy = State6(
+        body_pos_ft=d_pos,
+        body_quat=d_quat,
+        body_vel_fps=d_vel,
+        body_omega_rps=d_omega,
+        node_pos_ft=y.node_vel_fps,
+        node_vel_fps=a_nodes,
+        theta_ac_rad=q_ac,
+    )
+    return dy, aux
