@@ -167,15 +167,18 @@ def simulate(
     options: SimOptions | None = None,
     loads: bool = False,
     effects: Effects | None = None,
+    dof: int = 3,
 ) -> Solution:
     """Simulate a flight's conditions on its BET time base (and loads.csv base if ``loads``);
     ``line``: "auto" (:func:`default_line`), "lumped" or "massless"; ``effects``: model effects
-    beyond the declared model switched on (default none)."""
+    beyond the declared model switched on (default none); ``dof``: 3 the planar model, 6 the
+    6-DOF one (its channels add roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps, y_ft, beta_deg;
+    no effects yet). ``options`` (a SimOptions) overrides ``line`` and ``dof``."""
     fl = as_flight(flight)
     cond = conditions_from_flight(fl)
     params = nominal_params_for(fl) if params is None else params
     sim = make_simulator(
-        fl.configuration, options or sim_options(resolve_line(line, fl.configuration))
+        fl.configuration, options or sim_options(resolve_line(line, fl.configuration), dof=dof)
     )
     ts, n = pad_grid(fl.bet.time_s, 1024)
     loads_ts, n_loads = (None, None)

@@ -24,6 +24,15 @@ def add_simulate_parser(p: argparse.ArgumentParser) -> None:
         help="extraction-line model (default auto: the line of a --params fit.json, so the run "
         "reproduces the fit; otherwise the declared lumped-mass lines, as every command)",
     )
+    p.add_argument(
+        "--dof",
+        type=int,
+        choices=(3, 6),
+        default=3,
+        help="body model: 3 the planar pitch-plane model (default), 6 the 6-DOF one (its exact "
+        "reduction in the plane; trajectory.csv gains roll_deg, yaw_deg, p_dps, r_dps, ay_g, "
+        "vy_fps; no effects yet)",
+    )
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -47,15 +56,25 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if line == "auto":
             line = pf.line or "auto"
     line = api.resolve_line(line, fl.configuration)
+    dof = getattr(args, "dof", 3)
+    if dof == 6 and effects is not None:
+        from .errors import DataError
+
+        raise DataError(
+            args.params,
+            "effect",
+            "an effect cannot be simulated with --dof 6 (planar only)",
+            "a parameter file without an effect, or --dof 3",
+        )
     extra = "" if effects is None else " + the fit's effect"
     from . import log
 
     log.info(
-        f"[simulate] {fl.test_id}: {line} lines{extra}, compiling (first use of these options; "
-        "cached afterwards) + solving ..."
+        f"[simulate] {fl.test_id}: {line} lines, {dof}-DOF{extra}, compiling (first use of these "
+        "options; cached afterwards) + solving ..."
     )
     t0 = time.perf_counter()
-    sol = api.simulate(fl, params, line=line, loads=fl.loads is not None, effects=effects)
+    sol = api.simulate(fl, params, line=line, loads=fl.loads is not None, effects=effects, dof=dof)
     status = int(sol.status)
     wall = time.perf_counter() - t0
     if status != 0:

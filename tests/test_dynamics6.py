@@ -89,8 +89,9 @@ def _state(spec, carried, cond, kind_index):
     return y, ctx
 
 
+#: every phase layout; the massless-line ones in `make test-full` (the suite's time budget)
 CASES = [
-    (c, line, i)
+    pytest.param(c, line, i, marks=[pytest.mark.extended] if line == "massless" else [])
     for c in FLIGHTS
     for line in ("lumped", "massless")
     for i in range(5 if c == "backstop_reposition" else 4)
@@ -147,7 +148,7 @@ def _lateral(y6, dy=0.0, vy=0.0, yaw=0.0, p=0.0):
     )
 
 
-@pytest.mark.parametrize("index", [1, 2, 3])
+@pytest.mark.parametrize("index", [1, 2, pytest.param(3, marks=pytest.mark.extended)])
 def test_mirror_image_and_out_of_plane_derivatives(index):
     """A lateral offset, side velocity, yaw and roll rate of one sign and of the other: mirrored
     lateral derivatives, equal in-plane ones; d(derivative)/d(lateral state) by forward mode
@@ -204,7 +205,7 @@ def _integrate(rhs, y0, t1):
     return jax.tree_util.tree_map(lambda a: a[-1], sol.ys)
 
 
-@pytest.mark.parametrize("index", [2, 3])
+@pytest.mark.parametrize("index", [2, pytest.param(3, marks=pytest.mark.extended)])
 def test_planar_trajectory_and_its_mirror(index):
     """Integrated for 0.25 s (free mated flight under the extraction line; PTV and CPSS apart):
     the 3-D run from a lifted planar state stays planar and ends on the planar run; a side-slip

@@ -39,6 +39,16 @@ _FMT = {
     "alt_ft": "{:.1f}",
     "line_load_lbf": "{:.0f}",
 }
+#: The optional lateral columns of a 6-DOF run (docs/flight_format.md), after the BET columns.
+LATERAL = ("roll_deg", "yaw_deg", "p_dps", "r_dps", "ay_g", "vy_fps")
+_FMT.update(
+    roll_deg="{:.3f}",
+    yaw_deg="{:.3f}",
+    p_dps="{:.3f}",
+    r_dps="{:.3f}",
+    ay_g="{:.4f}",
+    vy_fps="{:.2f}",
+)
 
 
 def trajectory_csv(sol: Solution) -> str:
@@ -46,20 +56,23 @@ def trajectory_csv(sol: Solution) -> str:
 
     Columns ``time_s`` (s, t-RC axis) then :data:`CHANNELS` (units in the names; vx / vz in the
     earth frame, x forward, z down; see :class:`Solution`), with a fixed number of decimals per
-    column. A cell is empty where the frame is not valid or the value is not finite.
+    column; a 6-DOF run adds the :data:`LATERAL` columns (roll and yaw: 3-2-1 Euler angles,
+    deg; p, r body rates, deg/s; ay body-axis specific force, g; vy earth frame, ft/s). A cell is
+    empty where the frame is not valid or the value is not finite.
     """
     t = np.asarray(sol.t_s)
     valid = np.asarray(sol.valid)
-    cols = {c: np.asarray(sol.channels[c]) for c in CHANNELS}
+    names = CHANNELS + tuple(c for c in LATERAL if c in sol.channels)
+    cols = {c: np.asarray(sol.channels[c]) for c in names}
     rows = (
         [_FMT["time_s"].format(t[i])]
         + [
             _FMT[c].format(cols[c][i]) if valid[i] and np.isfinite(cols[c][i]) else ""
-            for c in CHANNELS
+            for c in names
         ]
         for i in range(len(t))
     )
-    return csv_text(("time_s",) + CHANNELS, rows)
+    return csv_text(("time_s",) + names, rows)
 
 
 def events_dict(sol: Solution) -> dict:

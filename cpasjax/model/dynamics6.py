@@ -147,7 +147,8 @@ def evaluate6(
 
     Returns:
         (dy, aux): the derivative as a :class:`State6`; aux with ``tension_lbf`` (S,),
-        ``cds_ft2``, ``qd``, ``alpha_total_deg`` (nb,), ``force_earth_lbf`` (nb, 3) and
+        ``cds_ft2``, ``qd``, ``alpha_total_deg`` and ``alpha_deg`` (pitch-plane, atan2(w, u))
+        (nb,), ``v_air_body_fps`` (nb, 3), ``force_earth_lbf`` (nb, 3) and
         ``moment_body_lbf_ft`` (nb, 3) on the bodies (gravity excluded).
     """
     net = spec.network
@@ -238,6 +239,8 @@ def evaluate6(
         f_body = f_body.at[0].add(fc)
         m_body_e = m_body_e.at[0].add(mc)
     alphas = jnp.zeros(nb)
+    alpha_pp = jnp.zeros(nb)
+    v_air_b = jnp.zeros((nb, 3))
     if spec.kind in ("free_mated", "separated"):
         if nb == 1:
             mrc = _xz(system.mated_mrc_ft)[None]
@@ -271,9 +274,13 @@ def evaluate6(
             f_e = R[i] @ f_b
             f_body = f_body.at[i].add(f_e)
             m_body_e = m_body_e.at[i].add(R[i] @ m_b + jnp.cross(rel_mrc[i], f_e))
-            out.append(alpha_t)
-        alphas = jnp.stack(out)
+            out.append((alpha_t, v_body))
+        alphas = jnp.stack([a for a, _ in out])
+        v_air_b = jnp.stack([v for _, v in out])
+        alpha_pp = jnp.degrees(jnp.arctan2(v_air_b[:, 2], v_air_b[:, 0]))
     aux["alpha_total_deg"] = alphas
+    aux["alpha_deg"] = alpha_pp  # the pitch-plane angle of attack atan2(w, u), as the planar
+    aux["v_air_body_fps"] = v_air_b
     m_body_b = jnp.einsum("bji,bj->bi", R, m_body_e)  # R^T M: body axes
     aux["force_earth_lbf"] = f_body
     aux["moment_body_lbf_ft"] = m_body_b

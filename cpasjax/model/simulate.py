@@ -90,6 +90,13 @@ class SimOptions(eqx.Module):
     # Tolerance of the deck / tip-off phase (stiff penalty contacts): its sensitivities (forward
     # tangents, which the step controller does not see) need it tighter than the rest.
     deck_rtol: float = eqx.field(static=True, default=1e-9)
+    dof: int = eqx.field(static=True, default=3)
+    """Body model: 3 the planar pitch-plane model, 6 the 6-DOF one (:mod:`cpasjax.model.
+    sequence6`; its planar reduction is exact, tests/test_sequence6.py; no effects yet)."""
+
+    def __post_init__(self):
+        if self.dof not in (3, 6):
+            raise ValueError(f"dof must be 3 (planar) or 6, got {self.dof!r}")
 
 
 class Solution(eqx.Module):
@@ -99,9 +106,11 @@ class Solution(eqx.Module):
     PTV after), plus ``reposition_line_lbf``, ``sling_lbf`` (per leg), ``alpha_deg`` and
     ``alpha_capsule_deg``, ``cds_ft2``, ``qd`` (wake blend), and the tension of every line segment
     ``ext_segments_lbf`` / ``kev_segments_lbf`` / ``sling_segments_lbf`` (frame x segment, chute or
-    EPJD end first); NaN where ``valid`` is False. ``loads``: the three line loads on the optional
-    loads grid. ``events``: event times (s, t-RC axis). ``outputs``: derived scalars. ``status``:
-    0 or a code of ``STATUS``.
+    EPJD end first); a 6-DOF run (``SimOptions(dof=6)``) adds ``roll_deg``, ``yaw_deg`` (3-2-1
+    Euler angles; pitch_deg is the Euler pitch), ``p_dps``, ``r_dps``, ``ay_g``, ``vy_fps``,
+    ``y_ft``, ``beta_deg`` and ``alpha_total_deg``; NaN where ``valid`` is False. ``loads``:
+    the three line loads on the optional loads grid. ``events``: event times (s, t-RC axis).
+    ``outputs``: derived scalars. ``status``: 0 or a code of ``STATUS``.
     """
 
     t_s: Any
@@ -487,6 +496,48 @@ def _safe(x):
     return jnp.where(jnp.isfinite(x), x, 0.0)
 
 
+class _Planar:
+    """The planar body model of the phase runner (:mod:`cpasjax.model.sequence6` has the 6-DOF
+    one with the same interface)."""
+
+    dof = 3
+    evaluate = staticmethod(evaluate)
+    initial_state = staticmethod(_initial_state)
+    lock_cond = staticmethod(_lock_cond)
+    ramp_clear_cond = staticmethod(_ramp_clear_cond)
+    release_cond = staticmethod(_release_cond)
+    window_cond = staticmethod(_window_cond)
+    backstop_layout = staticmethod(_backstop_layout)
+    release_confluence = staticmethod(_release_confluence)
+    separate = staticmethod(_separate)
+    frame_fn = staticmethod(_frame_fn)
+    loads_fn = staticmethod(_loads_fn)
+
+    @staticmethod
+    def pitch_rad(y):
+        return y.body_theta_rad[0]
+
+    @staticmethod
+    def q_rps(y):
+        return y.body_q_rps[0]
+
+    @staticmethod
+    def edge(t, y, cond, system, ctx):
+        return aircraft(t, y, cond, system, ctx, True)[1]
+
+
+PLANAR = _Planar()
+
+
+def body_model(dof: int):
+    """The phase runner's body model for ``dof`` (3: planar, 6: :data:`sequence6.MODEL6`)."""
+    if dof == 6:
+        from .sequence6 import MODEL6
+
+        return MODEL6
+    return PLANAR
+
+
 class Simulator(eqx.Module):
     """Planar extraction-separation simulator for one configuration and option set.
 
@@ -547,7 +598,7 @@ class Simulator(eqx.Module):
         cond = effective_conditions(cond, effects, self.system)
         pre, window_spec, sep_spec = self.phases()
         run = _PhaseRunner(self, params, cond, ts, loads_ts, effects)
-        y, ctx = _initial_state(pre[0].network, self.system, cond, params.t_inflation_s)
+        y, ctx = run.m.initial_state(pre[0].network, self.system, cond, params.t_inflation_s)
         y, t_fm = run.locked(pre[0], y, ctx)
         y, t_rc, ctx, edge_rc = run.deck(pre[1], y, ctx, t_fm)
         if self.configuration == "backstop_reposition":
@@ -594,6 +645,7 @@ class _PhaseRunner:
         self.adjoint = _adjoint(opt.adjoint)
         self.root = optx.Newton(rtol=1e-9, atol=1e-9)
         self.t0 = params.t_inflation_s
+        self.m = body_model(opt.dof)
         self.frames, self.loadframes, self.bounds = [], [], []
         self.status = jnp.zeros((), dtype=int)  # Status.OK
         self.steps = jnp.zeros((), dtype=int)
@@ -613,14 +665,15 @@ class _PhaseRunner:
         args = (self.params, self.cond, self.system, ctx, None)
         subs = [
             diffrax.SubSaveAt(
-                ts=jnp.clip(self.ts, ta, tb), fn=_frame_fn(spec, self.effects, self.line_sizes)
+                ts=jnp.clip(self.ts, ta, tb),
+                fn=self.m.frame_fn(spec, self.effects, self.line_sizes),
             ),
             diffrax.SubSaveAt(t1=True),
         ]
         if self.loads_ts is not None:
             subs.append(
                 diffrax.SubSaveAt(
-                    ts=jnp.clip(self.loads_ts, ta, tb), fn=_loads_fn(spec, self.effects)
+                    ts=jnp.clip(self.loads_ts, ta, tb), fn=self.m.loads_fn(spec, self.effects)
                 )
             )
         event = (
@@ -628,9 +681,9 @@ class _PhaseRunner:
             if event_fn is not None
             else None
         )
-        effects = self.effects
+        effects, model = self.effects, self.m
         sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(lambda t, y, a: evaluate(spec, t, y, *a[:4], effects)[0]),
+            diffrax.ODETerm(lambda t, y, a: model.evaluate(spec, t, y, *a[:4], effects)[0]),
             self.solver,
             ta,
             tb,
@@ -672,29 +725,34 @@ class _PhaseRunner:
 
     def locked(self, spec, y, ctx):
         """Locked on the ramp until the EFTC segment tension reaches half the weight."""
-        t_fm, y, ok = self.solve(spec, y, ctx, self.t0, self.t0 + 4.0, _lock_cond(spec))
+        t_fm, y, ok = self.solve(spec, y, ctx, self.t0, self.t0 + 4.0, self.m.lock_cond(spec))
         self.fail(~ok, Status.LOCK_NOT_RELEASED)
         return y, t_fm
 
     def deck(self, spec, y, ctx, t_fm):
         """Deck roll and tip-off until ramp clear. Returns (y, t_rc, ctx with t_rc, ramp edge at
         ramp clear)."""
-        t_rc, y, ok = self.solve(spec, y, ctx, t_fm, t_fm + 8.0, _ramp_clear_cond)
+        t_rc, y, ok = self.solve(spec, y, ctx, t_fm, t_fm + 8.0, self.m.ramp_clear_cond)
         self.fail(~ok, Status.RAMP_CLEAR_NOT_REACHED)
         ctx = eqx.tree_at(lambda c: c.t_rc_s, ctx, t_rc)
-        _, edge_rc, _, _, _ = aircraft(t_rc, y, self.cond, self.system, ctx, True)
+        edge_rc = self.m.edge(t_rc, y, self.cond, self.system, ctx)
         return y, t_rc, ctx, edge_rc
 
     def reposition(self, deck_spec, stowed_spec, window_spec, y, ctx, t_rc):
         """Backstop: the Kevlar reposition line until the confluence release (before the window
         opens). Returns (y on the released network, t_release)."""
         cond, system = self.cond, self.system
-        y = _backstop_layout(deck_spec.network, stowed_spec.network, y, system, cond)
+        y = self.m.backstop_layout(deck_spec.network, stowed_spec.network, y, system, cond)
         t_release, y, ok = self.solve(
-            stowed_spec, y, ctx, t_rc, t_rc + cond.window_s[0] + 0.01, _release_cond(stowed_spec)
+            stowed_spec,
+            y,
+            ctx,
+            t_rc,
+            t_rc + cond.window_s[0] + 0.01,
+            self.m.release_cond(stowed_spec),
         )
         self.fail(~ok, Status.CONFLUENCE_NOT_RELEASED)
-        y = _release_confluence(stowed_spec.network, window_spec.network, y, system, cond)
+        y = self.m.release_confluence(stowed_spec.network, window_spec.network, y, system, cond)
         return y, t_release
 
     def mated_to_window(self, spec, y, ctx, t_rc, t_a):
@@ -707,7 +765,7 @@ class _PhaseRunner:
         t_forced = t_rc + n_forced * FRAME_S
         t_close = t_rc + cond.window_s[1] + 0.01
         t_stop = jnp.where(forced, jnp.maximum(jnp.minimum(t_close, t_forced), t_a), t_close)
-        t_in, y, hit = self.solve(spec, y, ctx, t_a, t_stop, _window_cond)
+        t_in, y, hit = self.solve(spec, y, ctx, t_a, t_stop, self.m.window_cond)
         entered = jnp.where(forced, hit, t_in < t_rc + cond.window_s[1] - 1e-9)
         rel = (t_in - t_rc) / FRAME_S
         if opt.quantize_command:
@@ -727,8 +785,8 @@ class _PhaseRunner:
             hit=hit,
             forced=forced,
             entered=entered,
-            pitch_in_deg=jnp.degrees(y.body_theta_rad[0]),
-            q_in_dps=jnp.degrees(y.body_q_rps[0]),
+            pitch_in_deg=jnp.degrees(self.m.pitch_rad(y)),
+            q_in_dps=jnp.degrees(self.m.q_rps(y)),
             t_cmd=t_cmd,
         )
         return y, win
@@ -741,7 +799,7 @@ class _PhaseRunner:
 
     def separated(self, spec, y, ctx, t_sep):
         """PTV and CPSS apart, to the hand-over. Returns (y_end, t_end)."""
-        y = _separate(y, self.system, self.cond)
+        y = self.m.separate(y, self.system, self.cond)
         t_end = t_sep + self.system.handover_duration_s
         _, y_end, _ = self.solve(spec, y, ctx, t_sep, t_end, None)
         return y_end, t_end
@@ -800,7 +858,9 @@ class _PhaseRunner:
         max_q = jnp.max(jnp.where(mated_after, ch["q_dps"], -jnp.inf))
         alpha_cap = jnp.mod(ch["alpha_deg"] + 90.0 + 180.0, 360.0) - 180.0
         # hand-over: PTV state at the end of the simulation
-        _, aux_end = evaluate(sep_spec, t_end, y_end, self.params, cond, system, ctx, self.effects)
+        _, aux_end = self.m.evaluate(
+            sep_spec, t_end, y_end, self.params, cond, system, ctx, self.effects
+        )
         alpha_end = aux_end["alpha_deg"][0]
         handover_alpha = jnp.abs(jnp.mod(alpha_end + 90.0 + 180.0, 360.0) - 180.0)
         peak = {}
@@ -831,8 +891,8 @@ class _PhaseRunner:
             "window_entry_pitch_deg": win.pitch_in_deg,
             "window_entry_q_dps": win.q_in_dps,
             "handover_alpha_deg": handover_alpha,
-            "handover_pitch_deg": jnp.degrees(y_end.body_theta_rad[0]),
-            "handover_q_dps": jnp.degrees(y_end.body_q_rps[0]),
+            "handover_pitch_deg": jnp.degrees(self.m.pitch_rad(y_end)),
+            "handover_q_dps": jnp.degrees(self.m.q_rps(y_end)),
             **peak,
         }
         ch["alpha_capsule_deg"] = alpha_cap

@@ -1,0 +1,323 @@
+"""The phase sequence in 3-D (issue 16, step 5): what the simulator's phase runner needs of a body
+model, for the 6-DOF state (:mod:`cpasjax.model.dynamics6`).
+
+The planar model's counterparts live in :mod:`cpasjax.model.simulate` (``PLANAR``); the runner
+(``simulate._PhaseRunner``) calls only these: the initial state, the right-hand side, the event
+conditions (lock release, ramp clear, confluence release, logic window), the layouts at the
+network changes (backstop hardware at ramp clear, confluence release, PTV/CPSS separation), the
+per-frame outputs and the pitch and pitch rate of the lead body. In 3-D the events are defined
+as in the plane, on the 3-D state: ramp clear when the forward bottom corner on the centreline
+passes the ramp edge along the deck; the window on the Euler pitch angle (3-2-1) and the body
+pitch rate q. The outputs are the planar channels (pitch = Euler pitch, ax / az the specific
+force along body x / z, alpha the pitch-plane angle of attack atan2(w, u)) and the lateral ones
+(roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps, y_ft, beta_deg, alpha_total_deg). Effects
+(planar) are not taken in 3-D.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ..config import mass_split
+from ..physics.lines import segment_tension_lbf
+from . import rigid6 as r6
+from .dynamics import aircraft
+from .dynamics6 import State6, System6, _xz, evaluate6, lift
+
+__all__ = ["MODEL6", "Model6"]
+
+
+def _no_effects(effects):
+    if effects is not None:
+        raise ValueError("effects are planar: the 6-DOF model (dof=6) takes none yet")
+
+
+def _cgs(system, cond, n_bodies):
+    ms = mass_split(system, cond)
+    cg = ms.mated_cg_ft[None] if n_bodies == 1 else jnp.stack([ms.ptv_cg_ft, ms.cpss_cg_ft])
+    return _xz(cg)
+
+
+def _point(y: State6, cg, body, point_body_ft):
+    """Earth position, velocity and offset from the CG of body-frame point(s) on ``body``."""
+    R = r6.dcm(y.body_quat[body])
+    rel = jnp.einsum("...ij,...j->...i", R, point_body_ft - cg[body])
+    w_e = jnp.einsum("...ij,...j->...i", R, y.body_omega_rps[body])
+    return y.body_pos_ft[body] + rel, y.body_vel_fps[body] + jnp.cross(w_e, rel), rel
+
+
+def _planar_view(y: State6):
+    """A planar State carrying only what ``dynamics.aircraft`` reads (the deck angle)."""
+    from .dynamics import State
+
+    nb = y.body_pos_ft.shape[0]
+    return State(
+        body_pos_ft=y.body_pos_ft[:, [0, 2]],
+        body_theta_rad=jnp.zeros(nb),
+        body_vel_fps=y.body_vel_fps[:, [0, 2]],
+        body_q_rps=jnp.zeros(nb),
+        node_pos_ft=y.node_pos_ft[:, [0, 2]],
+        node_vel_fps=y.node_vel_fps[:, [0, 2]],
+        theta_ac_rad=y.theta_ac_rad,
+    )
+
+
+def _edge(t, y, cond, system, ctx):
+    """Ramp edge (3,) and deck direction e_deck (3,), carried frame."""
+    _, edge, _, e_deck, _ = aircraft(t, _planar_view(y), cond, system, ctx, True)
+    return _xz(edge), _xz(e_deck)
+
+
+def _segment_delta(net, seg, y, system, cond, n_bodies):
+    cg = _cgs(system, cond, n_bodies)
+    r_att, v_att, _ = _point(
+        y, cg, jnp.asarray(net.attach_body), _xz(jnp.asarray(net.attach_point_ft))
+    )
+    p = jnp.concatenate([y.node_pos_ft, r_att], 0)
+    v = jnp.concatenate([y.node_vel_fps, v_att], 0)
+    row = jnp.asarray(net.incidence[seg])
+    d = row @ p
+    dv = row @ v
+    length = jnp.sqrt(jnp.sum(d * d) + 1e-12)
+    return length - net.seg_l0_ft[seg], jnp.dot(dv, d) / length
+
+
+def _pitch_rad(quat):
+    R = r6.dcm(quat)
+    return jnp.arctan2(-R[..., 2, 0], R[..., 0, 0])
+
+
+class Model6:
+    """The 6-DOF body model of the phase runner (the interface of ``simulate.PLANAR``)."""
+
+    dof = 6
+
+    @staticmethod
+    def system6(system) -> System6:
+        return System6.from_system(system)
+
+    @staticmethod
+    def evaluate(spec, t, y, params, cond, system, ctx, effects):
+        _no_effects(effects)
+        return evaluate6(spec, t, y, params, cond, system, Model6.system6(system), ctx)
+
+    @staticmethod
+    def initial_state(net, system, cond, t0):
+        from .simulate import _initial_state
+
+        y, ctx = _initial_state(net, system, cond, t0)
+        return lift(y), ctx
+
+    @staticmethod
+    def pitch_rad(y: State6):
+        return _pitch_rad(y.body_quat[0])
+
+    @staticmethod
+    def q_rps(y: State6):
+        return y.body_omega_rps[0, 1]
+
+    @staticmethod
+    def edge(t, y, cond, system, ctx):
+        return _edge(t, y, cond, system, ctx)[0]
+
+    # --- events (rising through zero) ---------------------------------------------------------
+    @staticmethod
+    def lock_cond(spec):
+        net = spec.network
+        seg = net.probes["extraction_line_lbf"][0]
+
+        def cond_fn(t, y, args, **kw):
+            params, cond, system, ctx, _ = args
+            delta, rate = _segment_delta(net, seg, y, system, cond, 1)
+            tension = segment_tension_lbf(
+                delta,
+                rate,
+                net.seg_a_lbf_per_ft2[seg],
+                net.seg_b_lbf_per_ft[seg],
+                net.seg_c_lbf_s_per_ft[seg],
+            )
+            return tension - system.release_fraction_of_weight * cond.mated_mass_lbm  # Eq. 32
+
+        return cond_fn
+
+    @staticmethod
+    def ramp_clear_cond(t, y, args, **kw):
+        params, cond, system, ctx, _ = args
+        edge, e_deck = _edge(t, y, cond, system, ctx)
+        r, _, _ = _point(y, _cgs(system, cond, 1), 0, _xz(system.fwd_corner_ft))
+        return -jnp.dot(r - edge, e_deck)
+
+    @staticmethod
+    def release_cond(spec):
+        net = spec.network
+        seg = net.segments_of("kev")[-1]
+
+        def cond_fn(t, y, args, **kw):
+            params, cond, system, ctx, _ = args
+            delta, _ = _segment_delta(net, seg, y, system, cond, 1)
+            return jnp.maximum(delta, t - (ctx.t_rc_s + cond.window_s[0]))
+
+        return cond_fn
+
+    @staticmethod
+    def window_cond(t, y, args, **kw):
+        params, cond, system, ctx, _ = args
+        th = jnp.degrees(Model6.pitch_rad(y))
+        q = jnp.degrees(Model6.q_rps(y))
+        inside = jnp.minimum(
+            jnp.minimum(
+                t - (ctx.t_rc_s + cond.window_s[0]),
+                jnp.minimum(th - cond.pitch_box_deg[0], cond.pitch_box_deg[1] - th),
+            ),
+            jnp.minimum(q - cond.rate_box_dps[0], cond.rate_box_dps[1] - q),
+        )
+        return jnp.maximum(inside, t - (ctx.t_rc_s + cond.window_s[1]))
+
+    # --- network changes ----------------------------------------------------------------------
+    @staticmethod
+    def _remap(old_net, y: State6, new_net, new_nodes: dict):
+        pos, vel = [], []
+        for name in new_net.node_names:
+            if name in old_net.node_names:
+                i = old_net.node(name)
+                pos.append(y.node_pos_ft[i])
+                vel.append(y.node_vel_fps[i])
+            else:
+                p, v = new_nodes[name]
+                pos.append(p)
+                vel.append(v)
+        return eqx.tree_at(
+            lambda s: (s.node_pos_ft, s.node_vel_fps), y, (jnp.stack(pos), jnp.stack(vel))
+        )
+
+    @staticmethod
+    def backstop_layout(net_old, net_new, y, system, cond):
+        cg = _cgs(system, cond, 1)
+
+        def pt(p):
+            r, v, _ = _point(y, cg, 0, _xz(p))
+            return r, v
+
+        new = {"epjd": pt(system.eftc_ft)}
+        kev = [n for n in net_new.node_names if n.startswith("kev")]
+        sl = [n for n in net_new.node_names if n.startswith("sling")]
+        for names, a, b in (
+            (kev, system.eftc_ft, system.confluence_stowed_ft),
+            (sl, system.confluence_stowed_ft, system.backstop_attach_ft),
+        ):
+            for j, name in enumerate(names):
+                frac = (j + 1) / (len(names) + 1)
+                new[name] = pt(a + frac * (b - a))
+        return Model6._remap(net_old, y, net_new, new)
+
+    @staticmethod
+    def release_confluence(net_old, net_new, y, system, cond):
+        r, v, _ = _point(y, _cgs(system, cond, 1), 0, _xz(system.confluence_stowed_ft))
+        return Model6._remap(net_old, y, net_new, {"confluence": (r, v)})
+
+    @staticmethod
+    def separate(y: State6, system, cond):
+        """PTV and CPSS keep the mated rigid-body velocity field and attitude."""
+        ms = mass_split(system, cond)
+        pts = _xz(jnp.stack([ms.ptv_cg_ft, ms.cpss_cg_ft]))
+        r, v, _ = _point(y, _cgs(system, cond, 1), jnp.array([0, 0]), pts)
+        return eqx.tree_at(
+            lambda s: (s.body_pos_ft, s.body_quat, s.body_vel_fps, s.body_omega_rps),
+            y,
+            (
+                r,
+                jnp.repeat(y.body_quat, 2, axis=0),
+                v,
+                jnp.repeat(y.body_omega_rps, 2, axis=0),
+            ),
+        )
+
+    # --- outputs ------------------------------------------------------------------------------
+    @staticmethod
+    def frame_fn(spec, effects, line_sizes: dict):
+        net = spec.network
+
+        def fn(t, y, args):
+            params, cond, system, ctx, _ = args
+            dy, aux = Model6.evaluate(spec, t, y, params, cond, system, ctx, effects)
+            g = system.g_fps2
+            nb = spec.n_bodies
+            R = r6.dcm(y.body_quat[0])
+            # specific force (acceleration less gravity), body axes; zero acceleration (carried
+            # by the aircraft) while locked, as in the plane
+            sf_b = R.T @ (dy.body_vel_fps[0] - jnp.array([0.0, 0.0, g]))
+            tension = aux["tension_lbf"]
+            loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
+            for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
+                loads.setdefault(name, jnp.zeros(()))
+            segs = {}
+            for line, size in line_sizes.items():
+                idx = net.segments_of(line)
+                segs[f"{line}_segments_lbf"] = tension[jnp.asarray(idx)] if idx else jnp.zeros(size)
+            edge, e_deck = _edge(t, y, cond, system, ctx)
+            if nb == 1:
+                cg = _cgs(system, cond, 1)
+                r_aft, _, _ = _point(y, cg, 0, _xz(system.aft_corner_ft))
+                s_aft = jnp.dot(r_aft - edge, e_deck)
+                s_cg = jnp.dot(y.body_pos_ft[0] - edge, e_deck)
+                prog = jnp.zeros(())
+            else:
+                s_aft = s_cg = jnp.zeros(())
+                dd = y.body_pos_ft[0] - y.body_pos_ft[1]
+                prog = jnp.sqrt(jnp.sum(dd * dd))
+            v_b = aux["v_air_body_fps"][0]
+            euler = r6.euler_deg(y.body_quat[0])
+            return {
+                "pitch_deg": jnp.degrees(Model6.pitch_rad(y)),
+                "q_dps": jnp.degrees(Model6.q_rps(y)),
+                "ax_g": sf_b[0] / g,
+                "az_g": sf_b[2] / g,
+                "vx_fps": y.body_vel_fps[0, 0] + cond.velocity_fps,
+                "vz_fps": y.body_vel_fps[0, 2],
+                "x_raw_ft": y.body_pos_ft[0, 0]
+                + ctx.ac_x0_ft
+                + cond.velocity_fps * (t - ctx.t_start_s),
+                "alt_ft": -(y.body_pos_ft[0, 2] + ctx.ac_z_ft),
+                "line_load_lbf": loads["extraction_line_lbf"],
+                "reposition_line_lbf": loads["reposition_line_lbf"],
+                "sling_lbf": loads["sling_lbf"],
+                "alpha_deg": aux["alpha_deg"][0],
+                "cds_ft2": aux["cds_ft2"],
+                "qd": aux["qd"],
+                "s_aft_ft": s_aft,
+                "s_cg_ft": s_cg,
+                "sep_dist_ft": prog,
+                "edge_x_ft": edge[0] + ctx.ac_x0_ft + cond.velocity_fps * (t - ctx.t_start_s),
+                # out of the plane
+                "roll_deg": euler[0],
+                "yaw_deg": euler[2],
+                "p_dps": jnp.degrees(y.body_omega_rps[0, 0]),
+                "r_dps": jnp.degrees(y.body_omega_rps[0, 2]),
+                "ay_g": sf_b[1] / g,
+                "vy_fps": y.body_vel_fps[0, 1],
+                "y_ft": y.body_pos_ft[0, 1],
+                "beta_deg": jnp.degrees(jnp.arctan2(v_b[1], jnp.sqrt(v_b[0] ** 2 + v_b[2] ** 2))),
+                "alpha_total_deg": aux["alpha_total_deg"][0],
+                **segs,
+            }
+
+        return fn
+
+    @staticmethod
+    def loads_fn(spec, effects):
+        net = spec.network
+
+        def fn(t, y, args):
+            params, cond, system, ctx, _ = args
+            _, aux = Model6.evaluate(spec, t, y, params, cond, system, ctx, effects)
+            tension = aux["tension_lbf"]
+            loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
+            for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
+                loads.setdefault(name, jnp.zeros(()))
+            return loads
+
+        return fn
+
+
+MODEL6 = Model6()
