@@ -188,6 +188,65 @@ def body_point(y: State, cg_ft, body, point_ft):
     return r, v, rel
 
 
+def line_forces(net: Network, node_pos_ft, node_vel_fps, r_att_ft, v_att_fps):
+    """Segment tensions and the forces they put on the nodes and attach points, in any
+    dimension (the planar and the 6-DOF model alike).
+
+    Arguments:
+        net: the line network.
+        node_pos_ft, node_vel_fps: (nn, D) node positions and velocities, carried frame.
+        r_att_ft, v_att_fps: (nA, D) attach-point positions and velocities.
+
+    Returns:
+        (tension_lbf (S,), f_nodes_lbf (nn, D) with the lumped-mass damping, f_att_lbf (nA, D)).
+    """
+    p_aug = jnp.concatenate([node_pos_ft, r_att_ft], 0)
+    v_aug = jnp.concatenate([node_vel_fps, v_att_fps], 0)
+    inc = jnp.asarray(net.incidence)
+    d = inc @ p_aug
+    dv = inc @ v_aug
+    length = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
+    u = d / length[:, None]
+    delta = length - jnp.asarray(net.seg_l0_ft)
+    delta_rate = jnp.sum(dv * u, -1)
+    tension = segment_tension_lbf(
+        delta,
+        delta_rate,
+        jnp.asarray(net.seg_a_lbf_per_ft2),
+        jnp.asarray(net.seg_b_lbf_per_ft),
+        jnp.asarray(net.seg_c_lbf_s_per_ft),
+    )  # Eqs. 15, 21
+    f_aug = -(inc.T @ (tension[:, None] * u))
+    f_nodes = f_aug[: net.n_nodes] - jnp.asarray(net.damping) @ v_aug
+    return tension, f_nodes, f_aug[net.n_nodes :]
+
+
+def chute_drag_lbf(t, v_air_fps, rho_slug_per_ft3, params: Params, cond: Conditions, system):
+    """Drag of the extraction parachute at its node (Eqs. 27-31), any dimension.
+
+    Arguments:
+        t: time, s (flight t-RC axis).
+        v_air_fps: (D,) air-relative velocity of the chute node, ft/s.
+        rho_slug_per_ft3: air density at the node.
+        params, cond, system: the inflation parameters, the flight's V0, the chute constants.
+
+    Returns:
+        (drag_lbf (D,), CdS_ft2, speed_fps).
+    """
+    speed = jnp.sqrt(jnp.sum(v_air_fps * v_air_fps) + 1e-12)
+    cds = drag_area_ft2(
+        t - params.t_inflation_s,
+        params.cds_ft2,
+        params.n_fill,
+        params.expopen,
+        params.ck,
+        system.chute_d0_ft,
+        cond.velocity_fps,
+        system.t_k_s,
+    )
+    return -0.5 * rho_slug_per_ft3 * speed * cds * v_air_fps, cds, speed
+
+
 def evaluate(
     spec: PhaseSpec,
     t,
@@ -209,25 +268,7 @@ def evaluate(
     # --- lines --------------------------------------------------------------------------------
     ab = jnp.asarray(net.attach_body)
     r_att, v_att, rel_att = body_point(y, cg, ab, attach_points(net, effects))
-    p_aug = jnp.concatenate([y.node_pos_ft, r_att], 0)
-    v_aug = jnp.concatenate([y.node_vel_fps, v_att], 0)
-    inc = jnp.asarray(net.incidence)
-    d = inc @ p_aug
-    dv = inc @ v_aug
-    length = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
-    u = d / length[:, None]
-    delta = length - jnp.asarray(net.seg_l0_ft)
-    delta_rate = jnp.sum(dv * u, -1)
-    tension = segment_tension_lbf(
-        delta,
-        delta_rate,
-        jnp.asarray(net.seg_a_lbf_per_ft2),
-        jnp.asarray(net.seg_b_lbf_per_ft),
-        jnp.asarray(net.seg_c_lbf_s_per_ft),
-    )  # Eqs. 15, 21
-    f_aug = -(inc.T @ (tension[:, None] * u))
-    f_nodes = f_aug[: net.n_nodes] - jnp.asarray(net.damping) @ v_aug
-    f_att = f_aug[net.n_nodes :]
+    tension, f_nodes, f_att = line_forces(net, y.node_pos_ft, y.node_vel_fps, r_att, v_att)
 
     # --- chute drag (Eqs. 27-31) ---------------------------------------------------------------
     k = net.drag_node
@@ -235,19 +276,8 @@ def evaluate(
     if effects is not None:
         v_wind = v_wind - effects.wind_fps(t)  # air moving with the gust
     v_c = y.node_vel_fps[k] + v_wind
-    speed_c = jnp.sqrt(jnp.sum(v_c * v_c) + 1e-12)
     rho_c = cond.density(-(y.node_pos_ft[k, 1] + ctx.ac_z_ft))
-    cds = drag_area_ft2(
-        t - params.t_inflation_s,
-        params.cds_ft2,
-        params.n_fill,
-        params.expopen,
-        params.ck,
-        system.chute_d0_ft,
-        cond.velocity_fps,
-        system.t_k_s,
-    )
-    drag = -0.5 * rho_c * speed_c * cds * v_c
+    drag, cds, speed_c = chute_drag_lbf(t, v_c, rho_c, params, cond, system)
     if effects is not None:
         drag = drag + effects.chute_force(t, spec.kind, -v_c / speed_c)
     f_nodes = f_nodes + drag * (jnp.arange(net.n_nodes) == k)[:, None]

@@ -27,10 +27,17 @@ from ..config import Conditions, Params, System
 from ..physics.aero import effective_cmq, wake_blend
 from ..physics.aero6 import body_aero6
 from ..physics.contact6 import RampContact6, ramp_contacts6
-from ..physics.inflation import drag_area_ft2
-from ..physics.lines import segment_tension_lbf
 from . import rigid6 as r6
-from .dynamics import Context, PhaseSpec, State, aircraft, attach_points, body_props
+from .dynamics import (
+    Context,
+    PhaseSpec,
+    State,
+    aircraft,
+    attach_points,
+    body_props,
+    chute_drag_lbf,
+    line_forces,
+)
 
 __all__ = ["State6", "System6", "evaluate6", "lift", "project"]
 
@@ -126,6 +133,21 @@ def project(y6: State6) -> tuple[State, dict[str, Any]]:
     return planar, residue
 
 
+def planar_view(y: State6) -> State:
+    """The in-plane part of a 3-D state as a planar State (what ``dynamics.aircraft`` reads:
+    the deck angle; bodies at zero pitch)."""
+    nb = y.body_pos_ft.shape[0]
+    return State(
+        body_pos_ft=y.body_pos_ft[:, [0, 2]],
+        body_theta_rad=jnp.zeros(nb),
+        body_vel_fps=y.body_vel_fps[:, [0, 2]],
+        body_q_rps=jnp.zeros(nb),
+        node_pos_ft=y.node_pos_ft[:, [0, 2]],
+        node_vel_fps=y.node_vel_fps[:, [0, 2]],
+        theta_ac_rad=y.theta_ac_rad,
+    )
+
+
 def evaluate6(
     spec: PhaseSpec,
     t,
@@ -158,17 +180,9 @@ def evaluate6(
     nb = spec.n_bodies
     R = r6.dcm(y.body_quat)  # (nb, 3, 3)
     omega_e = jnp.einsum("bij,bj->bi", R, y.body_omega_rps)
-    # the aircraft's placement is planar: evaluated on the in-plane part of the state
-    y_ac = State(
-        body_pos_ft=y.body_pos_ft[:, [0, 2]],
-        body_theta_rad=jnp.zeros(nb),
-        body_vel_fps=y.body_vel_fps[:, [0, 2]],
-        body_q_rps=jnp.zeros(nb),
-        node_pos_ft=y.node_pos_ft[:, [0, 2]],
-        node_vel_fps=y.node_vel_fps[:, [0, 2]],
-        theta_ac_rad=y.theta_ac_rad,
+    q_ac, edge2, v_edge2, _, _ = aircraft(
+        t, planar_view(y), cond, system, ctx, rate_on=spec.kind != "locked"
     )
-    q_ac, edge2, v_edge2, _, _ = aircraft(t, y_ac, cond, system, ctx, rate_on=spec.kind != "locked")
     edge, v_edge = _xz(edge2), _xz(v_edge2)
 
     def body_point(body, point_body_ft):
@@ -179,41 +193,14 @@ def evaluate6(
     # --- lines (Eqs. 15, 21): the planar network, node dimension 3 ------------------------
     ab = jnp.asarray(net.attach_body)
     r_att, v_att, rel_att = body_point(ab, _xz(attach_points(net, None)))
-    p_aug = jnp.concatenate([y.node_pos_ft, r_att], 0)
-    v_aug = jnp.concatenate([y.node_vel_fps, v_att], 0)
-    inc = jnp.asarray(net.incidence)
-    d = inc @ p_aug
-    dv = inc @ v_aug
-    length = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
-    u = d / length[:, None]
-    tension = segment_tension_lbf(
-        length - jnp.asarray(net.seg_l0_ft),
-        jnp.sum(dv * u, -1),
-        jnp.asarray(net.seg_a_lbf_per_ft2),
-        jnp.asarray(net.seg_b_lbf_per_ft),
-        jnp.asarray(net.seg_c_lbf_s_per_ft),
-    )  # Eqs. 15, 21
-    f_aug = -(inc.T @ (tension[:, None] * u))
-    f_nodes = f_aug[: net.n_nodes] - jnp.asarray(net.damping) @ v_aug
-    f_att = f_aug[net.n_nodes :]
+    tension, f_nodes, f_att = line_forces(net, y.node_pos_ft, y.node_vel_fps, r_att, v_att)
 
     # --- chute drag (Eqs. 27-31), the air at rest: carried-frame velocity -V0 x ------------------
     k = net.drag_node
     v_wind = jnp.stack([cond.velocity_fps, 0.0 * cond.velocity_fps, 0.0 * cond.velocity_fps])
     v_c = y.node_vel_fps[k] + v_wind
-    speed_c = jnp.sqrt(jnp.sum(v_c * v_c) + 1e-12)
     rho_c = cond.density(-(y.node_pos_ft[k, 2] + ctx.ac_z_ft))
-    cds = drag_area_ft2(
-        t - params.t_inflation_s,
-        params.cds_ft2,
-        params.n_fill,
-        params.expopen,
-        params.ck,
-        system.chute_d0_ft,
-        cond.velocity_fps,
-        system.t_k_s,
-    )
-    drag = -0.5 * rho_c * speed_c * cds * v_c
+    drag, cds, _ = chute_drag_lbf(t, v_c, rho_c, params, cond, system)
     f_nodes = f_nodes + drag * (jnp.arange(net.n_nodes) == k)[:, None]
     a_nodes = f_nodes / jnp.asarray(net.node_mass_slug)[:, None] + jnp.array([0.0, 0.0, g])
 

@@ -20,10 +20,19 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ..config import mass_split
-from ..physics.lines import segment_tension_lbf
 from . import rigid6 as r6
 from .dynamics import aircraft
-from .dynamics6 import State6, System6, _xz, evaluate6, lift
+from .dynamics6 import State6, System6, _xz, evaluate6, lift, planar_view
+from .simulate import (
+    _loads_fn,
+    _lock_cond,
+    _release_cond,
+    _remap_nodes,
+    backstop_nodes,
+    line_loads,
+    segment_loads,
+    window_margin,
+)
 
 __all__ = ["MODEL6", "Model6"]
 
@@ -47,25 +56,9 @@ def _point(y: State6, cg, body, point_body_ft):
     return y.body_pos_ft[body] + rel, y.body_vel_fps[body] + jnp.cross(w_e, rel), rel
 
 
-def _planar_view(y: State6):
-    """A planar State carrying only what ``dynamics.aircraft`` reads (the deck angle)."""
-    from .dynamics import State
-
-    nb = y.body_pos_ft.shape[0]
-    return State(
-        body_pos_ft=y.body_pos_ft[:, [0, 2]],
-        body_theta_rad=jnp.zeros(nb),
-        body_vel_fps=y.body_vel_fps[:, [0, 2]],
-        body_q_rps=jnp.zeros(nb),
-        node_pos_ft=y.node_pos_ft[:, [0, 2]],
-        node_vel_fps=y.node_vel_fps[:, [0, 2]],
-        theta_ac_rad=y.theta_ac_rad,
-    )
-
-
 def _edge(t, y, cond, system, ctx):
     """Ramp edge (3,) and deck direction e_deck (3,), carried frame."""
-    _, edge, _, e_deck, _ = aircraft(t, _planar_view(y), cond, system, ctx, True)
+    _, edge, _, e_deck, _ = aircraft(t, planar_view(y), cond, system, ctx, True)
     return _xz(edge), _xz(e_deck)
 
 
@@ -124,22 +117,7 @@ class Model6:
     # --- events (rising through zero) ---------------------------------------------------------
     @staticmethod
     def lock_cond(spec):
-        net = spec.network
-        seg = net.probes["extraction_line_lbf"][0]
-
-        def cond_fn(t, y, args, **kw):
-            params, cond, system, ctx, _ = args
-            delta, rate = _segment_delta(net, seg, y, system, cond, 1)
-            tension = segment_tension_lbf(
-                delta,
-                rate,
-                net.seg_a_lbf_per_ft2[seg],
-                net.seg_b_lbf_per_ft[seg],
-                net.seg_c_lbf_s_per_ft[seg],
-            )
-            return tension - system.release_fraction_of_weight * cond.mated_mass_lbm  # Eq. 32
-
-        return cond_fn
+        return _lock_cond(spec, _segment_delta)
 
     @staticmethod
     def ramp_clear_cond(t, y, args, **kw):
@@ -150,47 +128,15 @@ class Model6:
 
     @staticmethod
     def release_cond(spec):
-        net = spec.network
-        seg = net.segments_of("kev")[-1]
-
-        def cond_fn(t, y, args, **kw):
-            params, cond, system, ctx, _ = args
-            delta, _ = _segment_delta(net, seg, y, system, cond, 1)
-            return jnp.maximum(delta, t - (ctx.t_rc_s + cond.window_s[0]))
-
-        return cond_fn
+        return _release_cond(spec, _segment_delta)
 
     @staticmethod
     def window_cond(t, y, args, **kw):
         params, cond, system, ctx, _ = args
         th = jnp.degrees(Model6.pitch_rad(y))
-        q = jnp.degrees(Model6.q_rps(y))
-        inside = jnp.minimum(
-            jnp.minimum(
-                t - (ctx.t_rc_s + cond.window_s[0]),
-                jnp.minimum(th - cond.pitch_box_deg[0], cond.pitch_box_deg[1] - th),
-            ),
-            jnp.minimum(q - cond.rate_box_dps[0], cond.rate_box_dps[1] - q),
-        )
-        return jnp.maximum(inside, t - (ctx.t_rc_s + cond.window_s[1]))
+        return window_margin(t, th, jnp.degrees(Model6.q_rps(y)), cond, ctx)
 
     # --- network changes ----------------------------------------------------------------------
-    @staticmethod
-    def _remap(old_net, y: State6, new_net, new_nodes: dict):
-        pos, vel = [], []
-        for name in new_net.node_names:
-            if name in old_net.node_names:
-                i = old_net.node(name)
-                pos.append(y.node_pos_ft[i])
-                vel.append(y.node_vel_fps[i])
-            else:
-                p, v = new_nodes[name]
-                pos.append(p)
-                vel.append(v)
-        return eqx.tree_at(
-            lambda s: (s.node_pos_ft, s.node_vel_fps), y, (jnp.stack(pos), jnp.stack(vel))
-        )
-
     @staticmethod
     def backstop_layout(net_old, net_new, y, system, cond):
         cg = _cgs(system, cond, 1)
@@ -199,22 +145,12 @@ class Model6:
             r, v, _ = _point(y, cg, 0, _xz(p))
             return r, v
 
-        new = {"epjd": pt(system.eftc_ft)}
-        kev = [n for n in net_new.node_names if n.startswith("kev")]
-        sl = [n for n in net_new.node_names if n.startswith("sling")]
-        for names, a, b in (
-            (kev, system.eftc_ft, system.confluence_stowed_ft),
-            (sl, system.confluence_stowed_ft, system.backstop_attach_ft),
-        ):
-            for j, name in enumerate(names):
-                frac = (j + 1) / (len(names) + 1)
-                new[name] = pt(a + frac * (b - a))
-        return Model6._remap(net_old, y, net_new, new)
+        return _remap_nodes(net_old, y, net_new, backstop_nodes(net_new, system, pt))
 
     @staticmethod
     def release_confluence(net_old, net_new, y, system, cond):
         r, v, _ = _point(y, _cgs(system, cond, 1), 0, _xz(system.confluence_stowed_ft))
-        return Model6._remap(net_old, y, net_new, {"confluence": (r, v)})
+        return _remap_nodes(net_old, y, net_new, {"confluence": (r, v)})
 
     @staticmethod
     def separate(y: State6, system, cond):
@@ -248,13 +184,8 @@ class Model6:
             # by the aircraft) while locked, as in the plane
             sf_b = R.T @ (dy.body_vel_fps[0] - jnp.array([0.0, 0.0, g]))
             tension = aux["tension_lbf"]
-            loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
-            for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
-                loads.setdefault(name, jnp.zeros(()))
-            segs = {}
-            for line, size in line_sizes.items():
-                idx = net.segments_of(line)
-                segs[f"{line}_segments_lbf"] = tension[jnp.asarray(idx)] if idx else jnp.zeros(size)
+            loads = line_loads(net, tension)
+            segs = segment_loads(net, tension, line_sizes)
             edge, e_deck = _edge(t, y, cond, system, ctx)
             if nb == 1:
                 cg = _cgs(system, cond, 1)
@@ -306,18 +237,7 @@ class Model6:
 
     @staticmethod
     def loads_fn(spec, effects):
-        net = spec.network
-
-        def fn(t, y, args):
-            params, cond, system, ctx, _ = args
-            _, aux = Model6.evaluate(spec, t, y, params, cond, system, ctx, effects)
-            tension = aux["tension_lbf"]
-            loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
-            for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
-                loads.setdefault(name, jnp.zeros(()))
-            return loads
-
-        return fn
+        return _loads_fn(spec, effects, Model6.evaluate)
 
 
 MODEL6 = Model6()

@@ -289,17 +289,11 @@ def _remap_nodes(old_net, y: State, new_net, new_nodes: dict):
     )
 
 
-def _backstop_layout(net_old, net_new, y, system, cond):
-    """At ramp clear: EPJD at the EFTC, slack Kevlar and sling masses on straight lines."""
-    ms = mass_split(system, cond)
-    cg = ms.mated_cg_ft[None]
-
-    def pt(p):
-        r, v, _ = body_point(y, cg, 0, p)
-        return r, v
-
-    r_e, v_e = pt(system.eftc_ft)
-    new = {"epjd": (r_e, v_e)}
+def backstop_nodes(net_new, system, pt) -> dict:
+    """The nodes that appear at ramp clear on a backstop flight: the EPJD at the EFTC, slack
+    Kevlar and sling masses on straight lines between their ends; ``pt(body-frame point [x, z]
+    ft)`` -> (position, velocity) of the point on the mated body (planar or 3-D)."""
+    new = {"epjd": pt(system.eftc_ft)}
     kev = [n for n in net_new.node_names if n.startswith("kev")]
     sl = [n for n in net_new.node_names if n.startswith("sling")]
     for names, a, b in (
@@ -309,7 +303,19 @@ def _backstop_layout(net_old, net_new, y, system, cond):
         for j, name in enumerate(names):
             frac = (j + 1) / (len(names) + 1)
             new[name] = pt(a + frac * (b - a))
-    return _remap_nodes(net_old, y, net_new, new)
+    return new
+
+
+def _backstop_layout(net_old, net_new, y, system, cond):
+    """At ramp clear: EPJD at the EFTC, slack Kevlar and sling masses on straight lines."""
+    ms = mass_split(system, cond)
+    cg = ms.mated_cg_ft[None]
+
+    def pt(p):
+        r, v, _ = body_point(y, cg, 0, p)
+        return r, v
+
+    return _remap_nodes(net_old, y, net_new, backstop_nodes(net_new, system, pt))
 
 
 def _release_confluence(net_old, net_new, y, system, cond):
@@ -350,15 +356,18 @@ def _segment_delta(net, seg, y, system, cond, n_bodies):
     return length - net.seg_l0_ft[seg], jnp.dot(dv, d) / length
 
 
-def _lock_cond(spec):
+def _lock_cond(spec, segment_delta=None):
+    """Lock release: the EFTC segment tension reaches the release fraction of the weight
+    (``segment_delta``: the model's (stretch, rate) of one segment; default the planar one)."""
     net = spec.network
     seg = net.probes["extraction_line_lbf"][0]
+    seg_delta = segment_delta or _segment_delta
 
     def cond_fn(t, y, args, **kw):
         params, cond, system, ctx, _ = args
         from ..physics.lines import segment_tension_lbf
 
-        delta, rate = _segment_delta(net, seg, y, system, cond, 1)
+        delta, rate = seg_delta(net, seg, y, system, cond, 1)
         tension = segment_tension_lbf(
             delta,
             rate,
@@ -379,13 +388,15 @@ def _ramp_clear_cond(t, y, args, **kw):
     return -jnp.dot(r - edge, e_deck)
 
 
-def _release_cond(spec):
+def _release_cond(spec, segment_delta=None):
+    """Confluence release: the last Kevlar segment goes taut (or the window opens)."""
     net = spec.network
     seg = net.segments_of("kev")[-1]
+    seg_delta = segment_delta or _segment_delta
 
     def cond_fn(t, y, args, **kw):
         params, cond, system, ctx, _ = args
-        delta, _ = _segment_delta(net, seg, y, system, cond, 1)
+        delta, _ = seg_delta(net, seg, y, system, cond, 1)
         return jnp.maximum(delta, t - (ctx.t_rc_s + cond.window_s[0]))
 
     return cond_fn
@@ -393,8 +404,14 @@ def _release_cond(spec):
 
 def _window_cond(t, y, args, **kw):
     params, cond, system, ctx, _ = args
-    th = jnp.degrees(y.body_theta_rad[0])
-    q = jnp.degrees(y.body_q_rps[0])
+    return window_margin(
+        t, jnp.degrees(y.body_theta_rad[0]), jnp.degrees(y.body_q_rps[0]), cond, ctx
+    )
+
+
+def window_margin(t, th, q, cond, ctx):
+    """The logic window's event function of pitch ``th`` (deg) and rate ``q`` (deg/s): rises
+    through zero on entry into the open pitch/rate box, or at window close."""
     inside = jnp.minimum(
         jnp.minimum(
             t - (ctx.t_rc_s + cond.window_s[0]),
@@ -420,13 +437,8 @@ def _frame_fn(spec: PhaseSpec, effects, line_sizes: dict):
         ex, ez = body_axes(y.body_theta_rad[0])
         sf = aux["a_body_fps2"][0] - jnp.array([0.0, g])
         tension = aux["tension_lbf"]
-        loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
-        for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
-            loads.setdefault(name, jnp.zeros(()))
-        segs = {}
-        for line, size in line_sizes.items():
-            idx = net.segments_of(line)
-            segs[f"{line}_segments_lbf"] = tension[np.asarray(idx)] if idx else jnp.zeros(size)
+        loads = line_loads(net, tension)
+        segs = segment_loads(net, tension, line_sizes)
         ms = mass_split(system, cond)
         edge, e_deck = aux["edge_ft"], aux["e_deck"]
         if spec.n_bodies == 1:
@@ -467,17 +479,31 @@ def _frame_fn(spec: PhaseSpec, effects, line_sizes: dict):
     return fn
 
 
-def _loads_fn(spec, effects):
+def line_loads(net, tension) -> dict:
+    """The probed line loads (lbf) from the segment tensions; zero where a network has none."""
+    loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
+    for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
+        loads.setdefault(name, jnp.zeros(()))
+    return loads
+
+
+def segment_loads(net, tension, line_sizes: dict) -> dict:
+    """Every segment's tension per line (``<line>_segments_lbf``), zeros where absent."""
+    segs = {}
+    for line, size in line_sizes.items():
+        idx = net.segments_of(line)
+        segs[f"{line}_segments_lbf"] = tension[np.asarray(idx)] if idx else jnp.zeros(size)
+    return segs
+
+
+def _loads_fn(spec, effects, evaluate_fn=None):
     net = spec.network
+    ev_fn = evaluate_fn or evaluate
 
     def fn(t, y, args):
         params, cond, system, ctx, _ = args
-        _, aux = evaluate(spec, t, y, params, cond, system, ctx, effects)
-        tension = aux["tension_lbf"]
-        loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
-        for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
-            loads.setdefault(name, jnp.zeros(()))
-        return loads
+        _, aux = ev_fn(spec, t, y, params, cond, system, ctx, effects)
+        return line_loads(net, aux["tension_lbf"])
 
     return fn
 
