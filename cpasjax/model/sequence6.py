@@ -29,8 +29,10 @@ from .simulate import (
     _release_cond,
     _remap_nodes,
     backstop_nodes,
+    frame_common,
     line_loads,
     segment_loads,
+    segment_stretch,
     window_margin,
 )
 
@@ -67,13 +69,7 @@ def _segment_delta(net, seg, y, system, cond, n_bodies):
     r_att, v_att, _ = _point(
         y, cg, jnp.asarray(net.attach_body), _xz(jnp.asarray(net.attach_point_ft))
     )
-    p = jnp.concatenate([y.node_pos_ft, r_att], 0)
-    v = jnp.concatenate([y.node_vel_fps, v_att], 0)
-    row = jnp.asarray(net.incidence[seg])
-    d = row @ p
-    dv = row @ v
-    length = jnp.sqrt(jnp.sum(d * d) + 1e-12)
-    return length - net.seg_l0_ft[seg], jnp.dot(dv, d) / length
+    return segment_stretch(net, seg, y.node_pos_ft, y.node_vel_fps, r_att, v_att)
 
 
 def _pitch_rad(quat):
@@ -178,7 +174,6 @@ class Model6:
             params, cond, system, ctx, _ = args
             dy, aux = Model6.evaluate(spec, t, y, params, cond, system, ctx, effects)
             g = system.g_fps2
-            nb = spec.n_bodies
             R = r6.dcm(y.body_quat[0])
             # specific force (acceleration less gravity), body axes; zero acceleration (carried
             # by the aircraft) while locked, as in the plane
@@ -187,16 +182,7 @@ class Model6:
             loads = line_loads(net, tension)
             segs = segment_loads(net, tension, line_sizes)
             edge, e_deck = _edge(t, y, cond, system, ctx)
-            if nb == 1:
-                cg = _cgs(system, cond, 1)
-                r_aft, _, _ = _point(y, cg, 0, _xz(system.aft_corner_ft))
-                s_aft = jnp.dot(r_aft - edge, e_deck)
-                s_cg = jnp.dot(y.body_pos_ft[0] - edge, e_deck)
-                prog = jnp.zeros(())
-            else:
-                s_aft = s_cg = jnp.zeros(())
-                dd = y.body_pos_ft[0] - y.body_pos_ft[1]
-                prog = jnp.sqrt(jnp.sum(dd * dd))
+            r_aft = _point(y, _cgs(system, cond, 1), 0, _xz(system.aft_corner_ft))[0]
             v_b = aux["v_air_body_fps"][0]
             euler = r6.euler_deg(y.body_quat[0])
             return {
@@ -204,22 +190,10 @@ class Model6:
                 "q_dps": jnp.degrees(Model6.q_rps(y)),
                 "ax_g": sf_b[0] / g,
                 "az_g": sf_b[2] / g,
-                "vx_fps": y.body_vel_fps[0, 0] + cond.velocity_fps,
                 "vz_fps": y.body_vel_fps[0, 2],
-                "x_raw_ft": y.body_pos_ft[0, 0]
-                + ctx.ac_x0_ft
-                + cond.velocity_fps * (t - ctx.t_start_s),
-                "alt_ft": -(y.body_pos_ft[0, 2] + ctx.ac_z_ft),
-                "line_load_lbf": loads["extraction_line_lbf"],
-                "reposition_line_lbf": loads["reposition_line_lbf"],
-                "sling_lbf": loads["sling_lbf"],
-                "alpha_deg": aux["alpha_deg"][0],
-                "cds_ft2": aux["cds_ft2"],
-                "qd": aux["qd"],
-                "s_aft_ft": s_aft,
-                "s_cg_ft": s_cg,
-                "sep_dist_ft": prog,
-                "edge_x_ft": edge[0] + ctx.ac_x0_ft + cond.velocity_fps * (t - ctx.t_start_s),
+                **frame_common(
+                    t, spec, y, aux, cond, ctx, loads, segs, edge, e_deck, r_aft, x=0, z=2
+                ),
                 # out of the plane
                 "roll_deg": euler[0],
                 "yaw_deg": euler[2],
@@ -230,7 +204,6 @@ class Model6:
                 "y_ft": y.body_pos_ft[0, 1],
                 "beta_deg": jnp.degrees(jnp.arctan2(v_b[1], jnp.sqrt(v_b[0] ** 2 + v_b[2] ** 2))),
                 "alpha_total_deg": aux["alpha_total_deg"][0],
-                **segs,
             }
 
         return fn

@@ -347,8 +347,13 @@ def _segment_delta(net, seg, y, system, cond, n_bodies):
     r_att, v_att, _ = body_point(
         y, cg, jnp.asarray(net.attach_body), jnp.asarray(net.attach_point_ft)
     )
-    p = jnp.concatenate([y.node_pos_ft, r_att], 0)
-    v = jnp.concatenate([y.node_vel_fps, v_att], 0)
+    return segment_stretch(net, seg, y.node_pos_ft, y.node_vel_fps, r_att, v_att)
+
+
+def segment_stretch(net, seg, node_pos_ft, node_vel_fps, r_att_ft, v_att_fps):
+    """(stretch ft, stretch rate ft/s) of segment ``seg``, any dimension (planar and 3-D)."""
+    p = jnp.concatenate([node_pos_ft, r_att_ft], 0)
+    v = jnp.concatenate([node_vel_fps, v_att_fps], 0)
     row = jnp.asarray(net.incidence[seg])
     d = row @ p
     dv = row @ v
@@ -441,42 +446,50 @@ def _frame_fn(spec: PhaseSpec, effects, line_sizes: dict):
         segs = segment_loads(net, tension, line_sizes)
         ms = mass_split(system, cond)
         edge, e_deck = aux["edge_ft"], aux["e_deck"]
-        if spec.n_bodies == 1:
-            cg = ms.mated_cg_ft[None]
-            r_aft, _, _ = body_point(y, cg, 0, system.aft_corner_ft)
-            s_aft = jnp.dot(r_aft - edge, e_deck)
-            s_cg = jnp.dot(y.body_pos_ft[0] - edge, e_deck)
-            prog = jnp.zeros(())
-        else:
-            s_aft = s_cg = jnp.zeros(())
-            dd = y.body_pos_ft[0] - y.body_pos_ft[1]
-            prog = jnp.sqrt(jnp.sum(dd * dd))
-        out = {
+        r_aft = body_point(y, ms.mated_cg_ft[None], 0, system.aft_corner_ft)[0]
+        return {
             "pitch_deg": jnp.degrees(y.body_theta_rad[0]),
             "q_dps": jnp.degrees(y.body_q_rps[0]),
             "ax_g": jnp.dot(sf, ex) / g,
             "az_g": jnp.dot(sf, ez) / g,
-            "vx_fps": y.body_vel_fps[0, 0] + cond.velocity_fps,
             "vz_fps": y.body_vel_fps[0, 1],
-            "x_raw_ft": y.body_pos_ft[0, 0]
-            + ctx.ac_x0_ft
-            + cond.velocity_fps * (t - ctx.t_start_s),
-            "alt_ft": -(y.body_pos_ft[0, 1] + ctx.ac_z_ft),
-            "line_load_lbf": loads["extraction_line_lbf"],
-            "reposition_line_lbf": loads["reposition_line_lbf"],
-            "sling_lbf": loads["sling_lbf"],
-            "alpha_deg": aux["alpha_deg"][0],
-            "cds_ft2": aux["cds_ft2"],
-            "qd": aux["qd"],
-            "s_aft_ft": s_aft,
-            "s_cg_ft": s_cg,
-            "sep_dist_ft": prog,
-            "edge_x_ft": edge[0] + ctx.ac_x0_ft + cond.velocity_fps * (t - ctx.t_start_s),
-            **segs,
+            **frame_common(t, spec, y, aux, cond, ctx, loads, segs, edge, e_deck, r_aft, x=0, z=1),
         }
-        return out
 
     return fn
+
+
+def frame_common(t, spec, y, aux, cond, ctx, loads, segs, edge, e_deck, r_aft, x, z) -> dict:
+    """The frame outputs the planar and the 3-D model compute alike, from the lead body's state
+    (component indices ``x``, ``z`` of its vectors), the line loads, the ramp edge and deck
+    direction and the aft bottom corner ``r_aft`` (used while mated): vx, x (raw), altitude,
+    loads, alpha, CdS, QD, deck progress (aft corner and CG past the edge; PTV-CPSS distance
+    after separation) and the edge's earth x."""
+    if spec.n_bodies == 1:
+        s_aft = jnp.dot(r_aft - edge, e_deck)
+        s_cg = jnp.dot(y.body_pos_ft[0] - edge, e_deck)
+        prog = jnp.zeros(())
+    else:
+        s_aft = s_cg = jnp.zeros(())
+        dd = y.body_pos_ft[0] - y.body_pos_ft[1]
+        prog = jnp.sqrt(jnp.sum(dd * dd))
+    carried_s = t - ctx.t_start_s
+    return {
+        "vx_fps": y.body_vel_fps[0, x] + cond.velocity_fps,
+        "x_raw_ft": y.body_pos_ft[0, x] + ctx.ac_x0_ft + cond.velocity_fps * carried_s,
+        "alt_ft": -(y.body_pos_ft[0, z] + ctx.ac_z_ft),
+        "line_load_lbf": loads["extraction_line_lbf"],
+        "reposition_line_lbf": loads["reposition_line_lbf"],
+        "sling_lbf": loads["sling_lbf"],
+        "alpha_deg": aux["alpha_deg"][0],
+        "cds_ft2": aux["cds_ft2"],
+        "qd": aux["qd"],
+        "s_aft_ft": s_aft,
+        "s_cg_ft": s_cg,
+        "sep_dist_ft": prog,
+        "edge_x_ft": edge[0] + ctx.ac_x0_ft + cond.velocity_fps * carried_s,
+        **segs,
+    }
 
 
 def line_loads(net, tension) -> dict:
