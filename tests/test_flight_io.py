@@ -315,6 +315,44 @@ def test_header_extra_columns_are_kept_and_ignored(tmp_path: Path) -> None:
     assert not t.flags.writeable
 
 
+def test_lateral_columns_read_checked_and_optional(tmp_path: Path) -> None:
+    """The optional lateral columns of a 6-DOF BET (roll_deg, yaw_deg, p_dps, r_dps, ay_g,
+    vy_fps) are channels where the file has them (any subset, any position, empty fields
+    missing) and absent otherwise; their cells are checked like the others' (range, unit)."""
+    folder = copy_flight(tmp_path)
+
+    def add(rows: Rows) -> None:
+        rows[0][2:2] = ["p_dps"]
+        rows[0].append("roll_deg")
+        for k, r in enumerate(rows[1:]):
+            r[2:2] = [""]
+            r.append("" if k == 4 else f"{0.01 * k:.2f}")
+
+    edit_csv(folder, add)
+    fl, ref = load_flight(folder), load_flight(FLIGHTS / "CDT39")
+    assert fl.bet.columns == ref.bet.columns + ("roll_deg", "p_dps") and not fl.bet.extra
+    for c in ref.bet.columns:
+        assert np.array_equal(fl.bet.values[c], ref.bet.values[c], equal_nan=True), c
+    roll = fl.bet.values["roll_deg"]
+    assert roll[3] == 0.03 and math.isnan(roll[4]) and not fl.bet.mask["roll_deg"][4]
+    assert not fl.bet.mask["p_dps"].any()
+    assert "yaw_deg" not in fl.bet.values and not roll.flags.writeable
+
+    def out_of_range(rows: Rows) -> None:
+        rows[6][-1] = "400"
+
+    edit_csv(folder, out_of_range)
+    assert_message(
+        error_of(folder), "bet.csv: roll_deg", "400 deg is outside", "<= roll_deg <=", row=7
+    )
+
+    def wrong_unit(rows: Rows) -> None:
+        rows[0][-1] = "roll_rad"
+
+    edit_csv(folder, wrong_unit)
+    assert_message(error_of(folder), "bet.csv: roll_rad", "wrong unit 'rad' for roll", row=1)
+
+
 def test_header_any_column_order(tmp_path: Path) -> None:
     folder = copy_flight(tmp_path)
 

@@ -34,6 +34,7 @@ from cpasjax.physics.atmosphere import MAX_ALTITUDE_FT, MIN_ALTITUDE_FT
 
 __all__ = [
     "BET_COLUMNS",
+    "BET_LATERAL_COLUMNS",
     "BET_RATE_HZ",
     "CONFIGURATIONS",
     "FORMAT_VERSION",
@@ -69,6 +70,11 @@ BET_COLUMNS = (
     "alt_ft",
     "line_load_lbf",
 )
+#: Optional lateral bet.csv columns (a 6-DOF BET): read and checked like the others where the
+#: file has them (any of them, any order), absent otherwise. Roll and yaw are 3-2-1 Euler angles
+#: (yaw, pitch, roll) of the same body, p and r its body-axis roll and yaw rates, ay the
+#: specific force along body +y (starboard), vy the earth-frame velocity y (starboard).
+BET_LATERAL_COLUMNS = ("roll_deg", "yaw_deg", "p_dps", "r_dps", "ay_g", "vy_fps")
 #: loads.csv columns, in file order.
 LOADS_COLUMNS = (
     "time_s",
@@ -140,6 +146,12 @@ SIGMA_FRACTION_MAX = 0.5
 COLUMN_RANGES = {
     "pitch_deg": (-PITCH_MAX_ABS_DEG, PITCH_MAX_ABS_DEG, "deg"),  # [-44 .. 85]
     "q_dps": (-720.0, 720.0, "deg/s"),  # [-77 .. 89]
+    "roll_deg": (-PITCH_MAX_ABS_DEG, PITCH_MAX_ABS_DEG, "deg"),  # lateral: none shipped
+    "yaw_deg": (-PITCH_MAX_ABS_DEG, PITCH_MAX_ABS_DEG, "deg"),
+    "p_dps": (-720.0, 720.0, "deg/s"),
+    "r_dps": (-720.0, 720.0, "deg/s"),
+    "ay_g": (-50.0, 50.0, "g"),
+    "vy_fps": (-VELOCITY_MAX_FPS, VELOCITY_MAX_FPS, "ft/s"),
     "ax_g": (-50.0, 50.0, "g"),  # [-4.6 .. 0.16]
     "az_g": (-50.0, 50.0, "g"),  # [-1.5 .. 0.79]
     "vx_fps": (-VELOCITY_MAX_FPS, VELOCITY_MAX_FPS, "ft/s"),  # [221 .. 557]
@@ -176,6 +188,12 @@ _QUANTITY_WORDS = {
     "time": "time from ramp clear",
     "pitch": "pitch angle",
     "q": "pitch rate",
+    "roll": "roll angle",
+    "yaw": "yaw angle",
+    "p": "roll rate",
+    "r": "yaw rate",
+    "ay": "body-y specific force",
+    "vy": "earth-y velocity",
     "ax": "body-x specific force",
     "az": "body-z specific force",
     "vx": "earth-x velocity",
@@ -357,7 +375,11 @@ def load_flight(path: str | Path) -> Flight:
 
     bet_file = folder / BET_FILE
     bet, bet_lines = _read_csv(
-        bet_file, BET_COLUMNS, BET_RATE_HZ, _bet_span(bet_file, meta["events"])
+        bet_file,
+        BET_COLUMNS,
+        BET_RATE_HZ,
+        _bet_span(bet_file, meta["events"]),
+        optional=BET_LATERAL_COLUMNS,
     )
     _check_bet(bet_file, bet, bet_lines, meta)
 
@@ -891,6 +913,28 @@ def _check_header(file: Path, header: list[str], columns: tuple[str, ...]) -> li
     return positions
 
 
+#: Unit suffixes of other systems, refused on an optional column's quantity.
+_OTHER_UNITS = frozenset({"rad", "rps", "rads", "radps", "mps", "ms", "m", "kt", "kts", "mph"})
+
+
+def _check_optional_units(file: Path, header: list[str], optional: tuple[str, ...]) -> None:
+    """DataError for a header column with the quantity of an optional column and another known
+    unit (``roll_rad`` for ``roll_deg``): such a column would otherwise be kept as an extra."""
+    for pos, got in enumerate(header):
+        for want in optional:
+            if got == want or _quantity_of(got) != _quantity_of(want):
+                continue
+            if _unit_of(got) in _UNIT_WORDS or _unit_of(got) in _OTHER_UNITS:
+                raise DataError(
+                    file,
+                    got,
+                    f"column {pos + 1} is '{got}': wrong unit '{_unit_of(got)}' for "
+                    f"{_QUANTITY_WORDS.get(_quantity_of(want), want)}",
+                    f"the optional lateral column {_describe(want)} as '{want}'",
+                    row=1,
+                )
+
+
 class _Span:
     """Where a CSV's frames must lie: the first frame (``first``), the last (``last``) and the
     latest time a frame may have (``t_max``); each check raises the DataError of its file."""
@@ -946,7 +990,11 @@ def _lines(file: Path, max_bytes: int) -> Iterator[str]:
 
 
 def _read_csv(
-    file: Path, columns: tuple[str, ...], rate_hz: float, span: _Span
+    file: Path,
+    columns: tuple[str, ...],
+    rate_hz: float,
+    span: _Span,
+    optional: tuple[str, ...] = (),
 ) -> tuple[Channels, np.ndarray]:
     """Parse a CSV with a time_s column on the k / rate_hz grid, streaming: the file is read one
     line at a time and the first bad row stops the reading (a file of any size costs at most the
@@ -956,6 +1004,9 @@ def _read_csv(
     Checks per row, in this order: line length and UTF-8, quotes, field count (blank lines
     between frames), the time cell (empty, number, finite, grid, duplicate, backward, gap, first
     frame, after the last frame), then every other cell (number, finite, :data:`COLUMN_RANGES`).
+    The ``optional`` columns the header has are read and checked like the required ones (after
+    them, in ``optional``'s order); a header column with an optional column's quantity and
+    another unit is refused.
 
     Returns the channels and the 1-based file line number of each frame.
     """
@@ -1033,6 +1084,11 @@ def _read_csv(
                     row=1,
                 )
             pos = _check_header(file, row, columns)
+            _check_optional_units(file, row, optional)
+            opt = tuple(c for c in optional if c in row)
+            pos += [row.index(c) for c in opt]
+            columns = columns + opt
+            ranges = [COLUMN_RANGES.get(c) for c in columns]
             extra_pos = [i for i in range(len(row)) if i not in set(pos)]
             header = row
             ncol = len(row)

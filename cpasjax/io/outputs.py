@@ -11,7 +11,7 @@ import numpy as np
 from ..model.simulate import CHANNELS, STATUS, Solution, handover_class
 from ..provenance import flight_inputs, provenance
 from .atomic import atomic_savefig, atomic_write_text, json_safe
-from .flight import Flight
+from .flight import BET_LATERAL_COLUMNS, Flight
 from .tables import csv_text
 
 EVENT_NAMES = (
@@ -40,7 +40,7 @@ _FMT = {
     "line_load_lbf": "{:.0f}",
 }
 #: The optional lateral columns of a 6-DOF run (docs/flight_format.md), after the BET columns.
-LATERAL = ("roll_deg", "yaw_deg", "p_dps", "r_dps", "ay_g", "vy_fps")
+LATERAL = BET_LATERAL_COLUMNS
 _FMT.update(
     roll_deg="{:.3f}",
     yaw_deg="{:.3f}",
