@@ -41,6 +41,9 @@ OPT = cl.CloseLoopOptions(
     verbose=False,
 )
 OPT_EXTENDED = dataclasses.replace(OPT, max_iter=8)
+#: The clean flight without the command-frame search (the search runs in the tip-off case): two
+#: baseline refits fewer in the suite's slowest test.
+OPT_CLEAN = dataclasses.replace(OPT, frame_search=0)
 #: Undeclared library effects of the synthetic flights (Effects field -> value).
 #: Sizes as found in the shipped flights (CDT39's tip-off moment ~3.4e4 lbf ft), large enough that
 #: the declared model's best fit misses the pitch rate by >= 2x the 0.3 deg/s noise.
@@ -71,7 +74,8 @@ def _run(base, case: str, effects=None, conditions=None, seed=0) -> cl.CloseLoop
         syn = cl.synthetic_with_effect(
             target, problem, truth, effects, conditions=conditions, seed=seed
         )
-        _CACHE[case] = cl.close_loop(syn, start=truth, options=OPT, problem=problem)
+        opt = OPT_CLEAN if effects is None else OPT
+        _CACHE[case] = cl.close_loop(syn, start=truth, options=opt, problem=problem)
     return _CACHE[case]
 
 

@@ -28,6 +28,7 @@ def _padded(fl):
     return jnp.asarray(cj.pad_grid(fl.bet.time_s, 1024)[0])
 
 
+@pytest.mark.extended  # make test-full: its reverse-mode compile alone is ~150-250 s on 2 cores
 def test_reverse_mode_gradient_of_min_pitch(cdt39, massless_std):
     # the default simulator (recursive checkpointing: discretise-then-differentiate, so the
     # reverse gradient is that of the discrete solution, which central differences also see)
