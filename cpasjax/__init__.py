@@ -32,11 +32,13 @@ from .config import (  # noqa: E402
     Conditions,
     Params,
     System,
+    check_planar,
     conditions_from_table1,
     load_reference,
     make_conditions,
     mean_aircraft_rate,
     nominal_params,
+    with_wind,
 )
 from .errors import CpasError, DataError, SolveError  # noqa: E402
 from .io.flight import Flight, load_flight  # noqa: E402
@@ -83,6 +85,7 @@ __all__ = [
     "State",
     "System",
     "as_flight",
+    "check_planar",
     "conditions_from_flight",
     "conditions_from_table1",
     "default_grid",
@@ -94,6 +97,7 @@ __all__ = [
     "load_montecarlo",
     "load_reference",
     "make_conditions",
+    "with_wind",
     "make_simulator",
     "mean_aircraft_rate",
     "nominal_params",

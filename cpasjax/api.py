@@ -11,9 +11,11 @@ from .config import (
     Conditions,
     Params,
     System,
+    check_planar,
     load_reference,
     make_conditions,
     nominal_params,
+    with_wind,
 )
 from .io.flight import Flight, load_flight
 from .model.effects import Effects
@@ -168,18 +170,33 @@ def simulate(
     loads: bool = False,
     effects: Effects | None = None,
     dof: int = 3,
+    wind_fps=None,
+    gust_fps=None,
+    gust_start_s=None,
+    gust_length_s=None,
 ) -> Solution:
     """Simulate a flight's conditions on its BET time base (and loads.csv base if ``loads``);
     ``line``: "auto" (:func:`default_line`), "lumped" or "massless"; ``effects``: model effects
     beyond the declared model switched on (default none); ``dof``: 3 the planar model, 6 the
     6-DOF one (its channels add roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps, y_ft, beta_deg;
-    no effects yet). ``options`` (a SimOptions) overrides ``line`` and ``dof``."""
+    no effects yet). ``options`` (a SimOptions) overrides ``line`` and ``dof``.
+
+    Wind (:attr:`~cpasjax.config.Conditions.wind_fps`; default none): ``wind_fps`` (3,) steady
+    air-mass velocity over the ground, ft/s, carried-frame x forward, y right, z down;
+    ``gust_fps`` (3,) peak of a 1-cosine gust from ``gust_start_s`` (s t-RC) lasting
+    ``gust_length_s`` (s). The planar model takes x and z only.
+
+    Raises:
+        ValueError: a lateral (y) wind or gust with the planar model, or a malformed wind
+            value (:func:`cpasjax.config.with_wind`), naming the field.
+    """
     fl = as_flight(flight)
-    cond = conditions_from_flight(fl)
+    cond = with_wind(conditions_from_flight(fl), wind_fps, gust_fps, gust_start_s, gust_length_s)
+    opt = options or sim_options(resolve_line(line, fl.configuration), dof=dof)
+    if opt.dof == 3:
+        check_planar(cond)
     params = nominal_params_for(fl) if params is None else params
-    sim = make_simulator(
-        fl.configuration, options or sim_options(resolve_line(line, fl.configuration), dof=dof)
-    )
+    sim = make_simulator(fl.configuration, opt)
     ts, n = pad_grid(fl.bet.time_s, 1024)
     loads_ts, n_loads = (None, None)
     if loads and fl.loads is not None:

@@ -297,6 +297,28 @@ class Conditions(eqx.Module):
     """Separation command frame (100 Hz avionics frames after ramp clear) held fixed; NaN: the
     first frame at or after window entry (the logic's). The fit holds it while it searches the
     neighbouring frames (:func:`cpasjax.fit.frame_search`)."""
+    wind_fps: Any = eqx.field(default_factory=lambda: jnp.zeros(3))
+    """(3,) steady wind: velocity of the air mass over the ground, ft/s, carried-frame axes (x
+    forward along the aircraft heading, y right, z down). The carried frame moves at V0 e_x over
+    the ground, so the air-relative velocity of a point moving at v in it is v + V0 e_x - W(t)
+    (:meth:`wind_at`). An aircraft sideslip beta at release is the equivalent lateral air
+    velocity W_y = -V0 tan(beta) (beta > 0: the relative wind from the right); a wind steady
+    relative to a crabbed aircraft flying at V0 is no wind at all (only W relative to the
+    aircraft's trim matters). The planar model takes the x and z components (y must be 0 there:
+    :func:`check_planar`); the 6-DOF model all three."""
+    gust_fps: Any = eqx.field(default_factory=lambda: jnp.zeros(3))
+    """(3,) peak of a discrete 1-cosine gust added to ``wind_fps``, ft/s, same axes."""
+    gust_start_s: Any = eqx.field(default_factory=lambda: jnp.zeros(()))
+    """Start of the gust, s t-RC."""
+    gust_length_s: Any = eqx.field(default_factory=lambda: jnp.zeros(()))
+    """Whole duration of the gust, s (0: no gust); its peak at ``gust_start_s + L / 2``."""
+    cpss_cg_y_ft: Any = eqx.field(default_factory=lambda: jnp.zeros(()))
+    """Lateral (body y, right) shift of the CPSS CG, ft (6-DOF only: the mated CG moves by the
+    CPSS mass fraction of it; the inertias stay diagonal, the products of inertia the shift adds
+    neglected)."""
+    attach_y_ft: Any = eqx.field(default_factory=lambda: jnp.zeros(()))
+    """Lateral (body y, right) offset of the extraction-line attach points on the platform (EFTC,
+    backstop), ft (6-DOF only)."""
     configuration: str = eqx.field(static=True, default="standard")
 
     def mated_mass_slug(self):
@@ -307,6 +329,25 @@ class Conditions(eqx.Module):
         """Air density at altitude ``alt_ft`` (ft), slug/ft^3: linear in the day-of-flight table
         (its end values outside it)."""
         return jnp.interp(alt_ft, self.density_alt_ft, self.density_slug_per_ft3)
+
+    def wind_at(self, t_s):
+        """Air-mass velocity over the ground W(t), ft/s, carried-frame axes, shape (3,): the
+        steady ``wind_fps`` plus the 1-cosine gust
+        W_g(t) = gust_fps (1 - cos(2 pi (t - t_g) / L)) / 2 for t_g <= t <= t_g + L (0 outside,
+        and everywhere for L = 0).
+
+        Arguments:
+            t_s: time, s (t-RC axis), shape ().
+
+        Returns:
+            W, ft/s, shape (3,).
+        """
+        length = self.gust_length_s
+        safe = jnp.where(length > 0.0, length, 1.0)
+        tau = (t_s - self.gust_start_s) / safe
+        on = (length > 0.0) & (tau >= 0.0) & (tau <= 1.0)
+        shape = jnp.where(on, 0.5 * (1.0 - jnp.cos(2.0 * jnp.pi * tau)), 0.0)
+        return self.wind_fps + self.gust_fps * shape
 
     def aircraft_rate_rps(self, t_s):
         """Aircraft pitch rate at ``t_s`` (s, t-RC axis), rad/s: linear in the ``ac_rate_*``
@@ -469,8 +510,74 @@ def make_conditions(
         window_s=f([logic["window_open_t_rc_s"], logic["window_close_t_rc_s"]]),
         separation_lag_s=f(logic["separation_lag_s"]),
         command_frame=f(np.nan),
+        wind_fps=f(np.zeros(3)),
+        gust_fps=f(np.zeros(3)),
+        gust_start_s=f(0.0),
+        gust_length_s=f(0.0),
+        cpss_cg_y_ft=f(0.0),
+        attach_y_ft=f(0.0),
         configuration=configuration,
     )
+
+
+#: The wind fields of :class:`Conditions` (:func:`with_wind`).
+WIND_FIELDS = ("wind_fps", "gust_fps", "gust_start_s", "gust_length_s")
+
+
+def with_wind(
+    cond: Conditions, wind_fps=None, gust_fps=None, gust_start_s=None, gust_length_s=None
+) -> Conditions:
+    """``cond`` with the wind fields given replaced (float arrays; None keeps the field).
+
+    Arguments:
+        cond: the conditions.
+        wind_fps: (3,) steady wind, ft/s, carried-frame axes (:attr:`Conditions.wind_fps`).
+        gust_fps: (3,) 1-cosine gust peak, ft/s.
+        gust_start_s: gust start, s t-RC.
+        gust_length_s: gust duration, s (>= 0).
+
+    Raises:
+        ValueError: a vector that is not of shape (3,), a non-finite value or a negative gust
+            length, naming the field.
+    """
+    given = dict(
+        wind_fps=wind_fps, gust_fps=gust_fps, gust_start_s=gust_start_s, gust_length_s=gust_length_s
+    )
+    out = cond
+    for name, v in given.items():
+        if v is None:
+            continue
+        a = np.asarray(v, dtype=float)
+        shape = (3,) if name in ("wind_fps", "gust_fps") else ()
+        if a.shape != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} must be finite, got {a.tolist()}")
+        if name == "gust_length_s" and a < 0:
+            raise ValueError(f"gust_length_s must be >= 0 s, got {float(a)}")
+        out = eqx.tree_at(lambda c, n=name: getattr(c, n), out, jnp.asarray(a))
+    return out
+
+
+def check_planar(cond: Conditions) -> None:
+    """What the planar model cannot represent, refused: ValueError naming the field if ``cond``
+    (concrete values) has a lateral (y) steady wind or gust, a lateral CPSS CG shift or a lateral
+    line-attach offset (the planar model takes the wind's x and z components and ignores the
+    lateral fields; the 6-DOF model takes them all)."""
+    for name in ("wind_fps", "gust_fps"):
+        v = np.asarray(getattr(cond, name), dtype=float)
+        if np.any(v[..., 1] != 0.0):
+            raise ValueError(
+                f"{name}[1] (lateral wind, ft/s) is {v[..., 1].tolist()}: the planar model (dof=3) "
+                "takes the x and z components only; use dof=6 for a lateral wind"
+            )
+    for name in ("cpss_cg_y_ft", "attach_y_ft"):
+        v = np.asarray(getattr(cond, name), dtype=float)
+        if np.any(v != 0.0):
+            raise ValueError(
+                f"{name} (lateral offset, ft) is {v.tolist()}: the planar model (dof=3) cannot "
+                "represent it; use dof=6"
+            )
 
 
 def nominal_params(ref: dict, altitude_ft: float, test_id: str | None = None, bag_strip_s=-2.5):

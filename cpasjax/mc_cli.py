@@ -76,6 +76,16 @@ def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_defaul
         "command; massless is the paper's simple model: cheaper, biased, README 'Coverage')",
     )
     p.add_argument(
+        "--dof",
+        type=int,
+        choices=(3, 6),
+        default=3,
+        help="body model: 3 the planar pitch-plane model (default), 6 the 6-DOF one (needed by "
+        "the out-of-plane dispersions crosswind_speed_fps, crosswind_from_deg, sideslip_deg, "
+        "cpss_cg_dy_in, attach_dy_in; cases.csv gains the hand-over roll, yaw, total angle and "
+        "lateral miss)",
+    )
+    p.add_argument(
         "--batch",
         type=_cap(MAX_BATCH),
         default=DEFAULT_BATCH,
@@ -138,7 +148,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     if args.max_steps is not None:
         from .api import resolve_line
 
-        opts = mc.mc_options(resolve_line(args.line), max_steps=args.max_steps)
+        opts = mc.mc_options(resolve_line(args.line), max_steps=args.max_steps, dof=args.dof)
     try:
         summary = mc.run_montecarlo(
             args.flight_dir,
@@ -156,6 +166,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
             plots=not args.no_plots,
             progress=log.info,
             progress_bar=True,
+            dof=args.dof,
         )
     except mc.ChunksFailed as e:
         print(f"error: {e}", file=sys.stderr)
@@ -246,6 +257,7 @@ def cmd_window_tune(args: argparse.Namespace) -> int:
         steps=(args.pitch_step, args.rate_step, args.open_step),
         plots=not args.no_plots,
         progress=log.info,
+        dof=args.dof,
     )
     b, a = res["reference_window"], res["best_window"]
     f = res["heat_shield_forward_fraction"]

@@ -33,6 +33,62 @@ def add_simulate_parser(p: argparse.ArgumentParser) -> None:
         "reduction in the plane; trajectory.csv gains roll_deg, yaw_deg, p_dps, r_dps, ay_g, "
         "vy_fps; no effects yet)",
     )
+    _add_wind_arguments(p)
+
+
+def _vector3(text: str):
+    """argparse type: three comma-separated finite ASCII numbers X,Y,Z (ft/s)."""
+    from .io.inputs import ascii_float
+
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r} is not three numbers X,Y,Z")
+    num = ascii_float(-1000.0, 1000.0, "a number of ft/s")
+    return tuple(num(x) for x in parts)
+
+
+def _add_wind_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--wind-fps",
+        type=_vector3,
+        default=None,
+        metavar="X,Y,Z",
+        help="steady wind (air-mass velocity over the ground), ft/s, aircraft-carried axes: x "
+        "forward, y right, z down (default none; a lateral y needs --dof 6)",
+    )
+    p.add_argument(
+        "--gust-fps",
+        type=_vector3,
+        default=None,
+        metavar="X,Y,Z",
+        help="peak of a 1-cosine gust, ft/s, same axes (with --gust-start-s, --gust-length-s)",
+    )
+    p.add_argument(
+        "--gust-start-s",
+        type=_float_s,
+        default=None,
+        metavar="T",
+        help="gust start, s t-RC (default 0)",
+    )
+    p.add_argument(
+        "--gust-length-s",
+        type=_length_s,
+        default=None,
+        metavar="L",
+        help="gust duration, s (default 0: no gust)",
+    )
+
+
+def _float_s(text):
+    from .io.inputs import ascii_float
+
+    return ascii_float(-100.0, 100.0, "a time in s")(text)
+
+
+def _length_s(text):
+    from .io.inputs import ascii_float
+
+    return ascii_float(0.0, 100.0, "a duration in s")(text)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -40,6 +96,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     trajectory.csv, events.json and plots. Returns the exit status (1: the solve failed, with
     why)."""
     from . import api
+    from .errors import DataError
     from .io.inputs import check_flight_model, check_out_dir, read_params_file
     from .io.outputs import write_simulation
     from .model.simulate import STATUS
@@ -58,14 +115,26 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     line = api.resolve_line(line, fl.configuration)
     dof = getattr(args, "dof", 3)
     if dof == 6 and effects is not None:
-        from .errors import DataError
-
         raise DataError(
             args.params,
             "effect",
             "an effect cannot be simulated with --dof 6 (planar only)",
             "a parameter file without an effect, or --dof 3",
         )
+    wind = {
+        k: getattr(args, k, None) for k in ("wind_fps", "gust_fps", "gust_start_s", "gust_length_s")
+    }
+    if wind["gust_fps"] is not None and wind["gust_length_s"] is None:
+        raise DataError("--gust-fps", None, "given without --gust-length-s", "--gust-length-s L")
+    if dof == 3:
+        for k in ("wind_fps", "gust_fps"):
+            if wind[k] is not None and wind[k][1] != 0.0:
+                raise DataError(
+                    "--" + k.replace("_", "-"),
+                    None,
+                    f"lateral component {wind[k][1]:g} ft/s with the planar model",
+                    "--dof 6, or a lateral component of 0",
+                )
     extra = "" if effects is None else " + the fit's effect"
     from . import log
 
@@ -74,7 +143,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         "options; cached afterwards) + solving ..."
     )
     t0 = time.perf_counter()
-    sol = api.simulate(fl, params, line=line, loads=fl.loads is not None, effects=effects, dof=dof)
+    sol = api.simulate(
+        fl, params, line=line, loads=fl.loads is not None, effects=effects, dof=dof, **wind
+    )
     status = int(sol.status)
     wall = time.perf_counter() - t0
     if status != 0:

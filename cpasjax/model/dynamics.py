@@ -4,7 +4,8 @@ Earth frame x forward (flight direction), z down, ft. The state is carried in th
 that translates with the aircraft CG (constant velocity V0 along x, origin at the aircraft CG): this
 keeps positions and velocities small, so relative tolerances mean the same everywhere (in earth
 coordinates x reaches thousands of ft and the altitude 35,000 ft, and rtol x |x| would exceed the
-contact penetration). Air-relative velocity = v + (V0, 0); altitude = -(z + z_ac). Body frame as
+contact penetration). Air-relative velocity = v + (V0, 0) - (W_x, W_z) (the wind,
+``Conditions.wind_at``); altitude = -(z + z_ac). Body frame as
 MODEL.md Sec. 1; body-to-earth rotation R(theta) = [[cos, sin], [-sin, cos]]. Planar moment of F
 at r (relative to the CG):
 M = r_z F_x - r_x F_z (nose-up positive).
@@ -272,7 +273,10 @@ def evaluate(
 
     # --- chute drag (Eqs. 27-31) ---------------------------------------------------------------
     k = net.drag_node
-    v_wind = jnp.stack([cond.velocity_fps, 0.0])  # carried-frame velocity of still air is -V0
+    # air-relative velocity = v + V0 e_x - W(t); the planar model takes W's x and z components
+    # (zero wind changes no float: V0 - 0 and 0 - 0 are exact)
+    w = cond.wind_at(t)
+    v_wind = jnp.stack([cond.velocity_fps - w[0], 0.0 - w[2]])
     if effects is not None:
         v_wind = v_wind - effects.wind_fps(t)  # air moving with the gust
     v_c = y.node_vel_fps[k] + v_wind

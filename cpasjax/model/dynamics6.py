@@ -22,8 +22,9 @@ from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
-from ..config import Conditions, Params, System
+from ..config import Conditions, Params, System, mass_split
 from ..physics.aero import effective_cmq, wake_blend
 from ..physics.aero6 import body_aero6
 from ..physics.contact6 import RampContact6, ramp_contacts6
@@ -39,7 +40,7 @@ from .dynamics import (
     line_forces,
 )
 
-__all__ = ["State6", "System6", "evaluate6", "lift", "project"]
+__all__ = ["State6", "System6", "attach_points6", "body_cgs6", "evaluate6", "lift", "project"]
 
 IN_PER_FT = 12.0
 
@@ -91,6 +92,38 @@ class System6(eqx.Module):
 def _xz(v2):
     """Planar (..., 2) [x, z] -> (..., 3) [x, 0, z]."""
     return jnp.stack([v2[..., 0], 0.0 * v2[..., 0], v2[..., 1]], -1)
+
+
+#: Attach points moved by ``Conditions.attach_y_ft`` (the extraction line's: EFTC, backstop).
+LATERAL_ATTACH = ("eftc", "backstop")
+
+
+def body_cgs6(n_bodies: int, system: System, cond: Conditions):
+    """Body-frame CGs [x, y, z] (ft from the CPSS origin) of the bodies of a phase: the planar
+    ones (:func:`cpasjax.model.dynamics.body_props`) with the lateral CPSS CG shift
+    ``cond.cpss_cg_y_ft`` (the CPSS by all of it, the mated body by the CPSS mass fraction, the
+    PTV not).
+
+    Returns:
+        (nb, 3): the mated body, or the PTV (index 0) and the CPSS (index 1).
+    """
+    ms = mass_split(system, cond)
+    dy = cond.cpss_cg_y_ft
+    if n_bodies == 1:
+        cg = _xz(ms.mated_cg_ft[None])
+        y = jnp.stack([ms.cpss_mass_slug / ms.mated_mass_slug * dy])
+    else:
+        cg = _xz(jnp.stack([ms.ptv_cg_ft, ms.cpss_cg_ft]))
+        y = jnp.stack([0.0 * dy, dy])
+    return cg.at[:, 1].set(y)
+
+
+def attach_points6(net, cond: Conditions):
+    """Body-frame attach points [x, y, z] (ft) of ``net``: the planar ones, those of
+    :data:`LATERAL_ATTACH` shifted laterally by ``cond.attach_y_ft``."""
+    pts = _xz(attach_points(net, None))
+    lateral = np.array([n in LATERAL_ATTACH for n in net.attach_names], dtype=float)
+    return pts.at[:, 1].add(jnp.asarray(lateral) * cond.attach_y_ft)
 
 
 def lift(y: State) -> State6:
@@ -175,9 +208,9 @@ def evaluate6(
     """
     net = spec.network
     g = system.g_fps2
-    mass, iyy, cg2 = body_props(spec, system, cond)
-    cg = _xz(cg2)
+    mass, iyy, _ = body_props(spec, system, cond)
     nb = spec.n_bodies
+    cg = body_cgs6(nb, system, cond)
     R = r6.dcm(y.body_quat)  # (nb, 3, 3)
     omega_e = jnp.einsum("bij,bj->bi", R, y.body_omega_rps)
     q_ac, edge2, v_edge2, _, _ = aircraft(
@@ -192,12 +225,13 @@ def evaluate6(
 
     # --- lines (Eqs. 15, 21): the planar network, node dimension 3 ------------------------
     ab = jnp.asarray(net.attach_body)
-    r_att, v_att, rel_att = body_point(ab, _xz(attach_points(net, None)))
+    r_att, v_att, rel_att = body_point(ab, attach_points6(net, cond))
     tension, f_nodes, f_att = line_forces(net, y.node_pos_ft, y.node_vel_fps, r_att, v_att)
 
-    # --- chute drag (Eqs. 27-31), the air at rest: carried-frame velocity -V0 x ------------------
+    # --- chute drag (Eqs. 27-31): air-relative velocity v + V0 e_x - W(t) ------------------------
     k = net.drag_node
-    v_wind = jnp.stack([cond.velocity_fps, 0.0 * cond.velocity_fps, 0.0 * cond.velocity_fps])
+    zero = 0.0 * cond.velocity_fps
+    v_wind = jnp.stack([cond.velocity_fps, zero, zero]) - cond.wind_at(t)
     v_c = y.node_vel_fps[k] + v_wind
     rho_c = cond.density(-(y.node_pos_ft[k, 2] + ctx.ac_z_ft))
     drag, cds, _ = chute_drag_lbf(t, v_c, rho_c, params, cond, system)

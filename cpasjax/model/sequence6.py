@@ -19,10 +19,18 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ..config import mass_split
 from . import rigid6 as r6
 from .dynamics import aircraft
-from .dynamics6 import State6, System6, _xz, evaluate6, lift, planar_view
+from .dynamics6 import (
+    State6,
+    System6,
+    _xz,
+    attach_points6,
+    body_cgs6,
+    evaluate6,
+    lift,
+    planar_view,
+)
 from .simulate import (
     _loads_fn,
     _lock_cond,
@@ -45,9 +53,7 @@ def _no_effects(effects):
 
 
 def _cgs(system, cond, n_bodies):
-    ms = mass_split(system, cond)
-    cg = ms.mated_cg_ft[None] if n_bodies == 1 else jnp.stack([ms.ptv_cg_ft, ms.cpss_cg_ft])
-    return _xz(cg)
+    return body_cgs6(n_bodies, system, cond)
 
 
 def _point(y: State6, cg, body, point_body_ft):
@@ -66,9 +72,7 @@ def _edge(t, y, cond, system, ctx):
 
 def _segment_delta(net, seg, y, system, cond, n_bodies):
     cg = _cgs(system, cond, n_bodies)
-    r_att, v_att, _ = _point(
-        y, cg, jnp.asarray(net.attach_body), _xz(jnp.asarray(net.attach_point_ft))
-    )
+    r_att, v_att, _ = _point(y, cg, jnp.asarray(net.attach_body), attach_points6(net, cond))
     return segment_stretch(net, seg, y.node_pos_ft, y.node_vel_fps, r_att, v_att)
 
 
@@ -96,11 +100,27 @@ class Model6:
         from .simulate import _initial_state
 
         y, ctx = _initial_state(net, system, cond, t0)
-        return lift(y), ctx
+        y6 = lift(y)
+        # the platform centred on the rails: the CG sits at its lateral body offset
+        y_cg = _cgs(system, cond, 1)[:, 1]
+        return eqx.tree_at(lambda s: s.body_pos_ft, y6, y6.body_pos_ft.at[:, 1].set(y_cg)), ctx
 
     @staticmethod
     def pitch_rad(y: State6):
         return _pitch_rad(y.body_quat[0])
+
+    @staticmethod
+    def handover_outputs(y_end: State6, aux_end):
+        """The PTV at hand-over out of the plane: 3-2-1 roll and yaw (deg), total angle of
+        attack (deg, 0..180) and lateral position y (ft, carried frame, + right: the lateral
+        miss)."""
+        euler = r6.euler_deg(y_end.body_quat[0])
+        return {
+            "handover_roll_deg": euler[0],
+            "handover_yaw_deg": euler[2],
+            "handover_alpha_total_deg": aux_end["alpha_total_deg"][0],
+            "handover_y_ft": y_end.body_pos_ft[0, 1],
+        }
 
     @staticmethod
     def q_rps(y: State6):
@@ -151,8 +171,7 @@ class Model6:
     @staticmethod
     def separate(y: State6, system, cond):
         """PTV and CPSS keep the mated rigid-body velocity field and attitude."""
-        ms = mass_split(system, cond)
-        pts = _xz(jnp.stack([ms.ptv_cg_ft, ms.cpss_cg_ft]))
+        pts = _cgs(system, cond, 2)
         r, v, _ = _point(y, _cgs(system, cond, 1), jnp.array([0, 0]), pts)
         return eqx.tree_at(
             lambda s: (s.body_pos_ft, s.body_quat, s.body_vel_fps, s.body_omega_rps),

@@ -130,7 +130,9 @@ class Solution(eqx.Module):
     """name -> () event time, s t-RC (NaN where it did not happen): bag_strip_s ... end_s."""
     outputs: dict
     """name -> () derived scalars: min_pitch_deg, max_q_dps, window_entry_pitch_deg / _q_dps,
-    handover_alpha_deg / _pitch_deg / _q_dps, peak_*_lbf."""
+    handover_alpha_deg / _pitch_deg / _q_dps, peak_*_lbf; a 6-DOF run adds handover_roll_deg,
+    handover_yaw_deg, handover_alpha_total_deg and handover_y_ft (the lateral miss: the PTV's
+    lateral position in the carried frame, + right)."""
     status: Any
     """() int: :class:`Status` (0 ok)."""
     window_entered: Any
@@ -557,6 +559,11 @@ class _Planar:
         return y.body_theta_rad[0]
 
     @staticmethod
+    def handover_outputs(y_end, aux_end):
+        """Model-specific hand-over outputs (the planar model has none)."""
+        return {}
+
+    @staticmethod
     def q_rps(y):
         return y.body_q_rps[0]
 
@@ -933,6 +940,7 @@ class _PhaseRunner:
             "handover_pitch_deg": jnp.degrees(self.m.pitch_rad(y_end)),
             "handover_q_dps": jnp.degrees(self.m.q_rps(y_end)),
             **peak,
+            **self.m.handover_outputs(y_end, aux_end),
         }
         ch["alpha_capsule_deg"] = alpha_cap
         if self.effects is not None:  # sensor effects: measured rate = lagged true rate + bias

@@ -35,7 +35,19 @@ COND_VARS = (
     "separation_lag_s",
 )
 OTHER_VARS = ("ac_rate_factor", "cpss_cg_dx_in", "cpss_cg_dz_in")
-VARIABLES = PARAM_VARS + COND_VARS + OTHER_VARS
+#: Out-of-plane dispersions (the 6-DOF model only, ``dof=6``): crosswind speed (ft/s) and the
+#: direction it blows from (deg from the aircraft heading, + clockwise seen from above: 0 a head
+#: wind, 90 from the right), aircraft sideslip at release (deg, + the relative wind from the
+#: right; as the lateral air velocity -V0 tan(beta)), lateral CPSS CG shift and lateral
+#: extraction-line attach offset (in, + right). Nominal 0.
+LATERAL_VARS = (
+    "crosswind_speed_fps",
+    "crosswind_from_deg",
+    "sideslip_deg",
+    "cpss_cg_dy_in",
+    "attach_dy_in",
+)
+VARIABLES = PARAM_VARS + COND_VARS + OTHER_VARS + LATERAL_VARS
 MODES = ("absolute", "scale", "offset")
 ANCHORS = ("nominal_simulated_first_motion", "observed_first_motion")
 
@@ -50,6 +62,14 @@ OUTPUT_NAMES = (
     "peak_line_load_lbf",
     "peak_reposition_line_lbf",
     "peak_sling_lbf",
+)
+#: Hand-over outputs of the 6-DOF model (runs with ``dof=6``): PTV roll and yaw (3-2-1, deg),
+#: total angle of attack (deg) and the lateral miss (PTV y, ft, + right).
+LATERAL_OUTPUT_NAMES = (
+    "handover_roll_deg",
+    "handover_yaw_deg",
+    "handover_alpha_total_deg",
+    "handover_y_ft",
 )
 HANDOVER_CLASSES = ("apex_forward", "heat_shield_forward", "over_rotating")
 OK = "ok"
@@ -68,6 +88,11 @@ OTHER_BOUNDS = {
     "ac_rate_factor": (0.0, 5.0, "nd"),
     "cpss_cg_dx_in": (-50.0, 50.0, "in"),
     "cpss_cg_dz_in": (-50.0, 50.0, "in"),
+    "crosswind_speed_fps": (0.0, 200.0, "ft/s"),
+    "crosswind_from_deg": (-360.0, 360.0, "deg"),
+    "sideslip_deg": (-30.0, 30.0, "deg"),
+    "cpss_cg_dy_in": (-50.0, 50.0, "in"),
+    "attach_dy_in": (-50.0, 50.0, "in"),
 }
 
 

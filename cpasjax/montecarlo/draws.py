@@ -13,7 +13,7 @@ import numpy as np
 from jax.scipy.special import ndtr, ndtri
 
 from ..config import PARAM_NAMES, Conditions
-from .common import COND_VARS, PARAM_VARS
+from .common import COND_VARS, LATERAL_VARS, PARAM_VARS
 from .dispersions import U_MIN, Dispersions
 
 # ---------------------------------------------------------------------------------------------
@@ -54,8 +54,9 @@ def uniforms(seed: int, case_index: np.ndarray, names: Iterable[str]) -> np.ndar
 def nominal_values(params, cond) -> dict[str, float]:
     """Nominal value of every variable that can be dispersed (:data:`VARIABLES`).
 
-    The nine parameters from ``params``, :data:`COND_VARS` from ``cond``, ``ac_rate_factor`` 1 and
-    the CPSS CG shifts ``cpss_cg_dx_in`` / ``cpss_cg_dz_in`` 0 in.
+    The nine parameters from ``params``, :data:`COND_VARS` from ``cond``, ``ac_rate_factor`` 1,
+    the CPSS CG shifts ``cpss_cg_dx_in`` / ``cpss_cg_dz_in`` 0 in and the out-of-plane
+    :data:`LATERAL_VARS` 0.
 
     Returns:
         dict name -> float, in each variable's unit (the unit in its name).
@@ -63,6 +64,7 @@ def nominal_values(params, cond) -> dict[str, float]:
     out = {k: float(getattr(params, k)) for k in PARAM_VARS}
     out.update({k: float(getattr(cond, k)) for k in COND_VARS})
     out.update(ac_rate_factor=1.0, cpss_cg_dx_in=0.0, cpss_cg_dz_in=0.0)
+    out.update({k: 0.0 for k in LATERAL_VARS})
     return out
 
 
@@ -133,6 +135,8 @@ def build_batch(base_params, base_cond, inputs: dict, n: int, rate_anchor_s: flo
     cg[:, 0] = np.asarray(inputs.get("cpss_cg_dx_in", 0.0)) / 12.0
     cg[:, 1] = np.asarray(inputs.get("cpss_cg_dz_in", 0.0)) / 12.0
     c["cpss_cg_offset_ft"] = c["cpss_cg_offset_ft"] + cg
+    if any(k in inputs for k in LATERAL_VARS):
+        c.update(lateral_fields(c, inputs, n))
     t_rate, q_rate = aircraft_rate_table(
         ref,
         float(base_cond.altitude_ft),
@@ -142,6 +146,35 @@ def build_batch(base_params, base_cond, inputs: dict, n: int, rate_anchor_s: flo
     c["ac_rate_t_rc_s"] = np.broadcast_to(t_rate, (n, t_rate.size)).copy()
     c["ac_rate_dps"] = q_rate
     return p, c
+
+
+def lateral_fields(c: dict, inputs: dict, n: int) -> dict:
+    """The Conditions arrays of the out-of-plane dispersions (:data:`LATERAL_VARS`) of ``n``
+    cases: the steady wind ``wind_fps`` (n, 3) = the flight's + the crosswind
+    -S (cos psi, sin psi, 0) (speed S ft/s from direction psi, deg from the heading, + from the
+    right) + the sideslip as the lateral air velocity (0, -V0 tan(beta), 0) (V0 the case's
+    velocity); ``cpss_cg_y_ft`` and ``attach_y_ft`` (n,) the flight's + the lateral shifts
+    (in / 12).
+
+    Arguments:
+        c: the batch's condition arrays (name -> (n, ...)), with ``velocity_fps``.
+        inputs: drawn values (name -> (n,)); a lateral variable left out is 0.
+        n: number of cases.
+    """
+
+    def get(k):
+        return np.broadcast_to(np.asarray(inputs.get(k, 0.0), dtype=float), (n,))
+
+    speed, psi = get("crosswind_speed_fps"), np.radians(get("crosswind_from_deg"))
+    v0 = np.broadcast_to(np.asarray(c["velocity_fps"], dtype=float), (n,))
+    w = np.zeros((n, 3))
+    w[:, 0] = -speed * np.cos(psi)
+    w[:, 1] = -speed * np.sin(psi) - v0 * np.tan(np.radians(get("sideslip_deg")))
+    return {
+        "wind_fps": c["wind_fps"] + w,
+        "cpss_cg_y_ft": c["cpss_cg_y_ft"] + get("cpss_cg_dy_in") / 12.0,
+        "attach_y_ft": c["attach_y_ft"] + get("attach_dy_in") / 12.0,
+    }
 
 
 def with_window(cond_arrays: dict, pitch_box, rate_box, window_s) -> dict:

@@ -11,7 +11,7 @@ from ..inference.stats import wilson_interval
 from ..io.atomic import atomic_savefig
 from .common import HANDOVER_CLASSES, OK
 from .prepare import Setup
-from .summary import handover_classes, outcomes
+from .summary import handover_classes, lateral_outputs, outcomes
 
 # ---------------------------------------------------------------------------------------------
 # Plots
@@ -68,7 +68,8 @@ def plot_montecarlo(res: dict, s: Setup, plot_dir: Path, max_traj: int = 50) -> 
     logic window; ``window_entry_scatter.png``: window-entry pitch and rate of the successful cases
     by class (Wilson 95 % intervals of the class fractions); ``histograms.png``: separation
     command time (s from ramp clear), min pitch, max rate, peak extraction-line load (lbf),
-    hand-over alpha (deg) and solver steps of the successful cases.
+    hand-over alpha (deg) and solver steps of the successful cases; a 6-DOF run adds
+    ``lateral.png`` (:func:`plot_lateral`).
 
     Arguments:
         res: the merged case results (:func:`merge_chunks`), with the kept histories.
@@ -77,7 +78,7 @@ def plot_montecarlo(res: dict, s: Setup, plot_dir: Path, max_traj: int = 50) -> 
         max_traj: most histories drawn.
 
     Returns:
-        The paths of the three files.
+        The paths of the files.
     """
     import matplotlib
 
@@ -167,4 +168,54 @@ def plot_montecarlo(res: dict, s: Setup, plot_dir: Path, max_traj: int = 50) -> 
     fig.tight_layout()
     paths.append(plot_dir / "histograms.png")
     _save(fig, paths[-1])
+    if lateral_outputs(res):
+        paths.append(plot_lateral(res, s, okm, cls, plot_dir / "lateral.png"))
     return paths
+
+
+def lateral_wind_fps(res: dict, s: Setup) -> np.ndarray:
+    """Per case, the lateral air velocity from the right, ft/s: the crosswind's component
+    S sin(psi) plus the sideslip's V0 tan(beta) (the drawn inputs; 0 where not dispersed)."""
+    n = len(res["case_index"])
+
+    def get(k):
+        v = res.get("in_" + k)
+        return np.full(n, float(s.nominal[k])) if v is None else np.asarray(v, dtype=float)
+
+    psi = np.radians(get("crosswind_from_deg"))
+    beta = np.radians(get("sideslip_deg"))
+    return get("crosswind_speed_fps") * np.sin(psi) + get("velocity_fps") * np.tan(beta)
+
+
+def plot_lateral(res: dict, s: Setup, okm, cls, path: Path) -> Path:
+    """A 6-DOF run's out-of-plane hand-over: the lateral miss (PTV y, ft) against the lateral
+    air velocity from the right (:func:`lateral_wind_fps`), by hand-over class, and histograms
+    of the hand-over roll, yaw and total angle of attack (deg) of the successful cases ``okm``.
+    Returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 4, figsize=(16, 4))
+    w = lateral_wind_fps(res, s)
+    for c in HANDOVER_CLASSES:
+        m = okm & (cls == c)
+        axs[0].plot(w[m], res["out_handover_y_ft"][m], "o", ms=3, color=CLASS_COLOR[c], label=c)
+    axs[0].set_xlabel("lateral air velocity from the right, ft/s")
+    axs[0].set_ylabel("lateral miss at hand-over (PTV y, + right), ft")
+    axs[0].legend(fontsize=7)
+    panels = (
+        ("hand-over roll, deg", "out_handover_roll_deg"),
+        ("hand-over yaw, deg", "out_handover_yaw_deg"),
+        ("hand-over total angle of attack, deg", "out_handover_alpha_total_deg"),
+    )
+    for ax, (lab, k) in zip(axs[1:], panels, strict=True):
+        x = np.asarray(res[k], dtype=float)[okm]
+        x = x[np.isfinite(x)]
+        if x.size:
+            ax.hist(x, bins=max(5, min(40, x.size // 3)), color="tab:blue", alpha=0.8)
+        ax.set_xlabel(lab)
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{s.flight.test_id}: out of the plane, {int(okm.sum())} successful cases")
+    fig.tight_layout()
+    _save(fig, path)
+    return path

@@ -17,7 +17,7 @@ from .. import __version__, api
 from ..errors import DataError
 from ..io.inputs import check_flight_model, read_json_file, short
 from ..provenance import flight_inputs, provenance
-from .common import DEFAULT_LANES, GRID_RATE_HZ, RUN_FORMAT, TRAJECTORY_CASES
+from .common import DEFAULT_LANES, GRID_RATE_HZ, LATERAL_VARS, RUN_FORMAT, TRAJECTORY_CASES
 from .dispersions import Dispersions, check_dispersion_bounds, load_dispersions
 from .draws import build_batch, draw_inputs, nominal_values, with_window
 from .executors import Executor
@@ -121,6 +121,7 @@ def setup(
     lanes=DEFAULT_LANES,
     rate_hz=GRID_RATE_HZ,
     options=None,
+    dof=3,
 ) -> Setup:
     """Set up a Monte Carlo or window-tune run of one flight.
 
@@ -136,12 +137,14 @@ def setup(
         line: line model ("auto", "lumped" or "massless").
         lanes: compiled vmap width (>= 1).
         rate_hz: output grid rate, Hz.
-        options: SimOptions (default :func:`mc_options` of ``line``).
+        options: SimOptions (default :func:`mc_options` of ``line`` and ``dof``).
+        dof: body model, 3 planar or 6 (:class:`~cpasjax.model.simulate.SimOptions`); ignored
+            where ``options`` is given (its own ``dof``).
 
     Raises:
-        DataError: ``lanes`` < 1, a bad dispersion file, a dispersed value out of bounds, or
-            mass properties the model cannot represent
-            (:func:`cpasjax.io.inputs.check_flight_model`).
+        DataError: ``lanes`` < 1, a bad dispersion file, a dispersed value out of bounds, an
+            out-of-plane dispersion (:data:`LATERAL_VARS`) with the planar model, or mass
+            properties the model cannot represent (:func:`cpasjax.io.inputs.check_flight_model`).
         ValueError: an unknown line model.
     """
 
@@ -155,6 +158,15 @@ def setup(
     if lanes < 1:
         raise DataError("--lanes", None, f"{lanes}", "a positive integer")
 
+    options = options or mc_options(line, dof=dof)
+    lateral = [v.name for v in disp.variables if v.name in LATERAL_VARS]
+    if options.dof == 3 and lateral:
+        raise DataError(
+            disp.source,
+            f"variables.{lateral[0]}",
+            "an out-of-plane dispersion, which the planar model (dof 3) cannot represent",
+            "--dof 6 (the 6-DOF model), or a dispersion file without " + ", ".join(LATERAL_VARS),
+        )
     check_flight_model(fl)
     p0 = api.nominal_params_for(fl)
     c0 = api.conditions_from_flight(fl)
@@ -171,7 +183,7 @@ def setup(
         base_cond=c0,
         nominal=nominal,
         configuration=fl.configuration,
-        options=options or mc_options(line),
+        options=options,
         grid_spec=grid_spec,
         lanes=int(lanes),
         seed=int(seed),

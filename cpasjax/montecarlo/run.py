@@ -49,10 +49,12 @@ def run_montecarlo(
     plots: bool = True,
     progress: Callable[[str], None] = log,
     progress_bar: bool = False,
+    dof: int = 3,
 ) -> dict:
     """Run (or resume) a Monte Carlo; returns the summary. See the module docstring.
     ``progress_bar``: a bar over the chunks on a terminal's stderr (the CLI's), in place of the
-    per-chunk lines."""
+    per-chunk lines. ``dof``: the body model, 3 planar or 6 (the out-of-plane dispersions and
+    the lateral hand-over outputs need 6); a given ``options`` carries its own."""
     if n < 1:
         raise DataError("--n", None, f"{n}", "a positive number of cases")
     if batch < 1:
@@ -77,6 +79,7 @@ def run_montecarlo(
             plots=plots,
             progress=progress,
             progress_bar=progress_bar,
+            dof=dof,
         )
     finally:
         executor.close()
@@ -99,10 +102,11 @@ def _montecarlo(
     plots: bool = True,
     progress: Callable[[str], None] = log,
     progress_bar: bool = False,
+    dof: int = 3,
 ) -> dict:
 
     out = Path(out_dir)
-    s = setup(flight_dir, dispersions, seed=seed, line=line, lanes=lanes, options=options)
+    s = setup(flight_dir, dispersions, seed=seed, line=line, lanes=lanes, options=options, dof=dof)
     args = run_arguments(s, batch)
     fp = fingerprint_of(args)
     manifest_path = out / "run.json"
@@ -150,8 +154,9 @@ def _montecarlo(
     n_chunks = len(chunks) + len(todo)
     progress(
         f"[montecarlo] {s.flight.test_id} ({s.configuration}), {n} cases, seed {seed}, "
-        f"{line} lines, {n_chunks} chunks of {batch} ({len(chunks)} on disk, {len(todo)} "
-        f"to run), {lanes} lanes, {executor.kind} x{workers if not address else '?'}"
+        f"{line} lines, {s.options.dof}-DOF, {n_chunks} chunks of {batch} ({len(chunks)} on "
+        f"disk, {len(todo)} to run), {lanes} lanes, "
+        f"{executor.kind} x{workers if not address else '?'}"
     )
     anchor, nominal_case = _anchor_time(s, executor, manifest)
     manifest = {
@@ -217,6 +222,7 @@ def _montecarlo(
         "n_cases": n,
         "seed": seed,
         "line": s.options.line,
+        "dof": s.options.dof,
         "lanes": lanes,
         "fingerprint": fp,
         "dispersions": {

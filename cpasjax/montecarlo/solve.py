@@ -17,7 +17,7 @@ from ..config import Conditions, Params
 from ..exported import cached_jit
 from ..io.outputs import EVENT_NAMES  # one definition (events.json's order)
 from ..model.simulate import SimOptions
-from .common import GRID_END_S, GRID_RATE_HZ, OUTPUT_NAMES
+from .common import GRID_END_S, GRID_RATE_HZ, LATERAL_OUTPUT_NAMES, OUTPUT_NAMES
 
 # ---------------------------------------------------------------------------------------------
 # Solving (runs on the workers too: everything here takes and returns plain numpy)
@@ -107,8 +107,9 @@ def solve_chunk(task: dict) -> dict:
     res = {"case_index": np.asarray(task["case_index"], dtype=np.int64)}
     for k in EVENT_NAMES:
         res["ev_" + k] = np.asarray(out["events"][k], dtype=float)
-    for k in OUTPUT_NAMES:
-        res["out_" + k] = np.asarray(out["outputs"][k], dtype=float)
+    for k in OUTPUT_NAMES + LATERAL_OUTPUT_NAMES:
+        if k in out["outputs"]:  # the lateral ones: 6-DOF runs
+            res["out_" + k] = np.asarray(out["outputs"][k], dtype=float)
     res["status"] = np.asarray(out["status"], dtype=np.int64)
     res["window_entered"] = np.asarray(out["window_entered"], dtype=bool)
     res["steps"] = np.asarray(out["steps"], dtype=np.int64)

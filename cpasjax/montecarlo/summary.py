@@ -14,6 +14,7 @@ from ..io.tables import csv_text
 from ..model.simulate import STATUS
 from .common import (
     HANDOVER_CLASSES,
+    LATERAL_OUTPUT_NAMES,
     NON_FINITE_OUTPUT,
     OK,
     OUTPUT_NAMES,
@@ -78,13 +79,19 @@ def case_record(res: dict, i: int) -> dict:
         rec[k] = rc if k == "ramp_clear_s" else v - rc
     rec["ramp_clear_flight_t_rc_s"] = rec.pop("ramp_clear_s")
     rec["window_entered"] = bool(res["window_entered"][i])
-    for k in OUTPUT_NAMES:
+    for k in OUTPUT_NAMES + lateral_outputs(res):
         rec[k] = float(res["out_" + k][i])
     rec["handover_class"] = str(handover_classes(res["out_handover_alpha_deg"][i : i + 1])[0])
     rec["solver_steps"] = int(res["steps"][i])
     return {
         k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in rec.items()
     }
+
+
+def lateral_outputs(res: dict) -> tuple[str, ...]:
+    """The 6-DOF hand-over outputs (:data:`LATERAL_OUTPUT_NAMES`) that ``res`` holds (none for a
+    planar run)."""
+    return tuple(k for k in LATERAL_OUTPUT_NAMES if "out_" + k in res)
 
 
 def merge_chunks(chunks: list[dict]) -> dict:
@@ -97,7 +104,8 @@ def merge_chunks(chunks: list[dict]) -> dict:
 
 
 def case_columns(res: dict, input_names: Iterable[str]) -> dict[str, np.ndarray]:
-    """Columns of cases.csv: inputs, events (s from the simulated ramp clear), outputs."""
+    """Columns of cases.csv: inputs, events (s from the simulated ramp clear), outputs (a 6-DOF
+    run's with the hand-over roll, yaw, total angle of attack and lateral miss)."""
     rc = res["ev_ramp_clear_s"]
     cols: dict[str, np.ndarray] = {"case": res["case_index"]}
     cols["outcome"] = outcomes(res)
@@ -109,7 +117,7 @@ def case_columns(res: dict, input_names: Iterable[str]) -> dict[str, np.ndarray]
         if k != "ramp_clear_s":
             cols[k] = res["ev_" + k] - rc
     cols["window_entered"] = res["window_entered"]
-    for k in OUTPUT_NAMES:
+    for k in OUTPUT_NAMES + lateral_outputs(res):
         cols[k] = res["out_" + k]
     cols["handover_class"] = handover_classes(res["out_handover_alpha_deg"])
     cols["solver_steps"] = res["steps"]
@@ -166,7 +174,8 @@ def summarize(res: dict) -> dict:
     """Statistics over the successful cases (solver ok, window entered, finite outputs). A case
     whose window was never entered is an outcome (the solver completed; the command came at
     window close): counted in ``counts.window_not_entered`` and ``outcomes``, not a failure.
-    Failures (solver status, non-finite output) are counted by reason; neither is averaged in."""
+    Failures (solver status, non-finite output) are counted by reason; neither is averaged in.
+    A 6-DOF run adds ``lateral_handover``: the distributions of :data:`LATERAL_OUTPUT_NAMES`."""
 
     n = len(res["case_index"])
     oc = outcomes(res)
@@ -195,6 +204,8 @@ def summarize(res: dict) -> dict:
 
     def sel(x):
         return np.asarray(x)[ok]
+
+    lateral = {k: percentiles(sel(res["out_" + k])) for k in lateral_outputs(res)}
 
     return {
         "statistics_over": "successful cases: solver status ok, window entered, finite outputs "
@@ -242,4 +253,6 @@ def summarize(res: dict) -> dict:
             "sling_per_leg": percentiles(sel(res["out_peak_sling_lbf"])),
         },
         "solver_steps": percentiles(res["steps"]),
+        # 6-DOF runs: hand-over roll, yaw, total angle of attack and lateral miss
+        **({"lateral_handover": lateral} if lateral else {}),
     }

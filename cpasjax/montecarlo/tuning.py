@@ -81,12 +81,14 @@ def tune_window(
     offsets: tuple[int, ...] = (-2, -1, 1, 2),
     plots: bool = True,
     progress: Callable[[str], None] = log,
+    dof: int = 3,
 ) -> dict:
     """Coordinate search over pitch-box shift, rate-box shift and window-open time maximising the
     fraction of heat-shield-forward hand-overs of ``n`` dispersed cases (failed or timed-out cases
     count as not heat-shield-forward). Each coordinate tries ``offsets`` x its step around the
     current best; the steps halve after each round. Ties: higher window-entry fraction, then the
-    smaller move from the reference window."""
+    smaller move from the reference window. ``dof``: the body model (3 planar, 6 the 6-DOF one,
+    which the out-of-plane dispersions need)."""
 
     if n < 1:
         raise DataError("--n", None, f"{n}", "a positive number of cases")
@@ -96,7 +98,7 @@ def tune_window(
     executor = make_executor(workers, address, backend)  # before JAX starts (see run_montecarlo)
     cache: dict[Window, dict] = {}
     try:
-        s = setup(flight_dir, dispersions, seed=seed, line=line, lanes=lanes)
+        s = setup(flight_dir, dispersions, seed=seed, line=line, lanes=lanes, dof=dof)
         c0 = s.base_cond
         base = Window(
             tuple(np.asarray(c0.pitch_box_deg).tolist()),
@@ -205,6 +207,7 @@ def tune_window(
         "n_cases": n,
         "seed": seed,
         "line": s.options.line,
+        "dof": s.options.dof,
         "lanes": lanes,
         "objective": "fraction of all cases with a heat-shield-forward hand-over "
         "(|alpha_capsule| 90-150 deg at the end of the simulation); failed cases count as not",
