@@ -13,6 +13,9 @@ yaw, p, r) the derivative of a lifted planar state is the lifted planar derivati
 (:func:`lift`, :func:`project`; tests/test_dynamics6.py over every phase kind on states of a
 planar run). Inertia: the reference file gives Iyy only; ``System6`` takes Ixx and Izz as
 ratios to Iyy (default 1, products of inertia zero), which the reduction does not see.
+Wind (``Conditions.wind_at``): the air-relative velocity is v + V0 e_x - W(t) at the chute node
+and at the bodies' moment reference centres. Lateral offsets: ``Conditions.cpss_cg_y_ft``
+(:func:`body_cgs6`) and ``attach_y_ft`` (:func:`attach_points6`).
 Effects (:mod:`cpasjax.model.effects`) are planar and not yet taken here.
 """
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .lines import smooth_relu
 
@@ -43,7 +44,9 @@ W_SWITCH_FT = 1e-3
 """Smoothing of the "forward of the edge / between the corners" switches, ft."""
 W_N_LBF = 1.0
 """Smoothing of N >= 0, lbf."""
-E_Y = jnp.array([0.0, 1.0, 0.0])
+#: numpy, not jnp: a jnp constant made at import, when the import happens inside a trace (the
+#: simulator imports the 6-DOF model lazily), is that trace's tracer and leaks into the next
+E_Y = np.array([0.0, 1.0, 0.0])
 
 
 class RampContact6(eqx.Module):
@@ -161,7 +164,7 @@ def ramp_contacts6(
     # (b) the ramp edge line against the platform bottom, at each lateral side, between the
     # corners: the point of the edge line in the side's vertical plane (y_body = +-half width)
     r_o, _, _ = at_body(corners[:2])
-    u = ((r_o - edge_ft) @ ey_b) / (E_Y @ ey_b)
+    u = ((r_o - edge_ft) @ ey_b) / jnp.dot(E_Y, ey_b)
     edge_pts = edge_ft + u[:, None] * E_Y
     rel_o = edge_pts - r_o
     s_b = rel_o @ ex_b

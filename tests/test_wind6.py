@@ -1,0 +1,243 @@
+"""Wind and the lateral offsets in the 6-DOF model (issue 16): a crosswind (with a lateral CG
+shift and a lateral line-attach offset) from the left mirrors one from the right, an in-plane
+head wind gives the planar run, the derivatives of the lateral miss w.r.t. the crosswind and
+the offsets (forward mode, through every event; ``extended``) match central differences, the
+1-cosine gust profile, and the planar model's refusals. CDT39, lumped lines, the tight
+tolerances and the grid of tests/test_sequence6.py: the primal runs share its two compiled
+simulators."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cpasjax as cj
+from cpasjax import sim_cli
+from cpasjax.errors import DataError
+
+ROOT = Path(__file__).parent.parent
+TIGHT = dict(rtol=1e-9, atol=1e-9, deck_rtol=1e-10)  # as tests/test_sequence6.py
+OPT6 = cj.sim_options("lumped", dof=6, **TIGHT)
+OPT3 = cj.sim_options("lumped", dof=3, **TIGHT)
+FLIP = ("y_ft", "roll_deg", "yaw_deg", "p_dps", "r_dps", "ay_g", "vy_fps", "beta_deg")
+#: mirror pair (crosswind 20 ft/s, CPSS CG 3 in, attach 2 in; measured 2026-12-20 with the
+#: crosswind alone: in-plane az 1.4e-5 g, q 2.7e-6 deg/s, pitch 3.6e-7 deg, line load 9e-5 lbf;
+#: lateral r 1.6e-5 deg/s, roll 3.6e-6 deg, y 3.5e-7 ft; events 6e-9 s): bounds ~10x
+MIRROR_BOUNDS = {
+    "pitch_deg": 5e-6,
+    "q_dps": 5e-5,
+    "ax_g": 5e-6,
+    "az_g": 2e-4,
+    "vx_fps": 3e-6,
+    "vz_fps": 3e-6,
+    "alt_ft": 3e-6,
+    "x_ft": 1e-6,
+    "line_load_lbf": 1e-3,
+    "y_ft": 5e-6,
+    "roll_deg": 5e-5,
+    "yaw_deg": 5e-5,
+    "p_dps": 5e-5,
+    "r_dps": 2e-4,
+    "ay_g": 5e-5,
+    "vy_fps": 1e-5,
+    "beta_deg": 2e-5,
+}
+#: planar vs 6-DOF as tests/test_sequence6.py (measured with the head wind (-15, 0, 4) ft/s:
+#: pitch 1.1e-6 deg, q 2.0e-6 deg/s, az 1.4e-5 g, line load 7.8e-5 lbf, events 5.3e-10 s)
+REDUCTION_BOUNDS = {
+    "pitch_deg": 2e-5,
+    "q_dps": 5e-5,
+    "ax_g": 2e-5,
+    "az_g": 2e-4,
+    "vx_fps": 1e-5,
+    "vz_fps": 1e-5,
+    "alt_ft": 1e-5,
+    "x_ft": 1e-5,
+    "line_load_lbf": 3e-6,  # x the peak load
+}
+
+
+@pytest.fixture(scope="module")
+def cdt39():
+    fl = cj.load_flight(ROOT / "flights" / "CDT39")
+    ts = jnp.asarray(cj.pad_grid(fl.bet.time_s, 1024)[0])  # cj.simulate's grid
+    return fl, cj.conditions_from_flight(fl), cj.nominal_params_for(fl), ts
+
+
+def _lateral(cond, wind_y_fps, cg_y_ft=0.0, attach_y_ft=0.0, frame=None):
+    """``cond`` with a crosswind W_y, a lateral CPSS CG shift and a lateral attach offset (and
+    a held command frame); traced values allowed."""
+    zero = 0.0 * jnp.asarray(wind_y_fps)
+    c = eqx.tree_at(
+        lambda c: (c.wind_fps, c.cpss_cg_y_ft, c.attach_y_ft),
+        cond,
+        (
+            jnp.stack([zero, jnp.asarray(wind_y_fps, dtype=float), zero]),
+            jnp.asarray(cg_y_ft, dtype=float),
+            jnp.asarray(attach_y_ft, dtype=float),
+        ),
+    )
+    if frame is not None:
+        c = eqx.tree_at(lambda c: c.command_frame, c, jnp.asarray(float(frame)))
+    return c
+
+
+def test_crosswind_from_the_left_mirrors_one_from_the_right(cdt39):
+    fl, cond, p0, ts = cdt39
+    sim = cj.make_simulator("standard", OPT6)
+    right, left = (sim(p0, _lateral(cond, s * 20.0, s * 0.25, s * 2 / 12), ts) for s in (1, -1))
+    assert int(right.status) == 0 and int(left.status) == 0
+    for k, bound in MIRROR_BOUNDS.items():
+        a, b = np.asarray(right.channels[k]), np.asarray(left.channels[k])
+        m = np.isfinite(a)
+        assert np.array_equal(m, np.isfinite(b)), k
+        sign = -1.0 if k in FLIP else 1.0
+        err = np.max(np.abs(a[m] - sign * b[m]))
+        assert err <= bound, (k, err)
+    for k, t in right.events.items():
+        t, t2 = float(t), float(left.events[k])
+        assert (np.isnan(t) and np.isnan(t2)) or abs(t - t2) <= 1e-7, (k, t, t2)
+    # out of the plane: a real response, of opposite signs
+    out_r, out_l = right.outputs, left.outputs
+    assert float(out_r["handover_y_ft"]) > 1.0
+    for k in ("handover_y_ft", "handover_roll_deg", "handover_yaw_deg"):
+        assert abs(float(out_r[k]) + float(out_l[k])) < 1e-4, k
+    assert (
+        abs(float(out_r["handover_alpha_total_deg"]) - float(out_l["handover_alpha_total_deg"]))
+        < 1e-4
+    )
+    assert np.nanmax(np.abs(np.asarray(right.channels["yaw_deg"]))) > 1.0
+
+
+def test_head_wind_in_3d_is_the_planar_head_wind(cdt39):
+    fl = cdt39[0]
+    wind = (-15.0, 0.0, 4.0)  # head wind and a down-draught, ft/s
+    planar, six = (cj.simulate(fl, options=o, wind_fps=wind) for o in (OPT3, OPT6))
+    still = cj.simulate(fl, options=OPT3)
+    assert int(planar.status) == 0 and int(six.status) == 0
+    # the wind acts in the planar model (peak line load up by the higher dynamic pressure)
+    assert (
+        float(planar.outputs["peak_line_load_lbf"])
+        > float(still.outputs["peak_line_load_lbf"]) + 100
+    )
+    for k, bound in REDUCTION_BOUNDS.items():
+        a, b = np.asarray(planar.channels[k]), np.asarray(six.channels[k])
+        m = np.isfinite(a)
+        assert np.array_equal(m, np.isfinite(b)), k
+        if k == "line_load_lbf":
+            bound *= np.max(np.abs(a[m]))
+        assert np.max(np.abs(a[m] - b[m])) <= bound, (k, np.max(np.abs(a[m] - b[m])))
+    for k, t in planar.events.items():
+        t, t6 = float(t), float(six.events[k])
+        assert (np.isnan(t) and np.isnan(t6)) or abs(t - t6) <= 1e-7, (k, t, t6)
+    for k in FLIP:
+        assert np.nanmax(np.abs(np.asarray(six.channels[k]))) < 1e-10, k
+
+
+@pytest.mark.extended  # its own compiled program: the forward-mode Jacobian (~6-8 min cold)
+def test_lateral_miss_derivatives_match_central_differences(cdt39):
+    """Forward mode (adjoint "forward") through every event vs central differences of the
+    primal simulator, the command frame held at the logic's own (so the discrete separation
+    command is the differentiable t_rc + n F): d(lateral miss, hand-over yaw)/d(W_y, CPSS CG y,
+    attach y) in still air, and d(lateral miss, ramp clear)/d(W_y) in a 20 ft/s crosswind.
+
+    Measured 2026-12-20 (CDT39, rtol 1e-9): in still air with steps (0.1 ft/s, 0.01 ft,
+    0.01 ft) the six agree to 1.0e-4 (hand-over yaw w.r.t. W_y; the others to 6e-6); with
+    steps 5x larger the crosswind's and the attach offset's differences are off by 20-190 %
+    (the attach's of the wrong sign; the CG shift's still 3e-5): the platform meets a guide
+    rail, so the map is smooth only within the 0.5 in rail clearance. In the crosswind the
+    lateral miss agrees to 3.4e-4 and the ramp clear to 1.1e-3 (h = 0.1 ft/s; 4.4e-4 and 3.2e-5
+    with h = 0.02 ft/s); there the offsets' differences do not converge (rail contact) and are
+    not tested."""
+    fl, cond, p0, ts = cdt39
+    sim = cj.make_simulator("standard", OPT6)
+    fwd = cj.make_simulator("standard", cj.sim_options("lumped", dof=6, adjoint="forward", **TIGHT))
+
+    def outs(s):
+        return np.array(
+            [float(s.outputs[k]) for k in ("handover_y_ft", "handover_yaw_deg")]
+            + [float(s.events["ramp_clear_s"])]
+        )
+
+    def check(x0, h, rows, cols, rtol):
+        base = sim(p0, _lateral(cond, *x0), ts)
+        n = (
+            float(base.events["separation_command_s"]) - float(base.events["ramp_clear_s"])
+        ) / cj.FRAME_S
+        frame = round(n)
+
+        def f(x):
+            s = fwd(p0, _lateral(cond, x[0], x[1], x[2], frame=frame), ts)
+            return jnp.stack(
+                [
+                    s.outputs["handover_y_ft"],
+                    s.outputs["handover_yaw_deg"],
+                    s.events["ramp_clear_s"],
+                ]
+            )
+
+        J = np.asarray(jax.jacfwd(f)(jnp.asarray(x0)))
+        for j in cols:
+            e = np.eye(3)[j] * h[j]
+            up, dn = (sim(p0, _lateral(cond, *(x0 + s * e), frame=frame), ts) for s in (1, -1))
+            assert int(up.status) == 0 and int(dn.status) == 0
+            fd = (outs(up) - outs(dn)) / (2 * h[j])
+            for i in rows:
+                assert abs(fd[i]) > 1e-5, (i, j, fd[i])  # a real dependence
+                assert J[i, j] == pytest.approx(fd[i], rel=rtol), (i, j, J[i, j], fd[i])
+
+    still = np.zeros(3)  # W_y ft/s, CPSS CG y ft, attach y ft
+    check(still, np.array([0.1, 0.01, 0.01]), rows=(0, 1), cols=(0, 1, 2), rtol=1e-3)
+    check(
+        np.array([20.0, 0.0, 0.0]), np.array([0.1, 0.01, 0.01]), rows=(0, 2), cols=(0,), rtol=4e-3
+    )
+
+
+def test_one_minus_cosine_gust_profile():
+    cond = cj.with_wind(
+        cj.conditions_from_flight(ROOT / "flights" / "CDT39"),
+        wind_fps=(1.0, 2.0, 3.0),
+        gust_fps=(0.0, 10.0, -4.0),
+        gust_start_s=0.5,
+        gust_length_s=2.0,
+    )
+    w = lambda t: np.asarray(cond.wind_at(jnp.asarray(t)))  # noqa: E731
+    steady = np.array([1.0, 2.0, 3.0])
+    for t in (-1.0, 0.5, 2.5, 4.0):
+        np.testing.assert_allclose(w(t), steady, atol=1e-12)
+    np.testing.assert_allclose(w(1.5), steady + [0.0, 10.0, -4.0], atol=1e-12)  # the peak
+    np.testing.assert_allclose(w(1.0), steady + [0.0, 5.0, -2.0], atol=1e-12)  # a quarter in
+    # no gust (length 0): finite, and its derivative w.r.t. the peak is 0
+    still = cj.with_wind(cond, gust_length_s=0.0)
+    np.testing.assert_array_equal(np.asarray(still.wind_at(jnp.asarray(1.5))), steady)
+    g = jax.grad(lambda a: eqx.tree_at(lambda c: c.gust_fps, still, a).wind_at(1.5)[1])(jnp.ones(3))
+    assert np.all(np.isfinite(g)) and np.all(np.asarray(g) == 0.0)
+    with pytest.raises(ValueError, match="wind_fps must have shape"):
+        cj.with_wind(cond, wind_fps=(1.0, 2.0))
+    with pytest.raises(ValueError, match="gust_length_s must be >= 0"):
+        cj.with_wind(cond, gust_length_s=-1.0)
+
+
+def test_planar_model_refuses_what_it_cannot_represent(tmp_path):
+    fl = cj.load_flight(ROOT / "flights" / "CDT39")
+    with pytest.raises(ValueError, match=r"wind_fps\[1\] \(lateral wind"):
+        cj.simulate(fl, options=OPT3, wind_fps=(0.0, 5.0, 0.0))
+    with pytest.raises(ValueError, match=r"gust_fps\[1\]"):
+        cj.simulate(fl, gust_fps=(0.0, 5.0, 0.0), gust_length_s=1.0)
+    cond = cj.conditions_from_flight(fl)
+    for name in ("cpss_cg_y_ft", "attach_y_ft"):
+        c = eqx.tree_at(lambda c, n=name: getattr(c, n), cond, jnp.asarray(0.1))
+        with pytest.raises(ValueError, match=name):
+            cj.check_planar(c)
+    cj.check_planar(cj.with_wind(cond, wind_fps=(-10.0, 0.0, 2.0)))  # in-plane: taken
+    p = argparse.ArgumentParser()
+    sim_cli.add_simulate_parser(p)
+    args = p.parse_args([str(fl.path), "--out", str(tmp_path / "o"), "--wind-fps", "0,5,0"])
+    with pytest.raises(DataError, match="--wind-fps"):
+        sim_cli.cmd_simulate(args)
