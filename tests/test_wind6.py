@@ -20,6 +20,7 @@ import pytest
 import cpasjax as cj
 from cpasjax import sim_cli
 from cpasjax.errors import DataError
+from cpasjax.io.outputs import HANDOVER_LATERAL, events_dict
 
 ROOT = Path(__file__).parent.parent
 TIGHT = dict(rtol=1e-9, atol=1e-9, deck_rtol=1e-10)  # as tests/test_sequence6.py
@@ -113,6 +114,8 @@ def test_crosswind_from_the_left_mirrors_one_from_the_right(cdt39):
         < 1e-4
     )
     assert np.nanmax(np.abs(np.asarray(right.channels["yaw_deg"]))) > 1.0
+    ev = events_dict(right)  # events.json of cpasjax simulate --dof 6
+    assert all(ev[k] == float(out_r[k]) for k in HANDOVER_LATERAL)
 
 
 def test_head_wind_in_3d_is_the_planar_head_wind(cdt39):
@@ -138,6 +141,7 @@ def test_head_wind_in_3d_is_the_planar_head_wind(cdt39):
         assert (np.isnan(t) and np.isnan(t6)) or abs(t - t6) <= 1e-7, (k, t, t6)
     for k in FLIP:
         assert np.nanmax(np.abs(np.asarray(six.channels[k]))) < 1e-10, k
+    assert not set(HANDOVER_LATERAL) & set(events_dict(planar))  # planar: no lateral outputs
 
 
 @pytest.mark.extended  # its own compiled program: the forward-mode Jacobian (~6-8 min cold)

@@ -41,6 +41,14 @@ _FMT = {
 }
 #: The optional lateral columns of a 6-DOF run (docs/flight_format.md), after the BET columns.
 LATERAL = ("roll_deg", "yaw_deg", "p_dps", "r_dps", "ay_g", "vy_fps")
+#: Hand-over outputs of a 6-DOF solution (``Solution.outputs``; none in the planar model): PTV
+#: roll and yaw (3-2-1, deg), total angle of attack (deg) and the lateral miss (PTV y, ft).
+HANDOVER_LATERAL = (
+    "handover_roll_deg",
+    "handover_yaw_deg",
+    "handover_alpha_total_deg",
+    "handover_y_ft",
+)
 _FMT.update(
     roll_deg="{:.3f}",
     yaw_deg="{:.3f}",
@@ -82,7 +90,8 @@ def events_dict(sol: Solution) -> dict:
         dict: the :data:`EVENT_NAMES` times (s, t-RC axis), ``min_pitch_deg``, ``max_q_dps``
         (deg/s), window entry (flag, pitch deg, rate deg/s), hand-over alpha (deg), class, pitch
         (deg) and rate (deg/s), ``peak_loads_lbf`` (extraction line, reposition line, sling per
-        leg; lbf), the status text and the solver steps; None for a non-finite number.
+        leg; lbf), the status text and the solver steps, and for a 6-DOF solution
+        :data:`HANDOVER_LATERAL`; None for a non-finite number.
     """
     ev = {k: json_safe(float(sol.events[k])) for k in EVENT_NAMES}
     out = dict(ev)
@@ -107,6 +116,7 @@ def events_dict(sol: Solution) -> dict:
             "solver_steps": int(sol.steps),
         }
     )
+    out.update({k: o[k] for k in HANDOVER_LATERAL if k in o})  # 6-DOF
     return out
 
 

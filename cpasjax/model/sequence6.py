@@ -115,7 +115,7 @@ class Model6:
         attack (deg, 0..180) and lateral position y (ft, carried frame, + right: the lateral
         miss)."""
         euler = r6.euler_deg(y_end.body_quat[0])
-        return {
+        return {  # the names of cpasjax.io.outputs.HANDOVER_LATERAL
             "handover_roll_deg": euler[0],
             "handover_yaw_deg": euler[2],
             "handover_alpha_total_deg": aux_end["alpha_total_deg"][0],

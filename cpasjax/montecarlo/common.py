@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from ..errors import CpasError
+from ..io.outputs import HANDOVER_LATERAL
 
 FORMAT = "cpasjax-dispersions/1"
 RUN_FORMAT = "cpasjax-montecarlo/1"
@@ -64,13 +65,9 @@ OUTPUT_NAMES = (
     "peak_sling_lbf",
 )
 #: Hand-over outputs of the 6-DOF model (runs with ``dof=6``): PTV roll and yaw (3-2-1, deg),
-#: total angle of attack (deg) and the lateral miss (PTV y, ft, + right).
-LATERAL_OUTPUT_NAMES = (
-    "handover_roll_deg",
-    "handover_yaw_deg",
-    "handover_alpha_total_deg",
-    "handover_y_ft",
-)
+#: total angle of attack (deg) and the lateral miss (PTV y, ft, + right); one definition, the
+#: solution's (:data:`cpasjax.io.outputs.HANDOVER_LATERAL`).
+LATERAL_OUTPUT_NAMES = HANDOVER_LATERAL
 HANDOVER_CLASSES = ("apex_forward", "heat_shield_forward", "over_rotating")
 OK = "ok"
 WINDOW_NOT_ENTERED = "window never entered (command at window close)"
