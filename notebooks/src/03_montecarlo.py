@@ -106,3 +106,49 @@ for name, s in (("default dispersions", nominal), ("wide ac-rate factor", wide))
           f"{h['apex_forward']:9.3f} {h['heat_shield_forward']:11.3f} {h['over_rotating']:9.3f}"
           f" {s['physical_separation_s']['p50']:9.3f} {s['physical_separation_s']['p99']:9.3f}")
 assert nominal["counts"]["cases"] == wide["counts"]["cases"] == N
+
+# %% [markdown]
+# ## A crosswind study in 6-DOF
+#
+# The same in-plane dispersions plus a crosswind of 0-30 ft/s from any direction, run in the
+# 6-DOF model (`dof=6`; the planar model refuses lateral dispersions). The lateral miss at
+# hand-over (the PTV's y, ft) follows the lateral part of the air velocity; the in-plane part of
+# the wind (head or tail) moves the dynamic pressure and with it the separation time. Same seed:
+# the in-plane draws are those of the first cases of the default study.
+
+# %%
+N6 = 64
+disp6 = json.loads(mc.default_dispersions_text())
+disp6["variables"]["crosswind_speed_fps"] = {
+    "mode": "absolute", "distribution": "uniform", "range": [0.0, 30.0]}
+disp6["variables"]["crosswind_from_deg"] = {
+    "mode": "absolute", "distribution": "uniform", "range": [0.0, 360.0]}
+path6 = work / "crosswind.json"
+path6.write_text(json.dumps(disp6))
+cross = mc.run_montecarlo(FLIGHT, work / "crosswind", n=N6, seed=1, line="massless", dof=6,
+                          dispersions=path6, batch=N6, plots=False)
+c6 = cj.load_montecarlo(work / "crosswind").cases
+# lateral air velocity from the right: the crosswind's component across the heading
+w_lat = c6["crosswind_speed_fps"] * np.sin(np.radians(c6["crosswind_from_deg"]))
+fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
+for c, color in mc.CLASS_COLOR.items():
+    sel = c6["handover_class"] == c
+    axs[0].scatter(w_lat[sel], c6["handover_y_ft"][sel], s=8, color=color,
+                   label=c.replace("_", " "))
+axs[0].set_xlabel("lateral air velocity from the right, ft/s")
+axs[0].set_ylabel("lateral miss at hand-over (PTV y, + right), ft")
+axs[0].legend(fontsize=8)
+base = cases.iloc[:N6]
+axs[1].scatter(base["physical_separation_s"], c6["physical_separation_s"], s=8)
+lim = [np.nanmin(base["physical_separation_s"]), np.nanmax(base["physical_separation_s"])]
+axs[1].plot(lim, lim, "k", lw=0.8)
+axs[1].set_xlabel("physical separation, planar, still air, s")
+axs[1].set_ylabel("physical separation, 6-DOF, crosswind, s")
+for ax in axs:
+    ax.grid(alpha=0.3)
+fig.tight_layout()
+ok = np.isfinite(c6["handover_y_ft"]) & np.isfinite(w_lat)
+slope = np.polyfit(w_lat[ok], c6["handover_y_ft"][ok], 1)[0]
+print(f"lateral miss: {slope:.2f} ft per ft/s of lateral air velocity; "
+      f"window entered {cross['window_entry_fraction']['of_all_cases']:.3f} of {N6} cases")
+assert cross["counts"]["cases"] == N6
