@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
+
+from cpasjax import montecarlo as mc
+
 #: Known parameters of the same-model synthetic flights of test_fit.py and test_close_loop.py (near
 #: CDT39's reconstruction, all inside the bounds).
 TRUTH = {
@@ -15,3 +21,12 @@ TRUTH = {
     "wake_distance_in": 1100.0,
     "kcm_ptv": 0.95,
 }
+
+
+def load_chunks(out: Path) -> dict:
+    """The merged chunk arrays of the Monte Carlo run folder ``out`` (its chunks/*.npz)."""
+    chunks = []
+    for f in sorted((out / "chunks").glob("chunk_*.npz")):
+        with np.load(f) as z:
+            chunks.append({k: z[k] for k in z.files})
+    return mc.merge_chunks(chunks)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import load_chunks
 
 import cpasjax as cj
 from cpasjax import mc_cli
@@ -36,14 +37,6 @@ def run_cli(argv, sub="montecarlo") -> int:
         return mc_cli.cmd_montecarlo(p.parse_args(argv))
     mc_cli.add_window_tune_parser(p)
     return mc_cli.cmd_window_tune(p.parse_args(argv))
-
-
-def load_chunks(out: Path) -> dict:
-    chunks = []
-    for f in sorted((out / "chunks").glob("chunk_*.npz")):
-        with np.load(f) as z:
-            chunks.append({k: z[k] for k in z.files})
-    return mc.merge_chunks(chunks)
 
 
 def assert_same_results(a: Path, b: Path) -> None:

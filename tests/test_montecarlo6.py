@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import load_chunks
 
 import cpasjax as cj
 from cpasjax import mc_cli
@@ -39,14 +40,6 @@ def run_cli(argv) -> int:
     p = argparse.ArgumentParser()
     mc_cli.add_montecarlo_parser(p)
     return mc_cli.cmd_montecarlo(p.parse_args(argv))
-
-
-def load_chunks(out: Path) -> dict:
-    chunks = []
-    for f in sorted((out / "chunks").glob("chunk_*.npz")):
-        with np.load(f) as z:
-            chunks.append({k: z[k] for k in z.files})
-    return mc.merge_chunks(chunks)
 
 
 @pytest.mark.extended  # make test-full: its own 6-DOF Monte Carlo program, ~3 min cold on 2 cores

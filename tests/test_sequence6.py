@@ -124,19 +124,6 @@ MIRROR_BOUNDS = {
     "vy_fps": 1e-5,
     "beta_deg": 2e-5,
 }
-#: planar vs 6-DOF as tests/test_sequence6.py (measured with the head wind (-15, 0, 4) ft/s:
-#: pitch 1.1e-6 deg, q 2.0e-6 deg/s, az 1.4e-5 g, line load 7.8e-5 lbf, events 5.3e-10 s)
-REDUCTION_BOUNDS = {
-    "pitch_deg": 2e-5,
-    "q_dps": 5e-5,
-    "ax_g": 2e-5,
-    "az_g": 2e-4,
-    "vx_fps": 1e-5,
-    "vz_fps": 1e-5,
-    "alt_ft": 1e-5,
-    "x_ft": 1e-5,
-    "line_load_lbf": 3e-6,  # x the peak load
-}
 
 
 @pytest.fixture(scope="module")
@@ -204,18 +191,9 @@ def test_head_wind_in_3d_is_the_planar_head_wind(cdt39):
         float(planar.outputs["peak_line_load_lbf"])
         > float(still.outputs["peak_line_load_lbf"]) + 100
     )
-    for k, bound in REDUCTION_BOUNDS.items():
-        a, b = np.asarray(planar.channels[k]), np.asarray(six.channels[k])
-        m = np.isfinite(a)
-        assert np.array_equal(m, np.isfinite(b)), k
-        if k == "line_load_lbf":
-            bound *= np.max(np.abs(a[m]))
-        assert np.max(np.abs(a[m] - b[m])) <= bound, (k, np.max(np.abs(a[m] - b[m])))
-    for k, t in planar.events.items():
-        t, t6 = float(t), float(six.events[k])
-        assert (np.isnan(t) and np.isnan(t6)) or abs(t - t6) <= 1e-7, (k, t, t6)
-    for k in FLIP:
-        assert np.nanmax(np.abs(np.asarray(six.channels[k]))) < 1e-10, k
+    # the planar reduction's bounds (measured with this wind: pitch 1.1e-6 deg, q 2.0e-6 deg/s,
+    # az 1.4e-5 g, line load 7.8e-5 lbf, events 5.3e-10 s)
+    _check(planar, six)
     assert not set(HANDOVER_LATERAL) & set(events_dict(planar))  # planar: no lateral outputs
 
 
