@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import cpasjax as cj
-from cpasjax import sim_cli
+from cpasjax import exported, sim_cli
 from cpasjax.errors import DataError
 from cpasjax.io.outputs import HANDOVER_LATERAL, LATERAL, events_dict, trajectory_csv
 
@@ -154,7 +154,13 @@ def _lateral(cond, wind_y_fps, cg_y_ft=0.0, attach_y_ft=0.0, frame=None):
 def test_crosswind_from_the_left_mirrors_one_from_the_right(cdt39):
     fl, cond, p0, ts = cdt39
     sim = cj.make_simulator("standard", OPT6)
-    right, left = (sim(p0, _lateral(cond, s * 20.0, s * 0.25, s * 2 / 12), ts) for s in (1, -1))
+    right = sim(p0, _lateral(cond, 20.0, 0.25, 2 / 12), ts)
+    before = dict(exported.STATS)
+    left = sim(p0, _lateral(cond, -20.0, -0.25, -2 / 12), ts)
+    if exported.enabled():  # new lateral values run the same compiled program (nothing built)
+        assert exported.STATS["built"] == before["built"], exported.STATS
+        assert exported.STATS["loaded"] == before["loaded"], exported.STATS
+        assert exported.STATS["memory"] == before["memory"] + 1, exported.STATS
     assert int(right.status) == 0 and int(left.status) == 0
     for k, bound in MIRROR_BOUNDS.items():
         a, b = np.asarray(right.channels[k]), np.asarray(left.channels[k])
