@@ -148,6 +148,14 @@ def build_batch(base_params, base_cond, inputs: dict, n: int, rate_anchor_s: flo
     return p, c
 
 
+def lateral_air_velocity_fps(speed_fps, from_deg, velocity_fps, sideslip_deg):
+    """The lateral air velocity from the right, ft/s, of a crosswind of ``speed_fps`` from
+    ``from_deg`` (deg from the heading, + from the right) and an aircraft sideslip
+    ``sideslip_deg`` at ``velocity_fps``: S sin(psi) + V0 tan(beta) (arrays broadcast)."""
+    psi, beta = np.radians(from_deg), np.radians(sideslip_deg)
+    return speed_fps * np.sin(psi) + velocity_fps * np.tan(beta)
+
+
 def lateral_fields(c: dict, inputs: dict, n: int) -> dict:
     """The Conditions arrays of the out-of-plane dispersions (:data:`LATERAL_VARS`) of ``n``
     cases: the steady wind ``wind_fps`` (n, 3) = the flight's + the crosswind
@@ -169,7 +177,7 @@ def lateral_fields(c: dict, inputs: dict, n: int) -> dict:
     v0 = np.broadcast_to(np.asarray(c["velocity_fps"], dtype=float), (n,))
     w = np.zeros((n, 3))
     w[:, 0] = -speed * np.cos(psi)
-    w[:, 1] = -speed * np.sin(psi) - v0 * np.tan(np.radians(get("sideslip_deg")))
+    w[:, 1] = -lateral_air_velocity_fps(speed, get("crosswind_from_deg"), v0, get("sideslip_deg"))
     return {
         "wind_fps": c["wind_fps"] + w,
         "cpss_cg_y_ft": c["cpss_cg_y_ft"] + get("cpss_cg_dy_in") / 12.0,

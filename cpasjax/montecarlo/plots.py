@@ -10,6 +10,7 @@ import numpy as np
 from ..inference.stats import wilson_interval
 from ..io.atomic import atomic_savefig
 from .common import HANDOVER_CLASSES, OK
+from .draws import lateral_air_velocity_fps
 from .prepare import Setup
 from .summary import handover_classes, lateral_outputs, outcomes
 
@@ -182,9 +183,12 @@ def lateral_wind_fps(res: dict, s: Setup) -> np.ndarray:
         v = res.get("in_" + k)
         return np.full(n, float(s.nominal[k])) if v is None else np.asarray(v, dtype=float)
 
-    psi = np.radians(get("crosswind_from_deg"))
-    beta = np.radians(get("sideslip_deg"))
-    return get("crosswind_speed_fps") * np.sin(psi) + get("velocity_fps") * np.tan(beta)
+    return lateral_air_velocity_fps(
+        get("crosswind_speed_fps"),
+        get("crosswind_from_deg"),
+        get("velocity_fps"),
+        get("sideslip_deg"),
+    )
 
 
 def plot_lateral(res: dict, s: Setup, okm, cls, path: Path) -> Path:
