@@ -10,8 +10,9 @@ supplies the executable.
 - Key: a digest of the function's name, this package's source files, the versions of jax,
   jaxlib, equinox, diffrax, optimistix, lineax and numpy, the backend, x64, ``EQX_ON_ERROR``,
   the static part of the arguments (``eqx.partition(args, eqx.is_array)``; everything that is
-  not an array: configurations, options, line networks, Python numbers) and the shapes, dtypes
-  and weak types of the array part. A changed source file, option or shape is a new key, never
+  not an array: configurations, options, line networks, Python numbers) and the shapes and
+  dtypes of the array part (a weakly typed array, ``jnp.asarray(3.0)``, is made strong first:
+  the same program serves it). A changed source file, option or shape is a new key, never
   a stale program.
 - Only functions and classes of this package, the standard library and
   jax/numpy/equinox/diffrax/optimistix/lineax may appear in the static part (their code is in
@@ -188,6 +189,14 @@ def _aval(x) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
 
 
+def _strong(x):
+    """``x`` without its weak type (``jnp.asarray(3.0)`` is weakly typed, a flight's arrays are
+    not): one value passed either way must not build a second program."""
+    if getattr(x, "weak_type", False):
+        return jax.numpy.asarray(x, dtype=x.dtype)
+    return x
+
+
 class _Entry:
     def __init__(self, exported, out_def, out_static):
         self.call = jax.jit(exported.call)
@@ -216,6 +225,7 @@ class CachedJit:
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
             STATS["bypassed"] += 1
             return self._jit(*args, **kwargs)
+        leaves = [_strong(x) for x in leaves]
         if not enabled():
             release_if_crowded()  # a new compile may follow (the store cannot tell here)
             return self._jit(*args, **kwargs)

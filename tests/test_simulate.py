@@ -65,7 +65,10 @@ def test_held_command_frame(cdt39, massless_std):
         c = eqx.tree_at(lambda c: c.command_frame, cond, jnp.asarray(float(frame)))
         return massless_std(p0, c, ts)
 
+    from cpasjax import exported
+
     free = massless_std(p0, cond, ts)
+    built = exported.STATS["built"] + exported.STATS["loaded"]
     ev = {k: float(v) for k, v in free.events.items()}
     n = round((ev["separation_command_s"] - ev["ramp_clear_s"]) / F)
     assert np.ceil((ev["window_entry_s"] - ev["ramp_clear_s"]) / F - 1e-7) == n
@@ -88,55 +91,72 @@ def test_held_command_frame(cdt39, massless_std):
     assert float(early.events["separation_command_s"]) == pytest.approx(
         ev["ramp_clear_s"] + (n - 30) * F, abs=1e-12
     )
+    # the frames came as weakly typed jnp scalars, the flight's own as a strong array: one program
+    assert exported.STATS["built"] + exported.STATS["loaded"] == built
 
 
-@pytest.fixture(scope="session")
-def run_batch(cdt39, massless_std):
-    """A batch of 3 CDT39 cases through vmap of the default massless simulator: one compiled
-    program for the tests that batch (a second trace raises)."""
-    cond = cj.conditions_from_flight(cdt39)
-    ts = _padded(cdt39)
+def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std):
+    """The Monte Carlo's jit(vmap) lane program (4 lanes, massless, its grid and tolerances: the
+    program tests/test_montecarlo.py and test_hostile.py run, so the suite compiles it once).
 
-    @eqx.filter_jit
-    @eqx.debug.assert_max_traces(max_traces=1)
-    def run(pb):
-        return jax.vmap(lambda p: massless_std(p, cond, ts))(pb)
+    - vmap = loop, bit for bit: a case in a batch of four different cases gives the same arrays as
+      that case alone in every lane (the batched solve's finished lanes are masked, not stepped).
+    - the batch against the single-case simulator (the default program, massless_std's) on the
+      same times: to the tolerance only, because the single run's grid is the lane grid padded
+      to 1024 frames and the step sequence depends on the grid (measured 2026-12-20: 3,157 vs
+      3,267 steps; pitch 0.011 deg, q 0.057 deg/s, solver events 1.3e-7 s, window entry
+      2.2e-4 s at the Monte Carlo's rtol 1e-6).
+    - new values of the same shapes run the same program."""
+    from cpasjax import exported
+    from cpasjax.montecarlo import solve
 
-    return run
-
-
-def test_vmap_equals_loop_and_no_recompile(cdt39, massless_std, run_batch):
     cond = cj.conditions_from_flight(cdt39)
     p0 = cj.nominal_params_for(cdt39)
-    ts = _padded(cdt39)
-    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), p0)
+    opt = solve.mc_options("massless")
+    g = solve.make_grid(float(p0.t_inflation_s))
+    lanes = solve.lane_solver(
+        "standard", tuple(sorted(solve.options_dict(opt).items())), (g[0], g[-1], 100.0)
+    )
+    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 4), p0)
     batch = eqx.tree_at(
         lambda p: (p.cmq_wake, p.cds_ft2),
         batch,
-        (jnp.array([5.6, 3.0, 7.0]), jnp.array([460.0, 430.0, 490.0])),
+        (jnp.array([5.6, 3.0, 7.0, 5.0]), jnp.array([460.0, 430.0, 490.0, 470.0])),
     )
+    conds = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 4), cond)
+    out = lanes(batch, conds)
+    for i in (0, 1, 3):
+        alone = lanes(jax.tree_util.tree_map(lambda x, i=i: jnp.stack([x[i]] * 4), batch), conds)
+        for k in ("pitch_deg", "q_dps", "steps", "status"):
+            assert np.array_equal(alone[k][2], out[k][i], equal_nan=True), (i, k)
+        for k, t in out["events"].items():
+            assert np.array_equal(alone["events"][k][2], t[i], equal_nan=True), (i, k)
 
-    out = run_batch(batch)
-    for i in range(3):
-        one = massless_std(jax.tree_util.tree_map(lambda x, i=i: x[i], batch), cond, ts)
-        np.testing.assert_allclose(
-            out.channels["pitch_deg"][i],
-            one.channels["pitch_deg"],
-            rtol=1e-6,
-            atol=1e-5,
-            equal_nan=True,
-        )  # solver tolerance
-        assert float(out.events["physical_separation_s"][i]) == pytest.approx(
-            float(one.events["physical_separation_s"]), abs=1e-6
-        )
-    # new values, same shapes: no second trace (assert_max_traces raises otherwise)
-    out2 = run_batch(eqx.tree_at(lambda p: p.cmq, batch, batch.cmq + 0.1))
-    assert not np.allclose(out2.channels["pitch_deg"], out.channels["pitch_deg"], equal_nan=True)
+    one = cj.make_simulator("standard", opt)  # massless_std's program, the MC's tolerances
+    ts = jnp.asarray(cj.pad_grid(g, 1024)[0])
+    assert ts.shape == _padded(cdt39).shape
+    n = len(g)
+    for i in range(4):
+        single = one(jax.tree_util.tree_map(lambda x, i=i: x[i], batch), cond, ts)
+        assert int(out["status"][i]) == int(single.status) == 0
+        for k, bound in (("pitch_deg", 0.03), ("q_dps", 0.15)):
+            d = np.abs(out[k][i] - np.asarray(single.channels[k])[:n])
+            assert np.nanmax(d) <= bound, (i, k, np.nanmax(d))
+        for k, t in single.events.items():
+            t, t2 = float(t), float(out["events"][k][i])
+            bound = 1e-3 if k == "window_entry_s" else 1e-6
+            assert (np.isnan(t2) and np.isnan(t)) or abs(t2 - t) <= bound, (i, k, t2 - t)
+
+    before = dict(exported.STATS)
+    out2 = lanes(eqx.tree_at(lambda p: p.cmq, batch, batch.cmq + 0.1), conds)
+    if exported.enabled():  # new values, same shapes: nothing built or loaded
+        assert exported.STATS["built"] == before["built"]
+        assert exported.STATS["loaded"] == before["loaded"]
+    assert not np.allclose(out2["pitch_deg"], out["pitch_deg"], equal_nan=True)
 
     # the simulator itself: new parameter values reuse its compiled program (the program
     # store's counters: nothing new built or loaded; checked when the store is on, as in CI)
-    from cpasjax import exported
-
+    ts = _padded(cdt39)
     massless_std(p0, cond, ts)
     before = dict(exported.STATS)
     massless_std(p0.replace(cds_ft2=470.0, kcm_ptv=0.9), cond, ts)
@@ -205,7 +225,7 @@ def test_flights_with_table2_values(test_id):
         assert abs(ev[k] - fl.events[k]) < 0.15, (k, ev[k], fl.events[k])
 
 
-def test_solution_to_xarray(cdt39, massless_std, run_batch):
+def test_solution_to_xarray(cdt39, massless_std):
     """Solution.to_xarray: channels over time_s with units, NaN where not valid; a batch gets a
     case axis and its events as case variables."""
     cond = cj.conditions_from_flight(cdt39)
@@ -223,8 +243,8 @@ def test_solution_to_xarray(cdt39, massless_std, run_batch):
     assert ds.attrs["status_message"] == sol.status_message()
     seg = [k for k in ds.data_vars if ds[k].ndim == 2]
     assert seg and all(ds[k].dims[0] == "time_s" for k in seg)
-    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), p0)
-    bsol = run_batch(batch)
+    # a batch of 3 (what vmap of the simulator returns: a leading case axis on every array)
+    bsol = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), sol)
     bds = bsol.to_xarray()
     assert bds["pitch_deg"].dims == ("case", "time_s") and bds.sizes["case"] == 3
     assert np.allclose(
