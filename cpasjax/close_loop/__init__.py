@@ -20,7 +20,7 @@ Pieces:
 * **Discrepancy**: a 10-weight B-spline pitch moment and a 10-weight B-spline body-z normal force
   fitted jointly with the base, ridge priors ``w_k ~ N(0, SPLINE_PRIOR_LBF_FT^2)`` and
   ``N(0, FORCE_PRIOR_LBF^2)``; its effective dof is trace((A + R)^-1 A) over the spline columns.
-  A second compiled function (:data:`K_DISC` tangents) serves it.
+  The one compiled function serves it, :data:`K` tangent columns at a time (:func:`evaluate_ext`).
 * **Model selection** (:func:`close_loop`, :func:`_decide`): every library candidate is refitted
   to the LM's convergence criteria (from the Gauss-Newton projection and, where the cost is flat
   at zero, from non-zero starts). BIC = chi^2_eff + k ln N_eff under the residuals' own noise

@@ -192,9 +192,8 @@ def project_candidates(
 
 def project_effect(problem: fit.Problem, v: np.ndarray, w: np.ndarray, name: str) -> np.ndarray:
     """The Gauss-Newton step of the library effect ``name``'s amplitude coordinates (with the base
-    columns beside them), as :func:`project_candidates` gives it, from one evaluation of the
-    first compiled function: no spline columns, so a fit with one effect never compiles the
-    second (K_DISC) function."""
+    columns beside them), as :func:`project_candidates` gives it, from one evaluation (at most
+    :data:`K` columns: one call of the compiled function)."""
     amp = amplitude_indices(name)
     ev = evaluate_ext(problem, v, list(range(N_BASE)) + amp)
     r = w * ev.e

@@ -30,11 +30,12 @@ _COORDS.append(("gust_vz_fps", None, 10.0))
 N_BASE = len(PARAM_NAMES)
 N_EFF = len(_COORDS)
 N_ALL = N_BASE + N_EFF
-#: Jacobian columns of the compiled function used by every fit with at most K free directions
-#: (baseline, library candidates, the effect as a model option): 9 base + 10.
+#: Jacobian columns of the one compiled function (9 base + 10): a fit with at most K free
+#: directions (baseline, library candidates, the effect as a model option) is one call per
+#: evaluation, a wider one (the discrepancy) K columns per call (residual.evaluate_ext).
 K = N_BASE + N_SPLINE
-#: Jacobian columns of the second compiled function (the spline discrepancy): 9 base + the
-#: moment and force spline weights + up to 3 coordinates of a library effect (nested test).
+#: Free directions of the spline discrepancy fit: 9 base + the moment and force spline weights
+#: + up to 3 coordinates of a library effect (nested test); two calls of the K-wide function.
 K_DISC = N_BASE + 2 * N_SPLINE + 3
 EFFECT_SCALES = {f"{f}" + ("" if c is None else f"[{c}]"): s for f, c, s in _COORDS}
 _SCALE = np.array([s for _, _, s in _COORDS])

@@ -15,7 +15,6 @@ from .coords import (
     _BOUNDS,
     _SCALE,
     DEFAULT_EFFECT_VALUES,
-    K_DISC,
     N_ALL,
     N_BASE,
     K,
@@ -90,18 +89,27 @@ def _evaluate_ext(problem, v0, D):
 
 
 def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evaluation:
-    """Residual at v and its Jacobian along the unit directions ``cols`` (indices into v, at most
-    K_DISC); jac is (n_res, len(cols)). Up to K directions use the first compiled function, more
-    the second (K_DISC tangents)."""
+    """Residual at v and its Jacobian along the unit directions ``cols`` (indices into v); jac is
+    (n_res, len(cols)).
+
+    One compiled function of :data:`K` tangent directions serves every width: more than K
+    directions (the spline discrepancy's K_DISC) are evaluated K at a time and the columns
+    joined. A second function of K_DISC tangents would save one primal solve per discrepancy
+    evaluation (~1.3x there) but costs its own compile (~100-200 s, in every cold process and
+    test session); the residual and the solution are those of the first call (the primal is the
+    same in every call: the step sizes do not depend on the tangents)."""
     cols = list(cols)
-    if len(cols) > K_DISC:
-        raise ValueError(f"at most {K_DISC} free directions, got {len(cols)}")
-    D = np.zeros((N_ALL, K if len(cols) <= K else K_DISC))
-    for j, i in enumerate(cols):
-        D[i, j] = 1.0
-    out = _evaluate_ext(problem, jnp.asarray(v, dtype=float), jnp.asarray(D))
-    out = jax.tree_util.tree_map(np.asarray, out)
-    return eqx.tree_at(lambda o: o.jac, out, out.jac[:, : len(cols)])
+    chunks = [cols[i : i + K] for i in range(0, len(cols), K)] or [[]]
+    x = jnp.asarray(v, dtype=float)
+    out, jacs = None, []
+    for chunk in chunks:
+        D = np.zeros((N_ALL, K))
+        for j, i in enumerate(chunk):
+            D[i, j] = 1.0
+        ev = jax.tree_util.tree_map(np.asarray, _evaluate_ext(problem, x, jnp.asarray(D)))
+        out = ev if out is None else out
+        jacs.append(ev.jac[:, : len(chunk)])
+    return eqx.tree_at(lambda o: o.jac, out, np.concatenate(jacs, axis=1))
 
 
 def initial_v(u_base: np.ndarray) -> np.ndarray:
