@@ -23,6 +23,18 @@ TRUTH = {
 }
 
 
+def grids(flight):
+    """(ts, n, loads_ts, n_loads) of a shipped flight: its BET frames padded as ``cj.simulate``
+    pads them (1024) and a 1 kHz loads grid over the BET span (4096): the shapes of the lumped
+    simulator's program that tests/test_accuracy.py and tests/test_sequence6.py share."""
+    import cpasjax as cj
+
+    t = np.asarray(flight.bet.time_s)
+    ts, n = cj.pad_grid(t, 1024)
+    lts, nl = cj.pad_grid(np.round(np.arange(t[0], t[-1], 1e-3), 6), 4096)
+    return ts, n, lts, nl
+
+
 def load_chunks(out: Path) -> dict:
     """The merged chunk arrays of the Monte Carlo run folder ``out`` (its chunks/*.npz)."""
     chunks = []

@@ -13,6 +13,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from helpers import grids
 
 import cpasjax as cj
 
@@ -37,9 +38,7 @@ def runs():
     fl = cj.load_flight(FLIGHTS / "CDT39")
     cond = cj.conditions_from_flight(fl)
     p0 = cj.nominal_params_for(fl)
-    ts, n = cj.pad_grid(fl.bet.time_s, 256)
-    t_bet = np.asarray(fl.bet.time_s)
-    lts, nl = cj.pad_grid(np.round(np.arange(t_bet[0], t_bet[-1], 1e-3), 6), 4096)
+    ts, n, lts, nl = grids(fl)  # the shapes of test_sequence6's planar runs: one program
     default = cj.make_simulator(fl.configuration, cj.sim_options("lumped"))
     reference = cj.make_simulator(fl.configuration, cj.sim_options("lumped", **REFERENCE))
     params = [p0, p0.replace(cmq=float(p0.cmq) + 2.0, cds_ft2=float(p0.cds_ft2) * 1.1, n_fill=5.5)]

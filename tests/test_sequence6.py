@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import grids
 
 import cpasjax as cj
 from cpasjax import exported, sim_cli
@@ -42,13 +43,23 @@ BOUNDS = {
     "x_ft": 1e-5,
     "line_load_lbf": 3e-6,  # x the peak load
 }
+#: every load of the 1 kHz grid (planar Solution.loads), x its peak: as the line load channel
+LOADS_BOUND = 3e-6
+
+
+def _run(fl, options, cond=None, params=None):
+    """The simulation on the flight's BET frames and a 1 kHz loads grid (helpers.grids: the
+    shapes test_accuracy's runs have, so the planar program is shared), padding trimmed."""
+    ts, n, lts, nl = grids(fl)
+    cond = cj.conditions_from_flight(fl) if cond is None else cond
+    params = cj.nominal_params_for(fl) if params is None else params
+    sim = cj.make_simulator(fl.configuration, options)
+    return sim(params, cond, jnp.asarray(ts), jnp.asarray(lts)).trim(n, nl)
 
 
 def _pair(test_id):
     fl = cj.load_flight(ROOT / "flights" / test_id)
-    runs = {
-        dof: cj.simulate(fl, options=cj.sim_options("lumped", dof=dof, **TIGHT)) for dof in (3, 6)
-    }
+    runs = {dof: _run(fl, cj.sim_options("lumped", dof=dof, **TIGHT)) for dof in (3, 6)}
     return fl, runs[3], runs[6]
 
 
@@ -64,6 +75,13 @@ def _check(planar, six):
     for k, t in planar.events.items():
         t, t6 = float(t), float(six.events[k])
         assert (np.isnan(t) and np.isnan(t6)) or abs(t - t6) <= 1e-7, (k, t, t6)
+    assert planar.loads and set(planar.loads) == set(six.loads)
+    for k, a in planar.loads.items():  # every line and segment on the 1 kHz grid
+        a, b = np.asarray(a), np.asarray(six.loads[k])
+        m = np.isfinite(a)
+        assert np.array_equal(m, np.isfinite(b)), k
+        err = np.max(np.abs(a[m] - b[m]), initial=0.0)
+        assert err <= LOADS_BOUND * max(np.max(np.abs(a[m]), initial=0.0), 1.0), (k, err)
     for k in ("min_pitch_deg", "max_q_dps", "window_entry_pitch_deg", "handover_alpha_deg"):
         assert abs(float(planar.outputs[k]) - float(six.outputs[k])) <= 1e-4, k
     for k in ("roll_deg", "yaw_deg", "p_dps", "r_dps", "ay_g", "vy_fps", "y_ft", "beta_deg"):
@@ -129,8 +147,9 @@ MIRROR_BOUNDS = {
 @pytest.fixture(scope="module")
 def cdt39():
     fl = cj.load_flight(ROOT / "flights" / "CDT39")
-    ts = jnp.asarray(cj.pad_grid(fl.bet.time_s, 1024)[0])  # cj.simulate's grid
-    return fl, cj.conditions_from_flight(fl), cj.nominal_params_for(fl), ts
+    ts, _, lts, _ = grids(fl)  # cj.simulate's frames and a 1 kHz loads grid (as _run)
+    p0 = cj.nominal_params_for(fl)
+    return fl, cj.conditions_from_flight(fl), p0, jnp.asarray(ts), jnp.asarray(lts)
 
 
 def _lateral(cond, wind_y_fps, cg_y_ft=0.0, attach_y_ft=0.0, frame=None):
@@ -152,11 +171,11 @@ def _lateral(cond, wind_y_fps, cg_y_ft=0.0, attach_y_ft=0.0, frame=None):
 
 
 def test_crosswind_from_the_left_mirrors_one_from_the_right(cdt39):
-    fl, cond, p0, ts = cdt39
+    fl, cond, p0, ts, lts = cdt39
     sim = cj.make_simulator("standard", OPT6)
-    right = sim(p0, _lateral(cond, 20.0, 0.25, 2 / 12), ts)
+    right = sim(p0, _lateral(cond, 20.0, 0.25, 2 / 12), ts, lts)
     before = dict(exported.STATS)
-    left = sim(p0, _lateral(cond, -20.0, -0.25, -2 / 12), ts)
+    left = sim(p0, _lateral(cond, -20.0, -0.25, -2 / 12), ts, lts)
     if exported.enabled():  # new lateral values run the same compiled program (nothing built)
         assert exported.STATS["built"] == before["built"], exported.STATS
         assert exported.STATS["loaded"] == before["loaded"], exported.STATS
@@ -189,8 +208,9 @@ def test_crosswind_from_the_left_mirrors_one_from_the_right(cdt39):
 def test_head_wind_in_3d_is_the_planar_head_wind(cdt39):
     fl = cdt39[0]
     wind = (-15.0, 0.0, 4.0)  # head wind and a down-draught, ft/s
-    planar, six = (cj.simulate(fl, options=o, wind_fps=wind) for o in (OPT3, OPT6))
-    still = cj.simulate(fl, options=OPT3)
+    windy = cj.with_wind(cj.conditions_from_flight(fl), wind)
+    planar, six = (_run(fl, o, cond=windy) for o in (OPT3, OPT6))
+    still = _run(fl, OPT3)
     assert int(planar.status) == 0 and int(six.status) == 0
     # the wind acts in the planar model (peak line load up by the higher dynamic pressure)
     assert (
@@ -218,7 +238,7 @@ def test_lateral_miss_derivatives_match_central_differences(cdt39):
     lateral miss agrees to 3.4e-4 and the ramp clear to 1.1e-3 (h = 0.1 ft/s; 4.4e-4 and 3.2e-5
     with h = 0.02 ft/s); there the offsets' differences do not converge (rail contact) and are
     not tested."""
-    fl, cond, p0, ts = cdt39
+    fl, cond, p0, ts, lts = cdt39
     sim = cj.make_simulator("standard", OPT6)
     fwd = cj.make_simulator("standard", cj.sim_options("lumped", dof=6, adjoint="forward", **TIGHT))
 
@@ -229,7 +249,7 @@ def test_lateral_miss_derivatives_match_central_differences(cdt39):
         )
 
     def check(x0, h, rows, cols, rtol):
-        base = sim(p0, _lateral(cond, *x0), ts)
+        base = sim(p0, _lateral(cond, *x0), ts, lts)
         n = (
             float(base.events["separation_command_s"]) - float(base.events["ramp_clear_s"])
         ) / cj.FRAME_S
@@ -248,7 +268,7 @@ def test_lateral_miss_derivatives_match_central_differences(cdt39):
         J = np.asarray(jax.jacfwd(f)(jnp.asarray(x0)))
         for j in cols:
             e = np.eye(3)[j] * h[j]
-            up, dn = (sim(p0, _lateral(cond, *(x0 + s * e), frame=frame), ts) for s in (1, -1))
+            up, dn = (sim(p0, _lateral(cond, *(x0 + s * e), frame=frame), ts, lts) for s in (1, -1))
             assert int(up.status) == 0 and int(dn.status) == 0
             fd = (outs(up) - outs(dn)) / (2 * h[j])
             for i in rows:
