@@ -523,6 +523,18 @@ def _loads_fn(spec, effects, evaluate_fn=None):
     return fn
 
 
+def _after_solve(fn, ts, ys, t_end, y_end, args):
+    """``fn(t, y, args)`` on every saved time of a phase, vectorised. The times after the
+    phase's end (its event came first: diffrax leaves inf there) take the end state, so every
+    evaluation is finite (the frames are not the phase's; :meth:`_PhaseRunner.assemble` drops them) and
+    no derivative passes through an inf."""
+    reached = ts <= t_end
+    ys = jax.tree_util.tree_map(
+        lambda a, e: jnp.where(reached.reshape(reached.shape + (1,) * e.ndim), a, e), ys, y_end
+    )
+    return jax.vmap(lambda t, y: fn(t, y, args))(ts, ys)
+
+
 def _crossing(ts, g, valid):
     """First rising zero crossing of frames ``g`` (linear interpolation); nan if none."""
     ok = valid[:-1] & valid[1:] & (g[:-1] < 0.0) & (g[1:] >= 0.0)
@@ -709,19 +721,14 @@ class _PhaseRunner:
             rtol=self.deck_rtol if deck else self.rtol, atol=self.deck_rtol if deck else self.atol
         )
         args = (self.params, self.cond, self.system, ctx, None)
-        subs = [
-            diffrax.SubSaveAt(
-                ts=jnp.clip(self.ts, ta, tb),
-                fn=self.m.frame_fn(spec, self.effects, self.line_sizes),
-            ),
-            diffrax.SubSaveAt(t1=True),
-        ]
+        # the solve saves the state only; the frame outputs (a right-hand side each) are
+        # evaluated after it, vectorised over the frames (inside the step loop they were one
+        # frame at a time, ~40 % of a run)
+        frame_ts = jnp.clip(self.ts, ta, tb)
+        subs = [diffrax.SubSaveAt(ts=frame_ts), diffrax.SubSaveAt(t1=True)]
         if self.loads_ts is not None:
-            subs.append(
-                diffrax.SubSaveAt(
-                    ts=jnp.clip(self.loads_ts, ta, tb), fn=self.m.loads_fn(spec, self.effects)
-                )
-            )
+            loads_ts = jnp.clip(self.loads_ts, ta, tb)
+            subs.append(diffrax.SubSaveAt(ts=loads_ts))
         event = (
             diffrax.Event(event_fn, root_finder=self.root, direction=True)
             if event_fn is not None
@@ -764,8 +771,15 @@ class _PhaseRunner:
             if event_fn is not None
             else jnp.asarray(True)
         )
-        self.frames.append(sol.ys[0])
-        self.loadframes.append(sol.ys[2] if self.loads_ts is not None else None)
+        frame_fn = self.m.frame_fn(spec, self.effects, self.line_sizes)
+        self.frames.append(_after_solve(frame_fn, frame_ts, sol.ys[0], t_end, y_end, args))
+        self.loadframes.append(
+            _after_solve(
+                self.m.loads_fn(spec, self.effects), loads_ts, sol.ys[2], t_end, y_end, args
+            )
+            if self.loads_ts is not None
+            else None
+        )
         self.bounds.append((ta, t_end if event_fn is not None else tb))
         return t_end, y_end, triggered
 
