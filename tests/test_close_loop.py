@@ -24,23 +24,26 @@ from cpasjax import close_loop_cli, fit
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
 #: The fast tier: massless line (a same-model synthetic flight), two candidates, 4 LM iterations
-#: that stop at the first small gain, no command-frame search (it is tested in tests/test_fit.py
-#: and runs in the extended cases here: OPT_EXTENDED), no amplitude-ladder starts (their selection
-#: logic: test_amplitude_ladder_continues_the_cheapest_probe); the finer-model table with the
-#: defaults is tests/test_close_loop_unseen.py (extended).
+#: that stop at the first small gain, the command-frame search one frame each way after the
+#: baseline and the best candidate (the default: two frames, two candidates; the search itself is
+#: tested in tests/test_fit.py), no amplitude-ladder starts (their selection logic:
+#: test_amplitude_ladder_continues_the_cheapest_probe); the finer-model table with the defaults
+#: is tests/test_close_loop_unseen.py (extended).
 OPT = cl.CloseLoopOptions(
     line="massless",
     max_iter=4,
     baseline_stages=False,
     n_candidates=2,
     strict=False,
-    frame_search=0,
+    frame_search=1,
+    frame_search_candidates=1,
     ladder=(),
     verbose=False,
 )
-#: The extended cases: 8 LM iterations and the command-frame search one frame each way after the
-#: baseline and the best candidate (the default: two frames, two candidates).
-OPT_EXTENDED = dataclasses.replace(OPT, max_iter=8, frame_search=1, frame_search_candidates=1)
+OPT_EXTENDED = dataclasses.replace(OPT, max_iter=8)
+#: The clean flight without the command-frame search (the search runs in the tip-off case): two
+#: baseline refits fewer in the suite's slowest test.
+OPT_CLEAN = dataclasses.replace(OPT, frame_search=0)
 #: Undeclared library effects of the synthetic flights (Effects field -> value).
 #: Sizes as found in the shipped flights (CDT39's tip-off moment ~3.4e4 lbf ft), large enough that
 #: the declared model's best fit misses the pitch rate by >= 2x the 0.3 deg/s noise.
@@ -71,7 +74,8 @@ def _run(base, case: str, effects=None, conditions=None, seed=0) -> cl.CloseLoop
         syn = cl.synthetic_with_effect(
             target, problem, truth, effects, conditions=conditions, seed=seed
         )
-        _CACHE[case] = cl.close_loop(syn, start=truth, options=OPT, problem=problem)
+        opt = OPT_CLEAN if effects is None else OPT
+        _CACHE[case] = cl.close_loop(syn, start=truth, options=opt, problem=problem)
     return _CACHE[case]
 
 
@@ -181,10 +185,7 @@ def test_fit_with_effect_recovers_the_tipoff_moment(base):
     # the one-effect projection: the same step from the first compiled function alone
     step = cl.project_effect(syn_problem, v0, w, "tipoff_moment")
     np.testing.assert_allclose(step, proj["tipoff_moment"]["_step"], rtol=1e-8, atol=1e-12)
-    # with the command-frame search (one frame each way): without it the joint fit stalls at the
-    # frame boundary the effect moves the command across (KCm_ptv 5 sigma off, measured)
-    opt = dataclasses.replace(OPT, frame_search=1, frame_search_candidates=1)
-    res = cl.fit_with_effect(syn, "tipoff_moment", start=truth, options=opt, problem=problem)
+    res = cl.fit_with_effect(syn, "tipoff_moment", start=truth, options=OPT, problem=problem)
     assert cl.trace_count() == before  # the close-loop function, no new compile
     d = res.to_dict()
     amp = d["effect"]["parameters"]["tipoff_moment_lbf_ft"]

@@ -526,8 +526,8 @@ def _loads_fn(spec, effects, evaluate_fn=None):
 def _after_solve(fn, ts, ys, t_end, y_end, args):
     """``fn(t, y, args)`` on every saved time of a phase, vectorised. The times after the
     phase's end (its event came first: diffrax leaves inf there) take the end state, so every
-    evaluation is finite (the frames are not the phase's; :meth:`_PhaseRunner.assemble` drops them) and
-    no derivative passes through an inf."""
+    evaluation is finite (those frames are not the phase's: :meth:`_PhaseRunner.assemble`
+    drops them) and no derivative passes through an inf."""
     reached = ts <= t_end
     ys = jax.tree_util.tree_map(
         lambda a, e: jnp.where(reached.reshape(reached.shape + (1,) * e.ndim), a, e), ys, y_end
