@@ -832,16 +832,26 @@ def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
     """``cpasjax fit --effect NAME``: the declared-model fit, then the nine parameters and the
     effect's fields jointly (:func:`cpasjax.close_loop.fit_with_effect`); fit.json gains
     "effect" and "declared_model". Returns the exit status (0 converged, 1 not)."""
-    from types import SimpleNamespace
-
     from cpasjax import close_loop as CL
-    from cpasjax.config import PARAM_UNITS
 
     opt = CL.CloseLoopOptions(**_option_kwargs(args, line))
     res = CL.fit_with_effect(target, args.effect, start=start, options=opt)
+    return write_effect_fit(res, opt, args, line)
+
+
+def write_effect_fit(res, opt, args: argparse.Namespace, line: str) -> int:
+    """The outputs of ``cpasjax fit --effect`` for the result ``res`` of
+    :func:`cpasjax.close_loop.fit_with_effect` (run with ``opt``): fit.json, report.md with the
+    cost profile along the worst-determined direction, the plots, and the Table-2 terminal table,
+    in ``args.out``. Returns the exit status (0 converged, 1 not)."""
+    from types import SimpleNamespace
+
+    from cpasjax import close_loop as CL
+    from cpasjax.config import PARAM_NAMES, PARAM_UNITS
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = res.to_dict() | {"line": line, "data_selection": data_selection(args, target)}
+    doc = res.to_dict() | {"line": line, "data_selection": data_selection(args, res.target)}
     profile = None
     if int(res.fitted.ev.status) == 0 and doc.get("identifiability"):
         opt.say("cost profile along the worst-determined direction")
@@ -869,7 +879,7 @@ def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
         "| parameter | unit | declared model | with effect | 1-sigma |",
         "|---|---|---|---|---|",
     ]
-    for k in CL.PARAM_NAMES:
+    for k in PARAM_NAMES:
         md.append(
             f"| {k} | {PARAM_UNITS[k]} | {_fmt(res.baseline.base_values[k], 5)} | "
             f"{_fmt(res.fitted.base_values[k], 5)} | {_fmt(res.sigmas.get(k), 2)} |"

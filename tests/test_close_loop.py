@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from helpers import TRUTH
 
 import cpasjax as cj
 from cpasjax import close_loop as cl
-from cpasjax import close_loop_cli, fit
+from cpasjax import close_loop_cli, fit, fit_cli
 
 FLIGHTS = Path(__file__).parent.parent / "flights"
 #: The fast tier: massless line (a same-model synthetic flight), two candidates, 4 LM iterations
@@ -172,9 +173,10 @@ def test_cli_parser_and_report(base, tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))
 
 
-def test_fit_with_effect_recovers_the_tipoff_moment(base):
+def test_fit_with_effect_recovers_the_tipoff_moment(base, tmp_path, capsys):
     """The effect as a model option (cpasjax fit --effect): amplitude within 3 sigma of the truth,
-    the nine parameters too, and the declared-model baseline reported beside it."""
+    the nine parameters too, and the declared-model baseline reported beside it; the CLI's
+    outputs of the result (fit.json, report.md with the cost profile, plots, Table-2 text)."""
     target, problem, truth = base
     syn = cl.synthetic_with_effect(target, problem, truth, LIBRARY_CASES["tipoff_moment"], seed=4)
     v0 = cl.initial_v(fit.to_unconstrained(fit.params_to_vector(truth), target.bounds))
@@ -197,6 +199,23 @@ def test_fit_with_effect_recovers_the_tipoff_moment(base):
     assert d["rms"]["q_dps"] <= 0.5 * d["declared_model"]["rms"]["q_dps"]
     assert d["bic"] < d["declared_model"]["bic"]
     assert set(d["correlation"]["names"]) >= {"tipoff_moment_lbf_ft", "tipoff_center_s"}
+    # what `cpasjax fit --effect` writes for this result (make demo's path)
+    parser = argparse.ArgumentParser(prog="cpasjax")
+    fit_cli.add_fit_parser(parser.add_subparsers(dest="command", required=True))
+    out = tmp_path / "fit"
+    args = parser.parse_args(
+        ["fit", str(FLIGHTS / "CDT39"), "--out", str(out), "--line", "massless", "--no-model-form"]
+        + ["--effect", "tipoff_moment"]
+    )
+    rc = fit_cli.write_effect_fit(res, OPT, args, "massless")
+    assert rc == (fit_cli.EXIT_OK if res.converged else fit_cli.EXIT_NOT_CONVERGED)
+    doc = json.loads((out / "fit.json").read_text())
+    assert doc["effect"]["name"] == "tipoff_moment" and doc["line"] == "massless"
+    report = (out / "report.md").read_text()
+    for k in cj.PARAM_NAMES:
+        assert f"| {k} |" in report, k
+    assert "tipoff_moment_lbf_ft" in report and "(timeseries.png)" in report
+    assert "with tipoff_moment" in capsys.readouterr().out
 
 
 def _residual_layout(n_t: int, rng, rho: float) -> np.ndarray:
