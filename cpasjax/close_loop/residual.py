@@ -95,9 +95,10 @@ def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evalu
     One compiled function of :data:`K` tangent directions serves every width: more than K
     directions (the spline discrepancy's K_DISC) are evaluated K at a time and the columns
     joined. A second function of K_DISC tangents would save one primal solve per discrepancy
-    evaluation (~1.3x there) but costs its own compile (~100-200 s, in every cold process and
-    test session); the residual and the solution are those of the first call (the primal is the
-    same in every call: the step sizes do not depend on the tangents)."""
+    evaluation (the suite's clean fast-tier flight: 137 s warm with two calls, 117 s with it)
+    but costs its own compile (100-130 s measured, in every cold process and test session).
+    The residual and the solution are those of the first call (the primal is the same in every
+    call: the step sizes do not depend on the tangents)."""
     cols = list(cols)
     chunks = [cols[i : i + K] for i in range(0, len(cols), K)] or [[]]
     x = jnp.asarray(v, dtype=float)

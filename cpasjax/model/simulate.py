@@ -723,7 +723,7 @@ class _PhaseRunner:
         args = (self.params, self.cond, self.system, ctx, None)
         # the solve saves the state only; the frame outputs (a right-hand side each) are
         # evaluated after it, vectorised over the frames (inside the step loop they were one
-        # frame at a time, ~40 % of a run)
+        # frame at a time: lumped Monte Carlo 167 -> 95 ms/case, docs/performance.md)
         frame_ts = jnp.clip(self.ts, ta, tb)
         subs = [diffrax.SubSaveAt(ts=frame_ts), diffrax.SubSaveAt(t1=True)]
         if self.loads_ts is not None:
