@@ -1,4 +1,4 @@
-"""Explicit (Tsit5, Dopri5) vs implicit (Kvaerno5) on the stiff lumped-line flights.
+"""Explicit (Tsit5, Dopri5) vs implicit (Kvaerno5, Rodas4) on the stiff lumped-line flights.
 
     python benchmarks/bench_solvers.py [FLIGHT]     (default CDT310: backstop, stiff Kevlar line)
 
@@ -47,7 +47,14 @@ def main(argv):
         "d min pitch deg | status |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    combos = [("tsit5", 1e-6), ("dopri5", 1e-6), ("kvaerno5", 1e-6), ("tsit5", 1e-8)]
+    combos = [
+        ("tsit5", 1e-6),
+        ("dopri5", 1e-6),
+        ("kvaerno5", 1e-6),
+        ("rodas4", 1e-6),
+        ("rodas4", 1e-5),
+        ("tsit5", 1e-8),
+    ]
     if len(argv) > 2:
         combos = [(argv[2], float(argv[3]) if len(argv) > 3 else 1e-6)]
     for solver, rtol in combos:

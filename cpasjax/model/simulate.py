@@ -40,6 +40,7 @@ from .dynamics import (
     rot,
 )
 from .network import build_network
+from .rosenbrock import Rodas4
 
 
 class Status(enum.IntEnum):
@@ -78,6 +79,9 @@ class SimOptions(eqx.Module):
 
     line: str = eqx.field(static=True, default="lumped")
     solver: str = eqx.field(static=True, default="tsit5")
+    """"tsit5" (default), "dopri5", "kvaerno5", "kencarp4" (diffrax) or "rodas4" (the Rosenbrock
+    method of :mod:`cpasjax.model.rosenbrock`: 3-4x fewer steps on the lumped lines, each ~3x
+    dearer on CPU; 5x slower under forward-mode differentiation, docs/performance.md)."""
     rtol: float = eqx.field(static=True, default=1e-6)
     atol: float = eqx.field(static=True, default=1e-6)
     max_steps: int = eqx.field(static=True, default=16384)
@@ -207,6 +211,8 @@ def _solver(name):
         return diffrax.Dopri5()
     if name == "kvaerno5":
         return diffrax.Kvaerno5()
+    if name == "rodas4":
+        return Rodas4()
     if name == "kencarp4":
         return diffrax.Kvaerno4()
     raise ValueError(f"unknown solver {name!r}")
