@@ -319,6 +319,13 @@ class Conditions(eqx.Module):
     attach_y_ft: Any = eqx.field(default_factory=lambda: jnp.zeros(()))
     """Lateral (body y, right) offset of the extraction-line attach points on the platform (EFTC,
     backstop), ft (6-DOF only)."""
+    aircraft_roll_deg: Any = eqx.field(default_factory=lambda: jnp.zeros(()))
+    """Aircraft roll (bank) angle at release, deg, + right wing down, held through the run (6-DOF
+    only). The 6-DOF model then integrates in the aircraft's rolled carried frame (rotated by
+    this angle about x, through the aircraft CG: the deck, rails and lines as at zero roll,
+    gravity g (0, sin phi, cos phi), the wind rotated into it, altitudes from the level z) and
+    reports attitudes, positions and velocities in the level carried frame
+    (:func:`cpasjax.model.dynamics6.roll_dcm`)."""
     configuration: str = eqx.field(static=True, default="standard")
 
     def mated_mass_slug(self):
@@ -561,9 +568,9 @@ def with_wind(
 
 def check_planar(cond: Conditions) -> None:
     """What the planar model cannot represent, refused: ValueError naming the field if ``cond``
-    (concrete values) has a lateral (y) steady wind or gust, a lateral CPSS CG shift or a lateral
-    line-attach offset (the planar model takes the wind's x and z components and ignores the
-    lateral fields; the 6-DOF model takes them all)."""
+    (concrete values) has a lateral (y) steady wind or gust, a lateral CPSS CG shift, a lateral
+    line-attach offset or an aircraft roll (the planar model takes the wind's x and z components
+    and ignores the lateral fields; the 6-DOF model takes them all)."""
     for name in ("wind_fps", "gust_fps"):
         v = np.asarray(getattr(cond, name), dtype=float)
         if np.any(v[..., 1] != 0.0):
@@ -571,11 +578,15 @@ def check_planar(cond: Conditions) -> None:
                 f"{name}[1] (lateral wind, ft/s) is {v[..., 1].tolist()}: the planar model (dof=3) "
                 "takes the x and z components only; use dof=6 for a lateral wind"
             )
-    for name in ("cpss_cg_y_ft", "attach_y_ft"):
+    for name, what in (
+        ("cpss_cg_y_ft", "lateral offset, ft"),
+        ("attach_y_ft", "lateral offset, ft"),
+        ("aircraft_roll_deg", "aircraft roll at release, deg"),
+    ):
         v = np.asarray(getattr(cond, name), dtype=float)
         if np.any(v != 0.0):
             raise ValueError(
-                f"{name} (lateral offset, ft) is {v.tolist()}: the planar model (dof=3) cannot "
+                f"{name} ({what}) is {v.tolist()}: the planar model (dof=3) cannot "
                 "represent it; use dof=6"
             )
 

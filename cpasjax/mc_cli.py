@@ -82,8 +82,8 @@ def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_defaul
         default=3,
         help="body model: 3 the planar pitch-plane model (default), 6 the 6-DOF one (needed by "
         "the out-of-plane dispersions crosswind_speed_fps, crosswind_from_deg, sideslip_deg, "
-        "cpss_cg_dy_in, attach_dy_in; cases.csv gains the hand-over roll, yaw, total angle and "
-        "lateral miss)",
+        "aircraft_roll_deg, cpss_cg_dy_in, attach_dy_in; cases.csv gains the hand-over roll, yaw, "
+        "total angle and lateral miss)",
     )
     p.add_argument(
         "--batch",

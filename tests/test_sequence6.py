@@ -205,6 +205,48 @@ def test_crosswind_from_the_left_mirrors_one_from_the_right(cdt39):
     assert all(ev[k] == float(out_r[k]) for k in HANDOVER_LATERAL)
 
 
+def test_aircraft_roll_at_release(cdt39):
+    """The aircraft rolled at release (6-DOF, Conditions.aircraft_roll_deg): on the deck the
+    rails hold the platform at the deck's roll; gravity's component along the deck shrinks by
+    cos(phi), so the vehicle leaves the ramp later; a roll to the left mirrors one to the right
+    (the lateral outputs change sign, the rest is equal); the same compiled program."""
+    fl, cond, p0, ts, lts = cdt39
+    sim = cj.make_simulator("standard", OPT6)
+
+    def rolled(phi):
+        return eqx.tree_at(lambda c: c.aircraft_roll_deg, cond, jnp.asarray(phi))
+
+    level = sim(p0, cond, ts, lts)
+    before = dict(exported.STATS)
+    right, left = sim(p0, rolled(5.0), ts, lts), sim(p0, rolled(-5.0), ts, lts)
+    if exported.enabled():
+        assert exported.STATS["built"] == before["built"], exported.STATS
+    assert int(right.status) == 0 and int(left.status) == 0
+    t = np.asarray(right.t_s)
+    deck = (t < float(right.events["aft_edge_off_s"])) & np.asarray(right.valid)
+    roll = np.asarray(right.channels["roll_deg"])[deck]
+    # measured 5.010-5.030 deg (the rails' compliance under the lateral weight component)
+    assert np.all(np.abs(roll - 5.0) < 0.05), (roll.min(), roll.max())
+    d_rc = float(right.events["ramp_clear_s"]) - float(level.events["ramp_clear_s"])
+    assert 1e-3 < d_rc < 5e-3, d_rc  # measured +2.85 ms
+    for k, bound in MIRROR_BOUNDS.items():
+        a, b = np.asarray(right.channels[k]), np.asarray(left.channels[k])
+        m = np.isfinite(a)
+        assert np.array_equal(m, np.isfinite(b)), k
+        sign = -1.0 if k in FLIP else 1.0
+        err = np.max(np.abs(a[m] - sign * b[m]))
+        assert err <= bound, (k, err)
+    for k, t_r in right.events.items():
+        t_r, t_l = float(t_r), float(left.events[k])
+        assert (np.isnan(t_r) and np.isnan(t_l)) or abs(t_r - t_l) <= 1e-7, (k, t_r, t_l)
+    out_r, out_l = right.outputs, left.outputs
+    for k in ("handover_y_ft", "handover_roll_deg", "handover_yaw_deg"):
+        assert abs(float(out_r[k]) + float(out_l[k])) < 1e-4, k
+    # rolled right (right wing down), the deck's centreline below the aircraft CG swings left
+    assert float(out_r["handover_y_ft"]) < -0.5
+    assert float(out_r["handover_roll_deg"]) > 1.0
+
+
 def test_head_wind_in_3d_is_the_planar_head_wind(cdt39):
     fl = cdt39[0]
     wind = (-15.0, 0.0, 4.0)  # head wind and a down-draught, ft/s
@@ -314,7 +356,7 @@ def test_planar_model_refuses_what_it_cannot_represent(tmp_path):
     with pytest.raises(ValueError, match=r"gust_fps\[1\]"):
         cj.simulate(fl, gust_fps=(0.0, 5.0, 0.0), gust_length_s=1.0)
     cond = cj.conditions_from_flight(fl)
-    for name in ("cpss_cg_y_ft", "attach_y_ft"):
+    for name in ("cpss_cg_y_ft", "attach_y_ft", "aircraft_roll_deg"):
         c = eqx.tree_at(lambda c, n=name: getattr(c, n), cond, jnp.asarray(0.1))
         with pytest.raises(ValueError, match=name):
             cj.check_planar(c)

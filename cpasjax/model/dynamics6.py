@@ -16,6 +16,12 @@ ratios to Iyy (default 1, products of inertia zero), which the reduction does no
 Wind (``Conditions.wind_at``): the air-relative velocity is v + V0 e_x - W(t) at the chute node
 and at the bodies' moment reference centres. Lateral offsets: ``Conditions.cpss_cg_y_ft``
 (:func:`body_cgs6`) and ``attach_y_ft`` (:func:`attach_points6`).
+Aircraft roll at release (``Conditions.aircraft_roll_deg``, phi): the state lives in the
+aircraft's rolled carried frame (the level one rotated by phi about x through the aircraft CG, so
+the deck, rails and lines are as at zero roll); gravity is g (0, sin phi, cos phi) there
+(:func:`gravity_fps2`), the wind is rotated into it and altitudes come from the level z
+(:func:`level_z_ft`); outputs go back to the level frame with :func:`roll_dcm` /
+:func:`to_level`. A constant rotation of an inertial frame is inertial: nothing else changes.
 Effects (:mod:`cpasjax.model.effects`) are planar and not yet taken here.
 """
 
@@ -43,7 +49,19 @@ from .dynamics import (
     line_forces,
 )
 
-__all__ = ["State6", "System6", "attach_points6", "body_cgs6", "evaluate6", "lift", "project"]
+__all__ = [
+    "State6",
+    "System6",
+    "attach_points6",
+    "body_cgs6",
+    "evaluate6",
+    "gravity_fps2",
+    "level_z_ft",
+    "lift",
+    "project",
+    "roll_dcm",
+    "to_level",
+]
 
 IN_PER_FT = 12.0
 
@@ -150,6 +168,48 @@ def lift(y: State) -> State6:
     )
 
 
+def roll_dcm(cond: Conditions):
+    """(3, 3) rotation from the aircraft's rolled carried frame to the level one: about x by the
+    aircraft roll phi (``Conditions.aircraft_roll_deg``, + right wing down)."""
+    phi = jnp.radians(jnp.asarray(cond.aircraft_roll_deg, dtype=float))
+    c, s, one, zero = jnp.cos(phi), jnp.sin(phi), jnp.ones_like(phi), jnp.zeros_like(phi)
+    return jnp.stack(
+        [jnp.stack([one, zero, zero]), jnp.stack([zero, c, -s]), jnp.stack([zero, s, c])]
+    )
+
+
+def gravity_fps2(cond: Conditions, g_fps2):
+    """(3,) gravitational acceleration in the rolled carried frame, ft/s^2: R^T (0, 0, g)."""
+    phi = jnp.radians(jnp.asarray(cond.aircraft_roll_deg, dtype=float))
+    return jnp.stack([0.0 * phi, g_fps2 * jnp.sin(phi), g_fps2 * jnp.cos(phi)])
+
+
+def level_z_ft(cond: Conditions, pos_ft):
+    """Level-frame z (ft, down) of rolled-frame positions ``pos_ft`` (..., 3)."""
+    phi = jnp.radians(jnp.asarray(cond.aircraft_roll_deg, dtype=float))
+    return jnp.sin(phi) * pos_ft[..., 1] + jnp.cos(phi) * pos_ft[..., 2]
+
+
+def to_level(y: State6, cond: Conditions) -> State6:
+    """``y`` (rolled carried frame) in the level carried frame: positions, velocities and the
+    attitude quaternions rotated by :func:`roll_dcm` (body rates, in body axes, unchanged)."""
+    R = roll_dcm(cond)
+    half = 0.5 * jnp.radians(jnp.asarray(cond.aircraft_roll_deg, dtype=float))
+    q_roll = jnp.stack([jnp.cos(half), jnp.sin(half), 0.0 * half, 0.0 * half])
+    rot = lambda v: jnp.einsum("ij,...j->...i", R, v)  # noqa: E731
+    return eqx.tree_at(
+        lambda s: (s.body_pos_ft, s.body_vel_fps, s.body_quat, s.node_pos_ft, s.node_vel_fps),
+        y,
+        (
+            rot(y.body_pos_ft),
+            rot(y.body_vel_fps),
+            r6.quat_mul(q_roll, y.body_quat),
+            rot(y.node_pos_ft),
+            rot(y.node_vel_fps),
+        ),
+    )
+
+
 def project(y6: State6) -> tuple[State, dict[str, Any]]:
     """The planar projection of a 6-DOF state and its out-of-plane residue (lateral node and body
     positions and velocities, roll, yaw, p, r), which a planar run keeps at zero."""
@@ -210,7 +270,8 @@ def evaluate6(
         ``moment_body_lbf_ft`` (nb, 3) on the bodies (gravity excluded).
     """
     net = spec.network
-    g = system.g_fps2
+    g = gravity_fps2(cond, system.g_fps2)  # (3,), the rolled carried frame
+    R_roll = roll_dcm(cond)
     mass, iyy, _ = body_props(spec, system, cond)
     nb = spec.n_bodies
     cg = body_cgs6(nb, system, cond)
@@ -234,12 +295,12 @@ def evaluate6(
     # --- chute drag (Eqs. 27-31): air-relative velocity v + V0 e_x - W(t) ------------------------
     k = net.drag_node
     zero = 0.0 * cond.velocity_fps
-    v_wind = jnp.stack([cond.velocity_fps, zero, zero]) - cond.wind_at(t)
+    v_wind = jnp.stack([cond.velocity_fps, zero, zero]) - R_roll.T @ cond.wind_at(t)
     v_c = y.node_vel_fps[k] + v_wind
-    rho_c = cond.density(-(y.node_pos_ft[k, 2] + ctx.ac_z_ft))
+    rho_c = cond.density(-(level_z_ft(cond, y.node_pos_ft[k]) + ctx.ac_z_ft))
     drag, cds, _ = chute_drag_lbf(t, v_c, rho_c, params, cond, system)
     f_nodes = f_nodes + drag * (jnp.arange(net.n_nodes) == k)[:, None]
-    a_nodes = f_nodes / jnp.asarray(net.node_mass_slug)[:, None] + jnp.array([0.0, 0.0, g])
+    a_nodes = f_nodes / jnp.asarray(net.node_mass_slug)[:, None] + g
 
     # --- bodies ----------------------------------------------------------------------------------
     sel = (ab[None, :] == jnp.arange(nb)[:, None]).astype(float)
@@ -278,7 +339,7 @@ def evaluate6(
         out = []
         for i in range(nb):
             v_body = R[i].T @ (v_mrc[i] + v_wind)
-            rho = cond.density(-(r_mrc[i, 2] + ctx.ac_z_ft))
+            rho = cond.density(-(level_z_ft(cond, r_mrc[i]) + ctx.ac_z_ft))
             if nb == 1:
                 qd = wake_blend(edge[0] - r_mrc[i, 0], params.wake_distance_in / IN_PER_FT)
                 cmq = effective_cmq(qd, params.cmq_wake, params.cmq)  # Eq. 8 blended (MODEL 5)

@@ -146,7 +146,7 @@ def euler_deg(quat):
 
 
 def rigid_body_rhs(
-    y: Body6, body: RigidBody6, force_earth_lbf, moment_body_lbf_ft, g_fps2: float = 32.174
+    y: Body6, body: RigidBody6, force_earth_lbf, moment_body_lbf_ft, g_fps2: Any = 32.174
 ) -> Body6:
     """Time derivative of one body's state under an applied force (earth frame, lbf; gravity is
     added here) and moment about the CG (body axes, lbf ft).
@@ -156,12 +156,15 @@ def rigid_body_rhs(
         body: mass (slug) and inertia tensor (slug ft^2, body axes).
         force_earth_lbf: (3,) applied force, earth frame, lbf (without weight).
         moment_body_lbf_ft: (3,) applied moment about the CG, body axes, lbf ft.
-        g_fps2: gravity, ft/s^2 (earth +z).
+        g_fps2: gravity, ft/s^2: a scalar (along earth +z) or the (3,) vector in the earth
+            frame (a rolled frame's, :func:`cpasjax.model.dynamics6.gravity_fps2`).
 
     Returns:
         The derivative as a :class:`Body6` (pos: ft/s, vel: ft/s^2, quat: 1/s, omega: rad/s^2).
     """
-    acc = force_earth_lbf / body.mass_slug + jnp.array([0.0, 0.0, g_fps2])
+    g = jnp.asarray(g_fps2)
+    g_vec = jnp.stack([0.0 * g, 0.0 * g, g]) if g.ndim == 0 else g
+    acc = force_earth_lbf / body.mass_slug + g_vec
     w = y.omega_rps
     n2 = jnp.sum(y.quat * y.quat)
     dquat = 0.5 * quat_mul(y.quat, jnp.concatenate([jnp.zeros(1), w])) + (

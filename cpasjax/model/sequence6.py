@@ -28,8 +28,11 @@ from .dynamics6 import (
     attach_points6,
     body_cgs6,
     evaluate6,
+    gravity_fps2,
+    level_z_ft,
     lift,
     planar_view,
+    to_level,
 )
 from .simulate import (
     _loads_fn,
@@ -106,20 +109,22 @@ class Model6:
         return eqx.tree_at(lambda s: s.body_pos_ft, y6, y6.body_pos_ft.at[:, 1].set(y_cg)), ctx
 
     @staticmethod
-    def pitch_rad(y: State6):
-        return _pitch_rad(y.body_quat[0])
+    def pitch_rad(y: State6, cond):
+        """Lead body's 3-2-1 pitch relative to the level frame, rad (the aircraft roll undone)."""
+        return _pitch_rad(to_level(y, cond).body_quat[0])
 
     @staticmethod
-    def handover_outputs(y_end: State6, aux_end):
-        """The PTV at hand-over out of the plane: 3-2-1 roll and yaw (deg), total angle of
-        attack (deg, 0..180) and lateral position y (ft, carried frame, + right: the lateral
-        miss)."""
-        euler = r6.euler_deg(y_end.body_quat[0])
+    def handover_outputs(y_end: State6, aux_end, cond):
+        """The PTV at hand-over out of the plane: 3-2-1 roll and yaw (deg, level frame), total
+        angle of attack (deg, 0..180) and lateral position y (ft, level carried frame, + right:
+        the lateral miss)."""
+        lv = to_level(y_end, cond)
+        euler = r6.euler_deg(lv.body_quat[0])
         return {  # the names of cpasjax.io.outputs.HANDOVER_LATERAL
             "handover_roll_deg": euler[0],
             "handover_yaw_deg": euler[2],
             "handover_alpha_total_deg": aux_end["alpha_total_deg"][0],
-            "handover_y_ft": y_end.body_pos_ft[0, 1],
+            "handover_y_ft": lv.body_pos_ft[0, 1],
         }
 
     @staticmethod
@@ -149,7 +154,7 @@ class Model6:
     @staticmethod
     def window_cond(t, y, args, **kw):
         params, cond, system, ctx, _ = args
-        th = jnp.degrees(Model6.pitch_rad(y))
+        th = jnp.degrees(Model6.pitch_rad(y, cond))
         return window_margin(t, th, jnp.degrees(Model6.q_rps(y)), cond, ctx)
 
     # --- network changes ----------------------------------------------------------------------
@@ -196,31 +201,34 @@ class Model6:
             R = r6.dcm(y.body_quat[0])
             # specific force (acceleration less gravity), body axes; zero acceleration (carried
             # by the aircraft) while locked, as in the plane
-            sf_b = R.T @ (dy.body_vel_fps[0] - jnp.array([0.0, 0.0, g]))
+            sf_b = R.T @ (dy.body_vel_fps[0] - gravity_fps2(cond, g))
+            lv = to_level(y, cond)  # attitudes, positions and velocities: the level frame
             tension = aux["tension_lbf"]
             loads = line_loads(net, tension)
             segs = segment_loads(net, tension, line_sizes)
             edge, e_deck = _edge(t, y, cond, system, ctx)
             r_aft = _point(y, _cgs(system, cond, 1), 0, _xz(system.aft_corner_ft))[0]
             v_b = aux["v_air_body_fps"][0]
-            euler = r6.euler_deg(y.body_quat[0])
+            euler = r6.euler_deg(lv.body_quat[0])
+            common = frame_common(
+                t, spec, y, aux, cond, ctx, loads, segs, edge, e_deck, r_aft, x=0, z=2
+            )
+            common["alt_ft"] = -(level_z_ft(cond, y.body_pos_ft[0]) + ctx.ac_z_ft)
             return {
-                "pitch_deg": jnp.degrees(Model6.pitch_rad(y)),
+                "pitch_deg": jnp.degrees(Model6.pitch_rad(y, cond)),
                 "q_dps": jnp.degrees(Model6.q_rps(y)),
                 "ax_g": sf_b[0] / g,
                 "az_g": sf_b[2] / g,
-                "vz_fps": y.body_vel_fps[0, 2],
-                **frame_common(
-                    t, spec, y, aux, cond, ctx, loads, segs, edge, e_deck, r_aft, x=0, z=2
-                ),
+                "vz_fps": lv.body_vel_fps[0, 2],
+                **common,
                 # out of the plane
                 "roll_deg": euler[0],
                 "yaw_deg": euler[2],
                 "p_dps": jnp.degrees(y.body_omega_rps[0, 0]),
                 "r_dps": jnp.degrees(y.body_omega_rps[0, 2]),
                 "ay_g": sf_b[1] / g,
-                "vy_fps": y.body_vel_fps[0, 1],
-                "y_ft": y.body_pos_ft[0, 1],
+                "vy_fps": lv.body_vel_fps[0, 1],
+                "y_ft": lv.body_pos_ft[0, 1],
                 "beta_deg": jnp.degrees(jnp.arctan2(v_b[1], jnp.sqrt(v_b[0] ** 2 + v_b[2] ** 2))),
                 "alpha_total_deg": aux["alpha_total_deg"][0],
             }

@@ -573,11 +573,12 @@ class _Planar:
     loads_fn = staticmethod(_loads_fn)
 
     @staticmethod
-    def pitch_rad(y):
+    def pitch_rad(y, cond):
+        """Lead body's pitch attitude, rad (``cond``: the 6-DOF model's frame needs it)."""
         return y.body_theta_rad[0]
 
     @staticmethod
-    def handover_outputs(y_end, aux_end):
+    def handover_outputs(y_end, aux_end, cond):
         """Model-specific hand-over outputs (the planar model has none)."""
         return {}
 
@@ -851,7 +852,7 @@ class _PhaseRunner:
             hit=hit,
             forced=forced,
             entered=entered,
-            pitch_in_deg=jnp.degrees(self.m.pitch_rad(y)),
+            pitch_in_deg=jnp.degrees(self.m.pitch_rad(y, self.cond)),
             q_in_dps=jnp.degrees(self.m.q_rps(y)),
             t_cmd=t_cmd,
         )
@@ -957,10 +958,10 @@ class _PhaseRunner:
             "window_entry_pitch_deg": win.pitch_in_deg,
             "window_entry_q_dps": win.q_in_dps,
             "handover_alpha_deg": handover_alpha,
-            "handover_pitch_deg": jnp.degrees(self.m.pitch_rad(y_end)),
+            "handover_pitch_deg": jnp.degrees(self.m.pitch_rad(y_end, self.cond)),
             "handover_q_dps": jnp.degrees(self.m.q_rps(y_end)),
             **peak,
-            **self.m.handover_outputs(y_end, aux_end),
+            **self.m.handover_outputs(y_end, aux_end, self.cond),
         }
         ch["alpha_capsule_deg"] = alpha_cap
         if self.effects is not None:  # sensor effects: measured rate = lagged true rate + bias

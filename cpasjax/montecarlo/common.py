@@ -39,12 +39,14 @@ OTHER_VARS = ("ac_rate_factor", "cpss_cg_dx_in", "cpss_cg_dz_in")
 #: Out-of-plane dispersions (the 6-DOF model only, ``dof=6``): crosswind speed (ft/s) and the
 #: direction it blows from (deg from the aircraft heading, + clockwise seen from above: 0 a head
 #: wind, 90 from the right), aircraft sideslip at release (deg, + the relative wind from the
-#: right; as the lateral air velocity -V0 tan(beta)), lateral CPSS CG shift and lateral
-#: extraction-line attach offset (in, + right). Nominal 0.
+#: right; as the lateral air velocity -V0 tan(beta)), aircraft roll at release (deg, + right wing
+#: down: Conditions.aircraft_roll_deg), lateral CPSS CG shift and lateral extraction-line attach
+#: offset (in, + right). Nominal 0.
 LATERAL_VARS = (
     "crosswind_speed_fps",
     "crosswind_from_deg",
     "sideslip_deg",
+    "aircraft_roll_deg",
     "cpss_cg_dy_in",
     "attach_dy_in",
 )
@@ -88,6 +90,7 @@ OTHER_BOUNDS = {
     "crosswind_speed_fps": (0.0, 200.0, "ft/s"),
     "crosswind_from_deg": (-360.0, 360.0, "deg"),
     "sideslip_deg": (-30.0, 30.0, "deg"),
+    "aircraft_roll_deg": (-30.0, 30.0, "deg"),
     "cpss_cg_dy_in": (-50.0, 50.0, "in"),
     "attach_dy_in": (-50.0, 50.0, "in"),
 }

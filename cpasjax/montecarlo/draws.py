@@ -162,7 +162,7 @@ def lateral_fields(c: dict, inputs: dict, n: int) -> dict:
     -S (cos psi, sin psi, 0) (speed S ft/s from direction psi, deg from the heading, + from the
     right) + the sideslip as the lateral air velocity (0, -V0 tan(beta), 0) (V0 the case's
     velocity); ``cpss_cg_y_ft`` and ``attach_y_ft`` (n,) the flight's + the lateral shifts
-    (in / 12).
+    (in / 12); ``aircraft_roll_deg`` (n,) the flight's + the drawn roll at release.
 
     Arguments:
         c: the batch's condition arrays (name -> (n, ...)), with ``velocity_fps``.
@@ -182,6 +182,7 @@ def lateral_fields(c: dict, inputs: dict, n: int) -> dict:
         "wind_fps": c["wind_fps"] + w,
         "cpss_cg_y_ft": c["cpss_cg_y_ft"] + get("cpss_cg_dy_in") / 12.0,
         "attach_y_ft": c["attach_y_ft"] + get("attach_dy_in") / 12.0,
+        "aircraft_roll_deg": c["aircraft_roll_deg"] + get("aircraft_roll_deg"),
     }
 
 
