@@ -5,6 +5,8 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 from .config import (
@@ -174,6 +176,7 @@ def simulate(
     gust_fps=None,
     gust_start_s=None,
     gust_length_s=None,
+    aircraft_roll_deg: float = 0.0,
 ) -> Solution:
     """Simulate a flight's conditions on its BET time base (and loads.csv base if ``loads``);
     ``line``: "auto" (:func:`default_line`), "lumped" or "massless"; ``effects``: model effects
@@ -184,14 +187,19 @@ def simulate(
     Wind (:attr:`~cpasjax.config.Conditions.wind_fps`; default none): ``wind_fps`` (3,) steady
     air-mass velocity over the ground, ft/s, carried-frame x forward, y right, z down;
     ``gust_fps`` (3,) peak of a 1-cosine gust from ``gust_start_s`` (s t-RC) lasting
-    ``gust_length_s`` (s). The planar model takes x and z only.
+    ``gust_length_s`` (s). The planar model takes x and z only. ``aircraft_roll_deg``: the
+    aircraft's roll at release, deg, + right wing down (6-DOF only;
+    :attr:`~cpasjax.config.Conditions.aircraft_roll_deg`).
 
     Raises:
-        ValueError: a lateral (y) wind or gust with the planar model, or a malformed wind
-            value (:func:`cpasjax.config.with_wind`), naming the field.
+        ValueError: a lateral (y) wind or gust or an aircraft roll with the planar model, or a
+            malformed wind value (:func:`cpasjax.config.with_wind`), naming the field.
     """
     fl = as_flight(flight)
     cond = with_wind(conditions_from_flight(fl), wind_fps, gust_fps, gust_start_s, gust_length_s)
+    if aircraft_roll_deg:
+        roll = jnp.asarray(float(aircraft_roll_deg))
+        cond = eqx.tree_at(lambda c: c.aircraft_roll_deg, cond, roll)
     opt = options or sim_options(resolve_line(line, fl.configuration), dof=dof)
     if opt.dof == 3:
         check_planar(cond)

@@ -77,12 +77,25 @@ def _add_wind_arguments(p: argparse.ArgumentParser) -> None:
         metavar="L",
         help="gust duration, s (default 0: no gust)",
     )
+    p.add_argument(
+        "--aircraft-roll-deg",
+        type=_roll_deg,
+        default=0.0,
+        metavar="PHI",
+        help="aircraft roll (bank) at release, deg, + right wing down (default 0; needs --dof 6)",
+    )
 
 
 def _float_s(text):
     from .io.inputs import ascii_float
 
     return ascii_float(-100.0, 100.0, "a time in s")(text)
+
+
+def _roll_deg(text):
+    from .io.inputs import ascii_float
+
+    return ascii_float(-60.0, 60.0, "an angle in deg")(text)
 
 
 def _length_s(text):
@@ -126,6 +139,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     }
     if wind["gust_fps"] is not None and wind["gust_length_s"] is None:
         raise DataError("--gust-fps", None, "given without --gust-length-s", "--gust-length-s L")
+    roll = float(getattr(args, "aircraft_roll_deg", 0.0) or 0.0)
+    if dof == 3 and roll != 0.0:
+        raise DataError(
+            "--aircraft-roll-deg",
+            None,
+            f"aircraft roll {roll:g} deg with the planar model",
+            "--dof 6, or a roll of 0",
+        )
     if dof == 3:
         for k in ("wind_fps", "gust_fps"):
             if wind[k] is not None and wind[k][1] != 0.0:
@@ -144,7 +165,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     t0 = time.perf_counter()
     sol = api.simulate(
-        fl, params, line=line, loads=fl.loads is not None, effects=effects, dof=dof, **wind
+        fl,
+        params,
+        line=line,
+        loads=fl.loads is not None,
+        effects=effects,
+        dof=dof,
+        aircraft_roll_deg=roll,
+        **wind,
     )
     status = int(sol.status)
     wall = time.perf_counter() - t0

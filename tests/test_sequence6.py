@@ -240,11 +240,56 @@ def test_aircraft_roll_at_release(cdt39):
         t_r, t_l = float(t_r), float(left.events[k])
         assert (np.isnan(t_r) and np.isnan(t_l)) or abs(t_r - t_l) <= 1e-7, (k, t_r, t_l)
     out_r, out_l = right.outputs, left.outputs
-    for k in ("handover_y_ft", "handover_roll_deg", "handover_yaw_deg"):
+    for k in (
+        "handover_y_ft",
+        "handover_roll_deg",
+        "handover_yaw_deg",
+        "handover_x_axis_out_of_plane_deg",
+        "handover_y_axis_bank_deg",
+    ):
         assert abs(float(out_r[k]) + float(out_l[k])) < 1e-4, k
     # rolled right (right wing down), the deck's centreline below the aircraft CG swings left
     assert float(out_r["handover_y_ft"]) < -0.5
     assert float(out_r["handover_roll_deg"]) > 1.0
+
+
+def test_handover_axis_angles_are_defined_through_vertical_pitch():
+    """The hand-over's axis angles (body x out of the pitch plane, body y from the horizontal)
+    are smooth through 90 deg pitch, where the 3-2-1 roll and yaw are ill-defined (a body
+    tipped 2 deg out of the plane: its Euler roll swings by 28 deg between 89.5 and 90.5 deg
+    pitch)."""
+    from cpasjax.model import rigid6 as r6
+    from cpasjax.model.dynamics6 import State6
+    from cpasjax.model.sequence6 import MODEL6
+
+    cond = cj.conditions_from_flight(cj.load_flight(ROOT / "flights" / "CDT39"))
+
+    def outputs(pitch_deg):
+        # the body tipped 2 deg out of the plane about the level x axis, then pitched
+        q_tip = r6.quat_from_euler(jnp.radians(2.0), 0.0, 0.0)
+        q = r6.quat_mul(q_tip, r6.quat_from_euler(0.0, jnp.radians(pitch_deg), 0.0))
+        y = State6(
+            body_pos_ft=jnp.zeros((1, 3)),
+            body_quat=q[None],
+            body_vel_fps=jnp.zeros((1, 3)),
+            body_omega_rps=jnp.zeros((1, 3)),
+            node_pos_ft=jnp.zeros((1, 3)),
+            node_vel_fps=jnp.zeros((1, 3)),
+            theta_ac_rad=jnp.zeros(()),
+        )
+        o = MODEL6.handover_outputs(y, {"alpha_total_deg": jnp.zeros(1)}, cond)
+        return {k: float(v) for k, v in o.items()}
+
+    below, above = outputs(89.5), outputs(90.5)
+    assert abs(below["handover_roll_deg"] - above["handover_roll_deg"]) > 20.0
+    for k in ("handover_x_axis_out_of_plane_deg", "handover_y_axis_bank_deg"):
+        assert abs(below[k] - above[k]) < 1e-3, (k, below[k], above[k])
+    # the tip about level x: the y axis 2 deg from horizontal at any pitch, the x axis
+    # asin(sin(pitch) sin(2 deg)) out of the plane
+    for th, o in ((89.5, below), (90.5, above), (30.0, outputs(30.0))):
+        assert abs(o["handover_y_axis_bank_deg"] - 2.0) < 1e-9
+        x_out = np.degrees(np.arcsin(np.sin(np.radians(th)) * np.sin(np.radians(2.0))))
+        assert abs(o["handover_x_axis_out_of_plane_deg"] - x_out) < 1e-9
 
 
 def test_head_wind_in_3d_is_the_planar_head_wind(cdt39):
@@ -366,3 +411,10 @@ def test_planar_model_refuses_what_it_cannot_represent(tmp_path):
     args = p.parse_args([str(fl.path), "--out", str(tmp_path / "o"), "--wind-fps", "0,5,0"])
     with pytest.raises(DataError, match="--wind-fps"):
         sim_cli.cmd_simulate(args)
+    with pytest.raises(ValueError, match="aircraft_roll_deg"):
+        cj.simulate(fl, aircraft_roll_deg=3.0)
+    args = p.parse_args([str(fl.path), "--out", str(tmp_path / "o"), "--aircraft-roll-deg", "3"])
+    with pytest.raises(DataError, match="--aircraft-roll-deg"):
+        sim_cli.cmd_simulate(args)
+    with pytest.raises(SystemExit):  # outside +-60 deg: argparse's error
+        p.parse_args([str(fl.path), "--out", str(tmp_path / "o"), "--aircraft-roll-deg", "90"])

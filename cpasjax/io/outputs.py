@@ -42,12 +42,17 @@ _FMT = {
 #: The optional lateral columns of a 6-DOF run (docs/flight_format.md), after the BET columns.
 LATERAL = BET_LATERAL_COLUMNS
 #: Hand-over outputs of a 6-DOF solution (``Solution.outputs``; none in the planar model): PTV
-#: roll and yaw (3-2-1, deg), total angle of attack (deg) and the lateral miss (PTV y, ft).
+#: roll and yaw (3-2-1, deg: singular at 90 deg pitch, where they jump by 180 deg), total angle
+#: of attack (deg), the lateral miss (PTV y, ft) and two angles defined at every attitude: the
+#: PTV's body x axis out of the vertical pitch plane (deg, + toward the right) and its body y
+#: (pitch) axis from the horizontal (deg, + right side down), both level frame, 0 in the plane.
 HANDOVER_LATERAL = (
     "handover_roll_deg",
     "handover_yaw_deg",
     "handover_alpha_total_deg",
     "handover_y_ft",
+    "handover_x_axis_out_of_plane_deg",
+    "handover_y_axis_bank_deg",
 )
 _FMT.update(
     roll_deg="{:.3f}",

@@ -116,15 +116,25 @@ class Model6:
     @staticmethod
     def handover_outputs(y_end: State6, aux_end, cond):
         """The PTV at hand-over out of the plane: 3-2-1 roll and yaw (deg, level frame), total
-        angle of attack (deg, 0..180) and lateral position y (ft, level carried frame, + right:
-        the lateral miss)."""
+        angle of attack (deg, 0..180), lateral position y (ft, level carried frame, + right:
+        the lateral miss), the body x axis' angle out of the vertical pitch plane and the body y
+        axis' angle from the horizontal (deg; asin of the level components, defined at every
+        attitude)."""
         lv = to_level(y_end, cond)
         euler = r6.euler_deg(lv.body_quat[0])
+        R = r6.dcm(lv.body_quat[0])  # body -> level: column 0 the body x axis, 1 the y axis
+
+        def asin_deg(x):
+            return jnp.degrees(jnp.arcsin(jnp.clip(x, -1.0, 1.0)))
+
         return {  # the names of cpasjax.io.outputs.HANDOVER_LATERAL
             "handover_roll_deg": euler[0],
             "handover_yaw_deg": euler[2],
             "handover_alpha_total_deg": aux_end["alpha_total_deg"][0],
             "handover_y_ft": lv.body_pos_ft[0, 1],
+            # defined at every attitude (the Euler roll and yaw are not near 90 deg pitch)
+            "handover_x_axis_out_of_plane_deg": asin_deg(R[1, 0]),
+            "handover_y_axis_bank_deg": asin_deg(R[2, 1]),
         }
 
     @staticmethod

@@ -194,7 +194,8 @@ def lateral_wind_fps(res: dict, s: Setup) -> np.ndarray:
 def plot_lateral(res: dict, s: Setup, okm, cls, path: Path) -> Path:
     """A 6-DOF run's out-of-plane hand-over: the lateral miss (PTV y, ft) against the lateral
     air velocity from the right (:func:`lateral_wind_fps`), by hand-over class, and histograms
-    of the hand-over roll, yaw and total angle of attack (deg) of the successful cases ``okm``.
+    of the hand-over axis angles (x axis out of the pitch plane, y axis from the horizontal) and
+    total angle of attack (deg) of the successful cases ``okm``.
     Returns ``path``."""
     import matplotlib.pyplot as plt
 
@@ -206,9 +207,11 @@ def plot_lateral(res: dict, s: Setup, okm, cls, path: Path) -> Path:
     axs[0].set_xlabel("lateral air velocity from the right, ft/s")
     axs[0].set_ylabel("lateral miss at hand-over (PTV y, + right), ft")
     axs[0].legend(fontsize=7)
+    # the two axis angles rather than the 3-2-1 roll and yaw, which jump by 180 deg near 90 deg
+    # pitch (hand-over pitch reaches it in the tail of the distribution)
     panels = (
-        ("hand-over roll, deg", "out_handover_roll_deg"),
-        ("hand-over yaw, deg", "out_handover_yaw_deg"),
+        ("PTV x axis out of pitch plane (+ right), deg", "out_handover_x_axis_out_of_plane_deg"),
+        ("PTV y axis from horizontal (+ right down), deg", "out_handover_y_axis_bank_deg"),
         ("hand-over total angle of attack, deg", "out_handover_alpha_total_deg"),
     )
     for ax, (lab, k) in zip(axs[1:], panels, strict=True):
