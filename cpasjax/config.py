@@ -143,6 +143,41 @@ def _line_spec(d: dict) -> LineSpec:
     )
 
 
+def _yaw_table(aero: dict, name: str) -> AeroTable | None:
+    """The optional yaw-plane table ``aerodynamics.<name>_yaw_plane`` of a reference dict (the
+    6-DOF model's non-axisymmetric switch; the package's reference has none): the pitch tables'
+    format, its angle the yaw-plane sideslip atan2(v, u) in deg from -180 to 180, CN the side
+    force coefficient (+ toward -y at + sideslip, as CN toward -z at + alpha) and Cm the yaw
+    moment coefficient (+ nose left at + sideslip, as Cm nose up at + alpha). None if absent."""
+    key = f"{name}_yaw_plane"
+    if key not in aero:
+        return None
+    d = aero[key]
+    field = f"aerodynamics.{key}"
+    try:
+        cols = {k: np.asarray(d[k], dtype=float) for k in ("alpha_deg", "ca_nd", "cn_nd", "cm_nd")}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(
+            "cpas_reference.json", field, f"unreadable table ({exc})",
+            "lists alpha_deg, ca_nd, cn_nd, cm_nd of numbers",
+        ) from None  # fmt: skip
+    a = cols["alpha_deg"]
+    if (
+        a.ndim != 1
+        or a.size < 2
+        or any(c.shape != a.shape for c in cols.values())
+        or not all(np.all(np.isfinite(c)) for c in cols.values())
+        or np.any(np.diff(a) <= 0)
+        or a[0] > -180.0
+        or a[-1] < 180.0
+    ):
+        raise DataError(
+            "cpas_reference.json", field, "not a table over -180..180 deg",
+            "equal-length finite lists, alpha_deg strictly increasing from <= -180 to >= 180",
+        )  # fmt: skip
+    return _table(d)
+
+
 def _table(d: dict) -> AeroTable:
     return AeroTable(
         alpha_deg=jnp.asarray(d["alpha_deg"], dtype=float),
@@ -197,6 +232,13 @@ class System(eqx.Module):
     programmer_distance_ft: float
     handover_duration_s: float
     release_fraction_of_weight: float
+    mated_yaw_aero: AeroTable | None = None
+    """Optional yaw-plane table of the mated vehicle (6-DOF only, :func:`_yaw_table`): with it
+    the 6-DOF aerodynamics are two-plane (non-axisymmetric), without it axisymmetric."""
+    ptv_yaw_aero: AeroTable | None = None
+    """Optional yaw-plane table of the PTV alone (as ``mated_yaw_aero``)."""
+    cpss_yaw_aero: AeroTable | None = None
+    """Optional yaw-plane table of the CPSS alone (as ``mated_yaw_aero``)."""
 
     @staticmethod
     def from_reference(ref: dict | None = None) -> System:
@@ -218,6 +260,9 @@ class System(eqx.Module):
             mated_aero=_table(aero["mated"]),
             ptv_aero=_table(aero["ptv_alone"]),
             cpss_aero=_table(aero["cpss_alone"]),
+            mated_yaw_aero=_yaw_table(aero, "mated"),
+            ptv_yaw_aero=_yaw_table(aero, "ptv_alone"),
+            cpss_yaw_aero=_yaw_table(aero, "cpss_alone"),
             mated_mrc_ft=_pt_ft(geo["mated_aero_mrc_in"]),
             ptv_mass_slug=mp["ptv_mass_lbm"] / LBM_PER_SLUG,
             ptv_iyy_slug_ft2=mp["ptv_iyy_lbm_in2"] / LBM_PER_SLUG / IN_PER_FT**2,

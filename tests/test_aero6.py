@@ -154,3 +154,69 @@ def test_derivatives_match_central_differences(name):
             d[k] = h
             fd = (np.asarray(f(jnp.asarray(x0 + d))) - np.asarray(f(jnp.asarray(x0 - d)))) / (2 * h)
             np.testing.assert_allclose(J[:, k], fd, rtol=1e-5, atol=1e-4 * np.abs(fd).max())
+
+
+@jax.jit
+def _aero6_two_plane(table, yaw_table, vel, omega):
+    return body_aero6(
+        table, vel, RHO, SYS.sref_ft2, SYS.lref_ft, omega, CMQ, 1.1, yaw_table=yaw_table
+    )
+
+
+def _scaled(t: AeroTable, cn=1.0, cm=1.0) -> AeroTable:
+    return AeroTable(alpha_deg=t.alpha_deg, ca_nd=t.ca_nd, cn_nd=cn * t.cn_nd, cm_nd=cm * t.cm_nd)
+
+
+@pytest.mark.parametrize("name", sorted(TABLES))
+def test_two_plane_switch(name):
+    """The non-axisymmetric switch (a yaw-plane table): in the pitch plane (v = 0) it is the
+    axisymmetric model whatever the yaw table; in the yaw plane (w = 0) with the pitch table made
+    odd as the yaw table it is the axisymmetric model too; a yaw table with CN x 1.5 and Cm x 0.5
+    scales the side force and the static yaw moment at pure side-slip, nothing else."""
+    table = TABLES[name]
+    odd = _axisymmetric(table)
+    other = _scaled(odd, cn=1.3, cm=0.7)
+    for alpha in (-150.0, -40.0, 0.0, 12.0, 95.0):
+        a = np.radians(alpha)
+        vel = jnp.array([240.0 * np.cos(a), 0.0, 240.0 * np.sin(a)])
+        om = jnp.array([0.0, 0.25, 0.0])
+        ref = _aero6_jit(table, vel, om, 1.1)
+        two = _aero6_two_plane(table, other, vel, om)
+        for x, y in zip(ref[:2], two[:2], strict=True):  # lbf / lbf ft, of ~1e4
+            np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-9, atol=1e-3)
+    for beta in (-120.0, -20.0, 7.0, 60.0):
+        b = np.radians(beta)
+        vel = jnp.array([240.0 * np.cos(b), 240.0 * np.sin(b), 0.0])
+        ref = _aero6_jit(odd, vel, OMEGA, 1.1)
+        two = _aero6_two_plane(odd, odd, vel, OMEGA)
+        for x, y in zip(ref[:2], two[:2], strict=True):
+            np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-9, atol=1e-3)
+        zero = jnp.zeros(3)
+        base = _aero6_two_plane(odd, odd, vel, zero)
+        scaled = _aero6_two_plane(odd, _scaled(odd, cn=1.5, cm=0.5), vel, zero)
+        f0, m0, f1, m1 = (np.asarray(x) for x in (base[0], base[1], scaled[0], scaled[1]))
+        np.testing.assert_allclose(f1[1], 1.5 * f0[1], rtol=1e-12)
+        np.testing.assert_allclose(m1[2], 0.5 * m0[2], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(f1[[0, 2]], f0[[0, 2]], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(m1[[0, 1]], m0[[0, 1]], rtol=1e-12, atol=1e-9)
+
+
+def test_yaw_plane_tables_from_the_reference_file():
+    """``aerodynamics.<body>_yaw_plane`` in a reference dict becomes System.<body>_yaw_aero (the
+    package's reference has none: axisymmetric); a malformed one is refused, naming it."""
+    import copy
+
+    from cpasjax.config import System, load_reference
+    from cpasjax.errors import DataError
+
+    assert SYS.mated_yaw_aero is None and SYS.ptv_yaw_aero is None and SYS.cpss_yaw_aero is None
+    ref = copy.deepcopy(load_reference())
+    ref["aerodynamics"]["ptv_alone_yaw_plane"] = dict(ref["aerodynamics"]["ptv_alone"])
+    sys2 = System.from_reference(ref)
+    np.testing.assert_array_equal(sys2.ptv_yaw_aero.cn_nd, SYS.ptv_aero.cn_nd)
+    assert sys2.mated_yaw_aero is None
+    bad = dict(ref["aerodynamics"]["ptv_alone"])
+    bad["alpha_deg"] = list(reversed(bad["alpha_deg"]))
+    ref["aerodynamics"]["cpss_alone_yaw_plane"] = bad
+    with pytest.raises(DataError, match=r"aerodynamics\.cpss_alone_yaw_plane"):
+        System.from_reference(ref)

@@ -243,3 +243,35 @@ def test_planar_trajectory_and_its_mirror(index):
     for k in ("y_ft", "vy_fps", "roll_rad", "yaw_rad", "node_y_ft"):
         np.testing.assert_allclose(ra[k], -np.asarray(rb[k]), rtol=1e-7, atol=1e-9)
     assert np.abs(np.asarray(ra["yaw_rad"])).max() > 1e-4  # the side-slip turns the vehicle
+
+
+def test_yaw_plane_table_reaches_the_bodies():
+    """System.mated_yaw_aero (the non-axisymmetric switch) in the state equations: in the pitch
+    plane the derivative is the axisymmetric one whatever the yaw table; with side-slip a yaw
+    table with twice the CN pushes the vehicle sideways harder and changes no in-plane force of
+    the lines."""
+    import equinox as eqx
+
+    from cpasjax.physics.aero import AeroTable
+
+    cond, params, specs = _setup("standard", "lumped")
+    spec = specs[2]  # free mated
+    y, ctx = _state(spec, specs[0].network, cond, 2)
+    y6 = d6.lift(y)
+    t = jnp.asarray(0.5)
+    m = SYS.mated_aero
+    twice = AeroTable(alpha_deg=m.alpha_deg, ca_nd=m.ca_nd, cn_nd=2.0 * m.cn_nd, cm_nd=m.cm_nd)
+    sys_yaw = eqx.tree_at(lambda s: s.mated_yaw_aero, SYS, twice, is_leaf=lambda x: x is None)
+
+    @jax.jit
+    def f(system, yy):
+        dy6, aux = d6.evaluate6(spec, t, yy, params, cond, system, SYS6, ctx)
+        return dy6.body_vel_fps, aux["tension_lbf"]
+
+    a, b = f(SYS, y6), f(sys_yaw, y6)
+    np.testing.assert_allclose(np.asarray(b[0]), np.asarray(a[0]), rtol=1e-9, atol=1e-9)
+    slip = _lateral(y6, vy=15.0)
+    a, b = f(SYS, slip), f(sys_yaw, slip)
+    ay_a, ay_b = float(a[0][0, 1]), float(b[0][0, 1])
+    assert ay_a < -0.1 and ay_b < 1.5 * ay_a, (ay_a, ay_b)  # the side force opposes v
+    np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))

@@ -330,10 +330,12 @@ def evaluate6(
         if nb == 1:
             mrc = _xz(system.mated_mrc_ft)[None]
             tables = (system.mated_aero,)
+            yaw_tables = (system.mated_yaw_aero,)
             cm_scale = (1.0,)
         else:
             mrc = cg
             tables = (system.ptv_aero, system.cpss_aero)
+            yaw_tables = (system.ptv_yaw_aero, system.cpss_yaw_aero)
             cm_scale = (params.kcm_ptv, 1.0)
         r_mrc, v_mrc, rel_mrc = body_point(jnp.arange(nb), mrc)
         out = []
@@ -355,6 +357,7 @@ def evaluate6(
                 y.body_omega_rps[i],
                 cmq,
                 cm_scale[i],
+                yaw_table=yaw_tables[i],
             )
             f_e = R[i] @ f_b
             f_body = f_body.at[i].add(f_e)

@@ -25,7 +25,16 @@ its Cm nearly (|Cm(a) + Cm(-a)| <= 0.1); the PTV's is not (its trim offset). In 
 (v = 0) e = (0, sign w) and the formulas give the table at the signed alpha = atan2(w, u) for
 every table: the planar :func:`cpasjax.physics.aero.body_aero` to rounding (tests/test_aero6.py).
 Everything is smooth in (u, v, w) away from zero speed (s is regularised by 1e-12 ft^2/s^2, as
-in the planar module)."""
+in the planar module).
+
+Non-axisymmetric switch (``yaw_table``, where one is supplied: ``System.*_yaw_aero``): two planes
+instead of the plane of total incidence. The pitch plane takes ``table`` at alpha = atan2(w, u)
+(normal force along -z, pitch moment), the yaw plane ``yaw_table`` at the sideslip angle
+beta_y = atan2(v, u) (its CN the side force along -y, its Cm the yaw moment with the sign of the
+axisymmetric case: - qbar S L Cm about z), the axial force the pitch table's CA at the total
+angle as above; damping as above. In the pitch plane (v = 0) this is the axisymmetric model
+exactly, whatever the yaw table; in the yaw plane (w = 0) with a yaw table equal to an odd
+pitch table too (tests/test_aero6.py)."""
 
 from __future__ import annotations
 
@@ -57,6 +66,7 @@ def body_aero6(
     omega_body_rps=(0.0, 0.0, 0.0),
     cmq=0.0,
     cm_scale=1.0,
+    yaw_table: AeroTable | None = None,
 ):
     """Body-axis aero force (lbf) at the MRC and moment (lbf ft) about the MRC, in 3-D.
 
@@ -68,6 +78,8 @@ def body_aero6(
         omega_body_rps: (3,) body rates (p, q, r), rad/s (p enters nothing: no roll damping data).
         cmq: pitch (and yaw) damping derivative, nondimensional (Eq. 8).
         cm_scale: multiplies the static Cm (KCm_ptv for the PTV alone).
+        yaw_table: None (axisymmetric: the plane of total incidence) or the yaw-plane table
+            (two planes, the module's non-axisymmetric switch).
 
     Returns:
         (force_body_lbf (3,), moment_body_lbf_ft (3,), alpha_total_deg, qbar_lbf_per_ft2).
@@ -83,10 +95,18 @@ def body_aero6(
     qbar = 0.5 * rho_slug_per_ft3 * v2
     qs = qbar * sref_ft2
     fx = -qs * (ca_e + ca_o * ez)  # Eq. 1 (axial, in the plane of total incidence)
-    fy = -qs * cn_o * ey  # Eq. 2 (the crossflow part along e)
-    fz = -qs * (cn_o * ez + cn_e)  # Eq. 2
     damp = cmq * lref_ft / (2.0 * speed)  # Eq. 8, pitch and yaw alike
-    my = qs * lref_ft * (cm_scale * (cm_o * ez + cm_e) + damp * omega_body_rps[1])  # Eq. 8
-    mz = qs * lref_ft * (-cm_scale * cm_o * ey + damp * omega_body_rps[2])  # Eq. 8, yaw plane
+    if yaw_table is None:
+        fy = -qs * cn_o * ey  # Eq. 2 (the crossflow part along e)
+        fz = -qs * (cn_o * ez + cn_e)  # Eq. 2
+        cm_pitch, cm_yaw = cm_o * ez + cm_e, cm_o * ey
+    else:  # two planes: the pitch table at alpha, the yaw table at beta_y
+        _, cn_p, cm_p = table.coefficients(jnp.degrees(jnp.arctan2(w, u)))
+        _, cn_y, cm_y = yaw_table.coefficients(jnp.degrees(jnp.arctan2(v, u)))
+        fy = -qs * cn_y  # Eq. 2, yaw plane
+        fz = -qs * cn_p  # Eq. 2
+        cm_pitch, cm_yaw = cm_p, cm_y
+    my = qs * lref_ft * (cm_scale * cm_pitch + damp * omega_body_rps[1])  # Eq. 8
+    mz = qs * lref_ft * (-cm_scale * cm_yaw + damp * omega_body_rps[2])  # Eq. 8, yaw plane
     mx = jnp.zeros_like(my)
     return jnp.stack([fx, fy, fz]), jnp.stack([mx, my, mz]), alpha_t_deg, qbar
