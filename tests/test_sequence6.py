@@ -170,6 +170,21 @@ def _lateral(cond, wind_y_fps, cg_y_ft=0.0, attach_y_ft=0.0, frame=None):
     return c
 
 
+def _assert_mirrored(right, left):
+    """Channels of a mirror pair within MIRROR_BOUNDS (FLIP ones of opposite sign, the rest
+    equal, NaN at the same frames) and every event time within 1e-7 s."""
+    for k, bound in MIRROR_BOUNDS.items():
+        a, b = np.asarray(right.channels[k]), np.asarray(left.channels[k])
+        m = np.isfinite(a)
+        assert np.array_equal(m, np.isfinite(b)), k
+        sign = -1.0 if k in FLIP else 1.0
+        err = np.max(np.abs(a[m] - sign * b[m]))
+        assert err <= bound, (k, err)
+    for k, t_r in right.events.items():
+        t_r, t_l = float(t_r), float(left.events[k])
+        assert (np.isnan(t_r) and np.isnan(t_l)) or abs(t_r - t_l) <= 1e-7, (k, t_r, t_l)
+
+
 def test_crosswind_from_the_left_mirrors_one_from_the_right(cdt39):
     fl, cond, p0, ts, lts = cdt39
     sim = cj.make_simulator("standard", OPT6)
@@ -181,16 +196,7 @@ def test_crosswind_from_the_left_mirrors_one_from_the_right(cdt39):
         assert exported.STATS["loaded"] == before["loaded"], exported.STATS
         assert exported.STATS["memory"] == before["memory"] + 1, exported.STATS
     assert int(right.status) == 0 and int(left.status) == 0
-    for k, bound in MIRROR_BOUNDS.items():
-        a, b = np.asarray(right.channels[k]), np.asarray(left.channels[k])
-        m = np.isfinite(a)
-        assert np.array_equal(m, np.isfinite(b)), k
-        sign = -1.0 if k in FLIP else 1.0
-        err = np.max(np.abs(a[m] - sign * b[m]))
-        assert err <= bound, (k, err)
-    for k, t in right.events.items():
-        t, t2 = float(t), float(left.events[k])
-        assert (np.isnan(t) and np.isnan(t2)) or abs(t - t2) <= 1e-7, (k, t, t2)
+    _assert_mirrored(right, left)
     # out of the plane: a real response, of opposite signs
     out_r, out_l = right.outputs, left.outputs
     assert float(out_r["handover_y_ft"]) > 1.0
@@ -229,16 +235,7 @@ def test_aircraft_roll_at_release(cdt39):
     assert np.all(np.abs(roll - 5.0) < 0.05), (roll.min(), roll.max())
     d_rc = float(right.events["ramp_clear_s"]) - float(level.events["ramp_clear_s"])
     assert 1e-3 < d_rc < 5e-3, d_rc  # measured +2.85 ms
-    for k, bound in MIRROR_BOUNDS.items():
-        a, b = np.asarray(right.channels[k]), np.asarray(left.channels[k])
-        m = np.isfinite(a)
-        assert np.array_equal(m, np.isfinite(b)), k
-        sign = -1.0 if k in FLIP else 1.0
-        err = np.max(np.abs(a[m] - sign * b[m]))
-        assert err <= bound, (k, err)
-    for k, t_r in right.events.items():
-        t_r, t_l = float(t_r), float(left.events[k])
-        assert (np.isnan(t_r) and np.isnan(t_l)) or abs(t_r - t_l) <= 1e-7, (k, t_r, t_l)
+    _assert_mirrored(right, left)
     out_r, out_l = right.outputs, left.outputs
     for k in (
         "handover_y_ft",

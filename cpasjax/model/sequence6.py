@@ -10,8 +10,10 @@ as in the plane, on the 3-D state: ramp clear when the forward bottom corner on 
 passes the ramp edge along the deck; the window on the Euler pitch angle (3-2-1) and the body
 pitch rate q. The outputs are the planar channels (pitch = Euler pitch, ax / az the specific
 force along body x / z, alpha the pitch-plane angle of attack atan2(w, u)) and the lateral ones
-(roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps, y_ft, beta_deg, alpha_total_deg). Effects
-(planar) are not taken in 3-D.
+(roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps, y_ft, beta_deg, alpha_total_deg), attitudes,
+positions and velocities in the level carried frame when the aircraft is rolled at release
+(``Conditions.aircraft_roll_deg``; the state lives in the rolled frame, :mod:`dynamics6`).
+Effects (planar) are not taken in 3-D.
 """
 
 from __future__ import annotations
