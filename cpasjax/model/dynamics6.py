@@ -180,14 +180,12 @@ def roll_dcm(cond: Conditions):
 
 def gravity_fps2(cond: Conditions, g_fps2):
     """(3,) gravitational acceleration in the rolled carried frame, ft/s^2: R^T (0, 0, g)."""
-    phi = jnp.radians(jnp.asarray(cond.aircraft_roll_deg, dtype=float))
-    return jnp.stack([0.0 * phi, g_fps2 * jnp.sin(phi), g_fps2 * jnp.cos(phi)])
+    return g_fps2 * roll_dcm(cond)[2]
 
 
 def level_z_ft(cond: Conditions, pos_ft):
-    """Level-frame z (ft, down) of rolled-frame positions ``pos_ft`` (..., 3)."""
-    phi = jnp.radians(jnp.asarray(cond.aircraft_roll_deg, dtype=float))
-    return jnp.sin(phi) * pos_ft[..., 1] + jnp.cos(phi) * pos_ft[..., 2]
+    """Level-frame z (ft, down) of rolled-frame positions ``pos_ft`` (..., 3): (R pos)_z."""
+    return jnp.einsum("j,...j->...", roll_dcm(cond)[2], pos_ft)
 
 
 def to_level(y: State6, cond: Conditions) -> State6:

@@ -227,7 +227,7 @@ class Model6:
             )
             common["alt_ft"] = -(level_z_ft(cond, y.body_pos_ft[0]) + ctx.ac_z_ft)
             return {
-                "pitch_deg": jnp.degrees(Model6.pitch_rad(y, cond)),
+                "pitch_deg": jnp.degrees(_pitch_rad(lv.body_quat[0])),
                 "q_dps": jnp.degrees(Model6.q_rps(y)),
                 "ax_g": sf_b[0] / g,
                 "az_g": sf_b[2] / g,
