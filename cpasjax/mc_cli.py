@@ -20,7 +20,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .io.inputs import ascii_float, ascii_int
+from .io.inputs import add_dof_argument, ascii_float, ascii_int
 
 MONTECARLO_HELP = "dispersed Monte Carlo of a flight: cases.csv, summary.json, plots (resumable)"
 WINDOW_TUNE_HELP = "tune the separation logic window for heat-shield-forward hand-overs"
@@ -75,15 +75,11 @@ def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_defaul
         help="extraction-line model (default auto = the declared lumped-mass lines, as every "
         "command; massless is the paper's simple model: cheaper, biased, README 'Coverage')",
     )
-    p.add_argument(
-        "--dof",
-        type=int,
-        choices=(3, 6),
-        default=3,
-        help="body model: 3 the planar pitch-plane model (default), 6 the 6-DOF one (needed by "
-        "the out-of-plane dispersions crosswind_speed_fps, crosswind_from_deg, sideslip_deg, "
-        "aircraft_roll_deg, cpss_cg_dy_in, attach_dy_in; cases.csv gains the hand-over roll, yaw, "
-        "total angle and lateral miss)",
+    add_dof_argument(
+        p,
+        "needed by the out-of-plane dispersions crosswind_speed_fps, crosswind_from_deg, "
+        "sideslip_deg, aircraft_roll_deg, cpss_cg_dy_in, attach_dy_in; cases.csv gains the "
+        "hand-over roll, yaw, total angle and lateral miss",
     )
     p.add_argument(
         "--batch",

@@ -7,6 +7,8 @@ import sys
 import time
 from pathlib import Path
 
+from .io.inputs import add_dof_argument
+
 
 def add_simulate_parser(p: argparse.ArgumentParser) -> None:
     """The arguments of ``cpasjax simulate``."""
@@ -24,14 +26,8 @@ def add_simulate_parser(p: argparse.ArgumentParser) -> None:
         help="extraction-line model (default auto: the line of a --params fit.json, so the run "
         "reproduces the fit; otherwise the declared lumped-mass lines, as every command)",
     )
-    p.add_argument(
-        "--dof",
-        type=int,
-        choices=(3, 6),
-        default=3,
-        help="body model: 3 the planar pitch-plane model (default), 6 the 6-DOF one (its exact "
-        "reduction in the plane; trajectory.csv gains roll_deg, yaw_deg, p_dps, r_dps, ay_g, "
-        "vy_fps; no effects yet)",
+    add_dof_argument(
+        p, "trajectory.csv gains roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps; no effects yet"
     )
     _add_wind_arguments(p)
 

@@ -97,7 +97,6 @@ from .coords import (  # noqa: F401
     EVIDENCE_EFFECT,
     FORCE_IDX,
     FORCE_PRIOR_LBF,
-    K_DISC,
     MIN_EXCESS_SHARE,
     N_ALL,
     N_BASE,

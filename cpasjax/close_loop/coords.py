@@ -34,9 +34,6 @@ N_ALL = N_BASE + N_EFF
 #: directions (baseline, library candidates, the effect as a model option) is one call per
 #: evaluation, a wider one (the discrepancy) K columns per call (residual.evaluate_ext).
 K = N_BASE + N_SPLINE
-#: Free directions of the spline discrepancy fit: 9 base + the moment and force spline weights
-#: + up to 3 coordinates of a library effect (nested test); two calls of the K-wide function.
-K_DISC = N_BASE + 2 * N_SPLINE + 3
 EFFECT_SCALES = {f"{f}" + ("" if c is None else f"[{c}]"): s for f, c, s in _COORDS}
 _SCALE = np.array([s for _, _, s in _COORDS])
 _DEFAULT_EFF = Effects()

@@ -93,8 +93,9 @@ def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evalu
     (n_res, len(cols)).
 
     One compiled function of :data:`K` tangent directions serves every width: more than K
-    directions (the spline discrepancy's K_DISC) are evaluated K at a time and the columns
-    joined. A second function of K_DISC tangents would save one primal solve per discrepancy
+    directions (the spline discrepancy's 9 base + 2 x 10 spline weights + up to 3 coordinates of a
+    nested library effect) are evaluated K at a time and the columns joined. A second function of
+    that many tangents would save one primal solve per discrepancy
     evaluation (the suite's clean fast-tier flight: 137 s warm with two calls, 117 s with it)
     but costs its own compile (100-130 s measured, in every cold process and test session).
     The residual and the solution are those of the first call (the primal is the same in every

@@ -277,6 +277,23 @@ def ascii_float(lo: float | None = None, hi: float | None = None, what: str = "a
     return parse
 
 
+def add_dof_argument(parser, outputs: str) -> None:
+    """``--dof 3|6`` on a command's parser (simulate, montecarlo, window-tune).
+
+    Arguments:
+        parser: the command's ``argparse`` parser.
+        outputs: what the 6-DOF model adds to that command's outputs (ends the help text).
+    """
+    parser.add_argument(
+        "--dof",
+        type=int,
+        choices=(3, 6),
+        default=3,
+        help="body model: 3 the planar pitch-plane model (default), 6 the 6-DOF one (its exact "
+        f"reduction in the plane; {outputs})",
+    )
+
+
 def _interval(lo, hi) -> str:
     a = "-inf" if lo is None else f"{lo:g}"
     b = "inf" if hi is None else f"{hi:g}"
