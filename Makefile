@@ -27,8 +27,10 @@ TEST_ENV := EQX_ON_ERROR=nan JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax_cache \
 
 # Two pytest worker processes (one per core; a test file stays on one worker, so its module
 # fixtures compile once): about half the wall time of one process on the 2-core machine.
+# --no-loadscope-reorder: keep tests/conftest.py's longest-first file order (pytest-xdist >= 3.8
+# otherwise sorts the files by their number of tests, which starts the many short files first).
 TEST_WORKERS ?= 2
-XDIST := -n $(TEST_WORKERS) --dist loadfile
+XDIST := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 test: $(STAMP)
 	$(TEST_ENV) $(BIN)/python -m pytest -q $(XDIST)
