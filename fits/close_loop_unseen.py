@@ -83,6 +83,14 @@ def _f(x, d=3):
     return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{d}g}"
 
 
+def _tie(r: dict) -> str:
+    """The two library candidates an "ambiguous" verdict could not tell apart, with their BIC
+    gap (under the noise model)."""
+    lib = [c for c in r.get("candidates", []) if c["name"] != "spline_discrepancy"]
+    a, b = sorted(lib, key=lambda c: -c["delta_bic"])[:2]
+    return f"{a['name']} vs {b['name']}: BIC {a['delta_bic'] - b['delta_bic']:.1f} apart"
+
+
 def table(rows: list[dict]) -> str:
     L = [
         "# Close the loop on unseen synthetic flights",
@@ -102,6 +110,8 @@ def table(rows: list[dict]) -> str:
         )
         z = (r.get("significance") or {}).get("z")
         verdict = r["verdict"] + (f" ({r['qualifier']})" if r.get("qualifier") else "")
+        if r["verdict"] == "ambiguous":
+            verdict += f" ({_tie(r)})"
         L.append(
             f"| {r['case']} | {eff} | {r['expect']} | {verdict} | "
             f"{'yes' if r['right'] else 'NO'} | {size} | {_f(z)} | "
