@@ -15,21 +15,19 @@ Writes a Markdown table (stdout, or ``--out`` written atomically).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
-from cpasjax.io.atomic import atomic_write_text
+from reconstruct_all import ORDER
 
-ORDER = ("CDT33", "CDT35", "CDT37", "CDT39", "CDT310", "CDT311", "CDT315")
+from cpasjax.errors import DataError
+from cpasjax.io.atomic import atomic_write_text
+from cpasjax.io.inputs import read_json_file
 
 
 def _load(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise SystemExit(f"error: {path}: cannot read a fit.json ({e})") from None
+    return read_json_file(path, "a fit.json")
 
 
 def compare(old: dict, new: dict) -> list[tuple[str, float, float, float, float, float]]:
@@ -82,7 +80,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path)
     ap.add_argument("--suffix", default="")
     a = ap.parse_args(argv)
-    text = table(a.old, a.new, a.suffix)
+    try:
+        text = table(a.old, a.new, a.suffix)
+    except DataError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if a.out:
         atomic_write_text(a.out, text)
         print(f"wrote {a.out}")
