@@ -1,6 +1,36 @@
+import os
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+
+def _pin_xdist_worker() -> None:
+    """Pin this pytest-xdist worker (every thread of it) to one CPU of its own.
+
+    Unpinned, each worker's XLA runtime threads share both cores with the other worker: a warm
+    massless residual + Jacobian of CDT39 took 2.6-3.4 s with the other core busy, 1.2 s pinned
+    (measured 2026-12-21 on the 2-core machine). Child processes (CLI runs, notebook kernels)
+    inherit the CPU. Nothing happens outside xdist or with more workers than CPUs.
+    """
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if not worker.startswith("gw") or not hasattr(os, "sched_setaffinity"):
+        return
+    cpus = sorted(os.sched_getaffinity(0))
+    n_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0") or 0)
+    if n_workers < 2 or n_workers > len(cpus):
+        return
+    cpu = {cpus[int(worker[2:]) % len(cpus)]}
+    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else ["0"]:
+        try:
+            os.sched_setaffinity(int(tid), cpu)
+        except OSError:
+            pass
+
+
+def pytest_configure(config):
+    _pin_xdist_worker()
+
 
 #: Test files, the longest first (their compile and run time in a cold `make test`): with
 #: pytest-xdist's ``--dist loadfile --no-loadscope-reorder`` (the Makefile's) the files go to the
