@@ -266,7 +266,7 @@ def test_wilson_interval():
     assert cover > 0.92
 
 
-def test_one_line_default_everywhere():
+def test_one_line_default_everywhere(tmp_path):
     assert api.resolve_line("auto", "standard") == api.default_line("standard") == "lumped"
     assert api.resolve_line("auto", "backstop_reposition") == "lumped"
     assert api.resolve_line("massless") == "massless"
@@ -288,6 +288,12 @@ def test_one_line_default_everywhere():
         assert p.parse_args([str(FLIGHTS / "CDT39"), "--out", "o"]).line == "auto", add
     base = cj.nominal_params_for(FLIGHTS / "CDT35")
     pf = read_params_file(RESULTS / "CDT35_tipoff_moment.json", base, -2.4)
+    assert pf.line == "lumped" and pf.effects is not None
+    # a parameter file keeps the line model it was fitted with, whatever the default
+    doc = json.loads((RESULTS / "CDT35_tipoff_moment.json").read_text())
+    doc["line"] = "massless"
+    (tmp_path / "massless.json").write_text(json.dumps(doc))
+    pf = read_params_file(tmp_path / "massless.json", base, -2.4)
     assert pf.line == "massless" and pf.effects is not None
 
 
