@@ -191,6 +191,30 @@ def test_lm_stop_at_a_branch_boundary_is_named() -> None:
     assert out.converged and out.stopped_by == "criteria"
 
 
+def test_convergence_criteria_ignore_vanishing_columns() -> None:
+    """A column that vanishes (an effect's centre time while its amplitude is zero) has no step:
+    the criteria are those of the other columns. Beside a near-collinear pair, the pseudo-inverse's
+    rounding once gave it 1e284 sigma (measured on the nested fit of the suite's tip-off flight:
+    1.1e290), so a start there could never be called converged."""
+    from cpasjax.inference.lm import criteria
+
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        J = rng.standard_normal((300, 8))
+        r = rng.standard_normal(300)
+        J[:, 5] = J[:, 4] * (1 + 1e-13) + 1e-14 * rng.standard_normal(300)
+        J[:, [2, 6]] = 0.0
+        got = criteria(J, r, 300)
+        want = criteria(np.delete(J, [2, 6], axis=1), r, 298)  # same s^2 (n - 8 dof)
+        for k in ("scaled_gradient", "gn_step_sigma"):
+            assert got[k] == pytest.approx(want[k], rel=1e-9), k
+        assert got["gn_step_sigma"] < 10.0
+    assert criteria(np.zeros((10, 2)), np.ones(10), 10) == {
+        "scaled_gradient": 0.0,
+        "gn_step_sigma": 0.0,
+    }
+
+
 def test_levenberg_marquardt_toy_problem_and_failure_reasons() -> None:
     rng = np.random.default_rng(0)
     A = rng.standard_normal((40, 9))

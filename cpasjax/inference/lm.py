@@ -101,9 +101,16 @@ def criteria(J: np.ndarray, r: np.ndarray, n_data: int, p_rows: int = 0) -> dict
     rd = r[: r.size - p_rows] if p_rows else r
     s2 = float(rd @ rd) / max(n_data - p, 1)
     s = math.sqrt(max(s2, 1e-300))
+    # a direction whose column vanishes (an effect's time while its amplitude is zero) neither
+    # moves the residual nor has a step: left out, or its floored scale turns rounding into
+    # steps of 1e290 sigma
+    live = np.sum(J * J, axis=0) > 1e-200
+    if not np.any(live):
+        return {"scaled_gradient": 0.0, "gn_step_sigma": 0.0}
+    J = J[:, live]
     A = J.T @ J
     g = J.T @ r
-    d = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    d = np.sqrt(np.diag(A))
     Ainv = np.linalg.pinv(A / np.outer(d, d), rcond=1e-12) / np.outer(d, d)
     delta = -Ainv @ g
     sig = s * np.sqrt(np.maximum(np.diag(Ainv), 1e-300))
