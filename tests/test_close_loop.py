@@ -27,9 +27,9 @@ FLIGHTS = Path(__file__).parent.parent / "flights"
 #: The fast tier: massless line (a same-model synthetic flight), two candidates, 4 LM iterations
 #: that stop at the first small gain, the command-frame search one frame each way after the
 #: baseline and the best candidate (the default: two frames, two candidates; the search itself is
-#: tested in tests/test_fit.py), no amplitude-ladder starts (their selection logic:
-#: test_amplitude_ladder_continues_the_cheapest_probe); the finer-model table with the defaults
-#: is tests/test_close_loop_unseen.py (extended).
+#: tested in tests/test_fit.py), no amplitude- or width-ladder starts (their selection logic:
+#: test_amplitude_ladder_continues_the_cheapest_probe, test_width_ladder_keeps_the_impulse);
+#: the finer-model table with the defaults is tests/test_close_loop_unseen.py (extended).
 OPT = cl.CloseLoopOptions(
     line="massless",
     max_iter=4,
@@ -39,6 +39,7 @@ OPT = cl.CloseLoopOptions(
     frame_search=1,
     frame_search_candidates=1,
     ladder=(),
+    width_ladder=(),
     verbose=False,
 )
 OPT_EXTENDED = dataclasses.replace(OPT, max_iter=8)
@@ -409,4 +410,62 @@ def test_amplitude_ladder_continues_the_cheapest_probe():
     out, _ = cl._ladder_refit(
         cheap, np.zeros(1), np.array([0.3]), [0], (2.0, 4.0), 3, run, "x", probe
     )
+    assert out is cheap and ran == []
+
+
+def test_width_ladder_keeps_the_impulse():
+    """The width starts scale the pulse's width by the factors within its bounds and divide the
+    amplitude by the same ratio (amplitude x width, the impulse, kept); an effect without a
+    width has none; the cheapest usable probe is run on only when it beats the refit."""
+    assert (
+        cl.width_indices("rate_gyro_bias") == []
+        and cl.width_starts(np.zeros(cl.N_ALL), "rate_gyro_bias", (0.5, 2.0)) == []
+    )
+    assert len(cl.width_indices("tipoff_moment")) == 1
+    assert len(cl.width_indices("chute_axial_force")) == 1
+    (wi,) = cl.width_indices("tipoff_moment")
+    (ai,) = cl.amplitude_indices("tipoff_moment")
+    scale_w = cl._SCALE[wi - cl.N_BASE]
+    v = cl.initial_v(np.zeros(cl.N_BASE))
+    v[ai], v[wi] = 2.0, 0.2 / scale_w  # 4e4 lbf ft, 0.2 s wide
+    half, double = cl.width_starts(v, "tipoff_moment", (0.5, 2.0))
+    assert half[wi] * scale_w == pytest.approx(0.1) and half[ai] == pytest.approx(4.0)
+    assert double[wi] * scale_w == pytest.approx(0.4) and double[ai] == pytest.approx(1.0)
+    for s in (half, double):
+        others = [i for i in range(cl.N_ALL) if i not in (wi, ai)]
+        np.testing.assert_array_equal(s[others], v[others])
+    # at the upper bound (0.6 s) the doubling is clipped there, the ratio that of the clip
+    v[wi] = 0.4 / scale_w
+    (half, clipped) = cl.width_starts(v, "tipoff_moment", (0.5, 2.0))
+    assert clipped[wi] * scale_w == pytest.approx(0.6) and clipped[ai] == pytest.approx(2.0 / 1.5)
+    v[wi] = 0.6 / scale_w
+    assert len(cl.width_starts(v, "tipoff_moment", (0.5, 2.0))) == 1  # x2 is the width itself
+
+    def result(vv, cost, converged=False, status=0):
+        ev = fit.Evaluation(
+            e=np.zeros(3),
+            jac=np.zeros((3, 1)),
+            channels=None,
+            valid=None,
+            events=None,
+            status=status,
+            steps=0,
+        )
+        return cl.LMResult(np.array(vv, float), ev, cost, 3, 4, "", converged, {}, None)
+
+    v[wi] = 0.13 / scale_w
+    rc = result(v, 100.0, converged=True)
+    # a basin at 0.26 s (the doubled width), the halved one worse than the refit
+    probe = lambda vs, label, n: result(vs, 50.0 + 1e3 * abs(vs[wi] * scale_w - 0.26))  # noqa: E731
+    ran = []
+
+    def run(vs, label):
+        ran.append(float(vs[wi] * scale_w))
+        return result(vs, 45.0, converged=True)
+
+    out, n_eval = cl._width_refit(rc, "tipoff_moment", (0.5, 2.0), 8, run, probe)
+    assert ran == [pytest.approx(0.26)] and out.cost == 45.0 and n_eval == 2 * 4 + 4
+    ran.clear()
+    cheap = result(v, 10.0, converged=True)
+    out, _ = cl._width_refit(cheap, "tipoff_moment", (0.5, 2.0), 8, run, probe)
     assert out is cheap and ran == []

@@ -78,10 +78,12 @@ from .candidates import (  # noqa: F401
     _refit_with,
     _ridge_gn_start,
     _usable,
+    _width_refit,
     amplitude_significance,
     is_supported,
     ladder_starts,
     spline_shape,
+    width_starts,
 )
 from .coords import (  # noqa: F401
     _BOUNDS,
@@ -112,6 +114,7 @@ from .coords import (  # noqa: F401
     effect_indices,
     effects_from_values,
     values_dict,
+    width_indices,
 )
 from .discrepancy import (  # noqa: F401
     PROFILE_SHARE,

@@ -18,6 +18,7 @@ from ..model.effects import (
 )
 from .analysis import rms
 from .coords import (
+    _BOUNDS,
     _SCALE,
     DISC_IDX,
     FORCE_IDX,
@@ -26,6 +27,7 @@ from .coords import (
     amplitude_indices,
     effect_indices,
     values_dict,
+    width_indices,
 )
 from .options import CloseLoopOptions, Fitted, _chi2
 from .refit import _ridge, lm
@@ -97,13 +99,15 @@ def _refit_with(
     ftol=1e-4,
     ladder: Sequence[float] = (),
     probe_iter: int = CloseLoopOptions.ladder_probe_iter,
+    width_ladder: Sequence[float] = (),
 ):
     """LM over the base + ``name``'s coordinates from the projected start ``v_base + step``
     (restarting at the baseline when that start is worse); where the projection is flat at zero
     (an effect whose first-order signature vanishes there, e.g. a displaced line of action)
     also from non-zero amplitudes +-FLAT_START; then from the amplitude ``ladder``
-    (:func:`ladder_starts`, probed for ``probe_iter`` iterations each); the cheapest end point.
-    Returns (Fitted, evaluations, cols)."""
+    (:func:`ladder_starts`, probed for ``probe_iter`` iterations each); then, for a pulse, from
+    the ``width_ladder`` (:func:`width_starts` of the best end point so far, probed alike); the
+    cheapest end point. Returns (Fitted, evaluations, cols)."""
     amp = amplitude_indices(name)
     cols = list(range(N_BASE)) + effect_indices(name)
 
@@ -141,6 +145,9 @@ def _refit_with(
     if ladder:
         rc, n = _ladder_refit(rc, v_base, step, amp, ladder, probe_iter, run, name, probe)
         n_eval += n
+    if width_ladder and width_indices(name) and _usable(rc):
+        rc, n = _width_refit(rc, name, width_ladder, probe_iter, run, probe)
+        n_eval += n
     return _effect_fitted(name, rc, target, w, lnN), n_eval, cols
 
 
@@ -162,6 +169,55 @@ def ladder_starts(step: np.ndarray, levels: Sequence[float]) -> list[np.ndarray]
             if np.linalg.norm(x - step) > 0.5:
                 out.append(x)
     return out
+
+
+def width_starts(v: np.ndarray, name: str, factors: Sequence[float]) -> list[np.ndarray]:
+    """Starts of ``name``'s pulse at its width in ``v`` times each of ``factors`` (clipped to the
+    width's bounds), every amplitude divided by the same ratio so that the pulse keeps its impulse
+    (amplitude x width); a factor that the bounds bring back to the width in ``v`` is left out.
+    [] for an effect without a width (:func:`width_indices`)."""
+    wi = width_indices(name)
+    if not wi:
+        return []
+    amp = amplitude_indices(name)
+    out = []
+    for a in factors:
+        vs = np.asarray(v, dtype=float).copy()
+        ratio = None
+        for i in wi:
+            lo, hi = _BOUNDS[i - N_BASE] / _SCALE[i - N_BASE]
+            w_new = float(np.clip(v[i] * a, lo, hi))
+            ratio = w_new / float(v[i]) if ratio is None else ratio
+            vs[i] = w_new
+        if ratio is None or abs(ratio - 1.0) < 1e-6:
+            continue
+        vs[amp] = np.asarray(v, dtype=float)[amp] / ratio
+        out.append(vs)
+    return out
+
+
+def _width_refit(rc, name, factors, probe_iter, run, probe):
+    """The pulse-width ladder (:attr:`CloseLoopOptions.width_ladder`): starts at the widths of
+    :func:`width_starts` of ``rc``'s end point, each probed for ``probe_iter`` iterations, the
+    cheapest probe that beats ``rc`` run on to convergence. A refit that found a pulse of the
+    wrong duration (the unseen flight with a 0.3 s tip-off: 0.13 s, q 0.63 deg/s, and another
+    effect named) is a local minimum the amplitude ladder does not leave. Returns (the cheapest
+    LMResult, evaluations)."""
+    n_eval, best = 0, None
+    widths = [float(rc.v[i]) for i in width_indices(name)]
+    for vs in width_starts(rc.v, name, factors):
+        ratio = float(vs[width_indices(name)[0]]) / widths[0]
+        r = probe(vs, f"{name} (width start x{ratio:.3g})", probe_iter)
+        n_eval += r.evaluations
+        if _usable(r) and (best is None or r.cost < best.cost):
+            best = r
+    if best is None or best.cost >= rc.cost:
+        return rc, n_eval
+    if not best.converged:
+        r = run(best.v, f"{name} (width)")
+        n_eval += r.evaluations
+        best = r if _usable(r) and r.cost <= best.cost else best
+    return best, n_eval
 
 
 def _ladder_refit(rc, v_base, step, amp, levels, probe_iter, run, name, probe):

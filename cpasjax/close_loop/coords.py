@@ -89,6 +89,17 @@ def amplitude_indices(name: str) -> list[int]:
     return out
 
 
+def width_indices(name: str) -> list[int]:
+    """Indices of the coordinates that set the duration of the effect's pulse (the fields named
+    ``*_width_s``: tipoff_moment, chute_axial_force); [] for the others."""
+    return [
+        _coord_index(f.name, None if f.size == 1 else k)
+        for f in SPECS[name].fields
+        if f.name.endswith("_width_s")
+        for k in range(f.size)
+    ]
+
+
 SPLINE_IDX = [_coord_index("moment_spline_lbf_ft", k) for k in range(N_SPLINE)]
 FORCE_IDX = [_coord_index("force_spline_lbf", k) for k in range(N_SPLINE)]
 DISC_IDX = SPLINE_IDX + FORCE_IDX

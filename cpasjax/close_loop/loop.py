@@ -189,6 +189,7 @@ def _candidates(c: _Context, baseline: Fitted, proj: dict, ranked, noise) -> lis
             ftol=c.opt.refit_ftol if c.opt.strict else 1e-4,
             ladder=c.opt.ladder,
             probe_iter=c.opt.ladder_probe_iter,
+            width_ladder=c.opt.width_ladder,
         )
         f = _scored(c, f, n, noise, baseline)
         cands.append(f)

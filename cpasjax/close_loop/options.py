@@ -78,6 +78,14 @@ class CloseLoopOptions:
     """LM iterations of each ladder probe (stopping earlier at a small gain). 3 was too few: on
     the unseen downdraft flight the 2,000 lbf probe was at cost 31,091 after 3 iterations,
     above the projected refit's 4,132, and was dropped; after 8 it is at 679."""
+    width_ladder: tuple[float, ...] = (0.5, 2.0)
+    """Pulse-width starts of the close loop's refit of every library effect with a duration
+    (tipoff_moment, chute_axial_force): after the other starts, the best end point's width times
+    these factors (clipped to the bounds, the amplitude divided by the same ratio so the impulse
+    stays), each probed for ``ladder_probe_iter`` LM iterations, the cheapest probe continued
+    when it beats the refit. () turns it off. Not used by fit_with_effect. On the unseen flight
+    with a 0.3 s wide tip-off moment (the library's a-priori width 0.2 s) the refit without it
+    stopped at 0.13 s with q 0.63 deg/s against the noise's 0.30, and chute_downdraft was named."""
     frame_search_candidates: int = 2
     """How many library candidates (the lowest BICs among those that beat the baseline by the
     margin) get the command-frame search; every other one that beats it and whose refit stalled
