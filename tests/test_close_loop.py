@@ -366,6 +366,20 @@ def test_profile_verdict_and_active_windows():
     assert cl.window_share(gain, None) == 0.0
 
 
+def _lm_result(v, cost, converged=False, status=0) -> cl.LMResult:
+    """A stand-in LM end point at ``v`` with ``cost`` (no problem solved)."""
+    ev = fit.Evaluation(
+        e=np.zeros(3),
+        jac=np.zeros((3, 1)),
+        channels=None,
+        valid=None,
+        events=None,
+        status=status,
+        steps=0,
+    )
+    return cl.LMResult(np.array(v, float), ev, cost, 3, 4, "", converged, {}, None)
+
+
 def test_amplitude_ladder_continues_the_cheapest_probe():
     """The ladder starts lie along the projected direction at the stated levels (both signs, the
     projection's first; none on top of the projected start); the cheapest usable probe is run on
@@ -376,37 +390,25 @@ def test_amplitude_ladder_continues_the_cheapest_probe():
     flat = cl.ladder_starts(np.zeros(2), (2.0,))
     np.testing.assert_allclose(flat[0], [np.sqrt(2.0), np.sqrt(2.0)])
 
-    def result(v, cost, converged=False, status=0):
-        ev = fit.Evaluation(
-            e=np.zeros(3),
-            jac=np.zeros((3, 1)),
-            channels=None,
-            valid=None,
-            events=None,
-            status=status,
-            steps=0,
-        )
-        return cl.LMResult(np.array(v, float), ev, cost, 3, 4, "", converged, {}, None)
-
     # cost of a start at amplitude a (one coordinate): a basin at +4, a failed solve at -4
     def probe(vs, label, n):
         a = float(vs[0])
-        return result(vs, 50.0 + (a - 4.0) ** 2, status=1 if a < -3 else 0)
+        return _lm_result(vs, 50.0 + (a - 4.0) ** 2, status=1 if a < -3 else 0)
 
     ran = []
 
     def run(vs, label):
         ran.append(float(vs[0]))
-        return result([3.9], 40.0, converged=True)
+        return _lm_result([3.9], 40.0, converged=True)
 
-    rc = result([0.3], 100.0, converged=True)
+    rc = _lm_result([0.3], 100.0, converged=True)
     out, n_eval = cl._ladder_refit(
         rc, np.zeros(1), np.array([0.3]), [0], (2.0, 4.0), 3, run, "x", probe
     )
     assert ran == [4.0] and out.cost == 40.0 and n_eval == 4 * 4 + 4
     # no probe beats the projected refit: it is kept, nothing run on
     ran.clear()
-    cheap = result([0.3], 10.0, converged=True)
+    cheap = _lm_result([0.3], 10.0, converged=True)
     out, _ = cl._ladder_refit(
         cheap, np.zeros(1), np.array([0.3]), [0], (2.0, 4.0), 3, run, "x", probe
     )
@@ -441,31 +443,19 @@ def test_width_ladder_keeps_the_impulse():
     v[wi] = 0.6 / scale_w
     assert len(cl.width_starts(v, "tipoff_moment", (0.5, 2.0))) == 1  # x2 is the width itself
 
-    def result(vv, cost, converged=False, status=0):
-        ev = fit.Evaluation(
-            e=np.zeros(3),
-            jac=np.zeros((3, 1)),
-            channels=None,
-            valid=None,
-            events=None,
-            status=status,
-            steps=0,
-        )
-        return cl.LMResult(np.array(vv, float), ev, cost, 3, 4, "", converged, {}, None)
-
     v[wi] = 0.13 / scale_w
-    rc = result(v, 100.0, converged=True)
+    rc = _lm_result(v, 100.0, converged=True)
     # a basin at 0.26 s (the doubled width), the halved one worse than the refit
-    probe = lambda vs, label, n: result(vs, 50.0 + 1e3 * abs(vs[wi] * scale_w - 0.26))  # noqa: E731
+    probe = lambda vs, label, n: _lm_result(vs, 50.0 + 1e3 * abs(vs[wi] * scale_w - 0.26))  # noqa: E731
     ran = []
 
     def run(vs, label):
         ran.append(float(vs[wi] * scale_w))
-        return result(vs, 45.0, converged=True)
+        return _lm_result(vs, 45.0, converged=True)
 
     out, n_eval = cl._width_refit(rc, "tipoff_moment", (0.5, 2.0), 8, run, probe)
     assert ran == [pytest.approx(0.26)] and out.cost == 45.0 and n_eval == 2 * 4 + 4
     ran.clear()
-    cheap = result(v, 10.0, converged=True)
+    cheap = _lm_result(v, 10.0, converged=True)
     out, _ = cl._width_refit(cheap, "tipoff_moment", (0.5, 2.0), 8, run, probe)
     assert out is cheap and ran == []

@@ -196,6 +196,25 @@ def width_starts(v: np.ndarray, name: str, factors: Sequence[float]) -> list[np.
     return out
 
 
+def _probe_and_continue(rc, starts, probe_iter, run, probe, run_label):
+    """Each of ``starts`` ((label, v) pairs) probed for ``probe_iter`` LM iterations; the
+    cheapest usable probe, when it beats ``rc``, run on to convergence (``run_label``) and the
+    cheaper of the two kept. Returns (the cheapest LMResult, evaluations)."""
+    n_eval, best = 0, None
+    for label, vs in starts:
+        r = probe(vs, label, probe_iter)
+        n_eval += r.evaluations
+        if _usable(r) and (best is None or r.cost < best.cost):
+            best = r
+    if best is None or best.cost >= rc.cost:
+        return rc, n_eval
+    if not best.converged:
+        r = run(best.v, run_label)
+        n_eval += r.evaluations
+        best = r if _usable(r) and r.cost <= best.cost else best
+    return best, n_eval
+
+
 def _width_refit(rc, name, factors, probe_iter, run, probe):
     """The pulse-width ladder (:attr:`CloseLoopOptions.width_ladder`): starts at the widths of
     :func:`width_starts` of ``rc``'s end point, each probed for ``probe_iter`` iterations, the
@@ -203,43 +222,24 @@ def _width_refit(rc, name, factors, probe_iter, run, probe):
     wrong duration (the unseen flight with a 0.3 s tip-off: 0.13 s, q 0.63 deg/s, and another
     effect named) is a local minimum the amplitude ladder does not leave. Returns (the cheapest
     LMResult, evaluations)."""
-    n_eval, best = 0, None
-    widths = [float(rc.v[i]) for i in width_indices(name)]
-    for vs in width_starts(rc.v, name, factors):
-        ratio = float(vs[width_indices(name)[0]]) / widths[0]
-        r = probe(vs, f"{name} (width start x{ratio:.3g})", probe_iter)
-        n_eval += r.evaluations
-        if _usable(r) and (best is None or r.cost < best.cost):
-            best = r
-    if best is None or best.cost >= rc.cost:
-        return rc, n_eval
-    if not best.converged:
-        r = run(best.v, f"{name} (width)")
-        n_eval += r.evaluations
-        best = r if _usable(r) and r.cost <= best.cost else best
-    return best, n_eval
+    i0 = width_indices(name)[0]
+    starts = [
+        (f"{name} (width start x{float(vs[i0]) / float(rc.v[i0]):.3g})", vs)
+        for vs in width_starts(rc.v, name, factors)
+    ]
+    return _probe_and_continue(rc, starts, probe_iter, run, probe, f"{name} (width)")
 
 
 def _ladder_refit(rc, v_base, step, amp, levels, probe_iter, run, name, probe):
     """The amplitude ladder (:attr:`CloseLoopOptions.ladder`): each start probed for
     ``probe_iter`` iterations, the cheapest probe that beats ``rc`` run on to convergence.
     Returns (the cheapest LMResult, evaluations)."""
-    n_eval, best = 0, None
+    starts = []
     for x in ladder_starts(step, levels):
         vs = v_base.copy()
         vs[amp] += x
-        lab = f"{name} (ladder start {', '.join(f'{a:+.3g}' for a in x)})"
-        r = probe(vs, lab, probe_iter)
-        n_eval += r.evaluations
-        if _usable(r) and (best is None or r.cost < best.cost):
-            best = r
-    if best is None or best.cost >= rc.cost:
-        return rc, n_eval
-    if not best.converged:
-        r = run(best.v, f"{name} (ladder)")
-        n_eval += r.evaluations
-        best = r if _usable(r) and r.cost <= best.cost else best
-    return best, n_eval
+        starts.append((f"{name} (ladder start {', '.join(f'{a:+.3g}' for a in x)})", vs))
+    return _probe_and_continue(rc, starts, probe_iter, run, probe, f"{name} (ladder)")
 
 
 def _frame_searched(
