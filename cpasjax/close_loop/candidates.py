@@ -218,10 +218,9 @@ def _probe_and_continue(rc, starts, probe_iter, run, probe, run_label):
 def _width_refit(rc, name, factors, probe_iter, run, probe):
     """The pulse-width ladder (:attr:`CloseLoopOptions.width_ladder`): starts at the widths of
     :func:`width_starts` of ``rc``'s end point, each probed for ``probe_iter`` iterations, the
-    cheapest probe that beats ``rc`` run on to convergence. A refit that found a pulse of the
-    wrong duration (the unseen flight with a 0.3 s tip-off: 0.13 s, q 0.63 deg/s, and another
-    effect named) is a local minimum the amplitude ladder does not leave. Returns (the cheapest
-    LMResult, evaluations)."""
+    cheapest probe that beats ``rc`` run on to convergence: the amplitude ladder moves the size
+    along the projected direction only, and a pulse's cost has separate minima in its duration.
+    Returns (the cheapest LMResult, evaluations)."""
     i0 = width_indices(name)[0]
     starts = [
         (f"{name} (width start x{float(vs[i0]) / float(rc.v[i0]):.3g})", vs)

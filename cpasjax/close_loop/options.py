@@ -84,8 +84,9 @@ class CloseLoopOptions:
     these factors (clipped to the bounds, the amplitude divided by the same ratio so the impulse
     stays), each probed for ``ladder_probe_iter`` LM iterations, the cheapest probe continued
     when it beats the refit. () turns it off. Not used by fit_with_effect. On the unseen flight
-    with a 0.3 s wide tip-off moment (the library's a-priori width 0.2 s) the refit without it
-    stopped at 0.13 s with q 0.63 deg/s against the noise's 0.30, and chute_downdraft was named."""
+    with a 0.3 s wide tip-off moment the refit stalled at 0.26 s wide (cost 2,352, its steps
+    moving the separation command across frames) and the half-width start converged at 2,240
+    (0.13 s); the verdict stayed wrong (docs/development_notes.md, stop 32)."""
     frame_search_candidates: int = 2
     """How many library candidates (the lowest BICs among those that beat the baseline by the
     margin) get the command-frame search; every other one that beats it and whose refit stalled
