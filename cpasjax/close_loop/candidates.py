@@ -176,22 +176,21 @@ def width_starts(v: np.ndarray, name: str, factors: Sequence[float]) -> list[np.
     width's bounds), every amplitude divided by the same ratio so that the pulse keeps its impulse
     (amplitude x width); a factor that the bounds bring back to the width in ``v`` is left out.
     [] for an effect without a width (:func:`width_indices`)."""
-    wi = width_indices(name)
-    if not wi:
+    wi = np.asarray(width_indices(name), dtype=int)
+    if wi.size == 0:
         return []
+    v = np.asarray(v, dtype=float)
     amp = amplitude_indices(name)
+    lo, hi = (_BOUNDS[wi - N_BASE] / _SCALE[wi - N_BASE, None]).T
     out = []
     for a in factors:
-        vs = np.asarray(v, dtype=float).copy()
-        ratio = None
-        for i in wi:
-            lo, hi = _BOUNDS[i - N_BASE] / _SCALE[i - N_BASE]
-            w_new = float(np.clip(v[i] * a, lo, hi))
-            ratio = w_new / float(v[i]) if ratio is None else ratio
-            vs[i] = w_new
-        if ratio is None or abs(ratio - 1.0) < 1e-6:
+        w_new = np.clip(v[wi] * a, lo, hi)
+        ratio = float(w_new[0] / v[wi[0]])
+        if abs(ratio - 1.0) < 1e-6:
             continue
-        vs[amp] = np.asarray(v, dtype=float)[amp] / ratio
+        vs = v.copy()
+        vs[wi] = w_new
+        vs[amp] = v[amp] / ratio
         out.append(vs)
     return out
 
