@@ -31,10 +31,12 @@ Pieces (all pure functions of their inputs; the only state is a trace counter):
   pitch rate are the primary objective (paper VI.G), tip-off pitch motion on the deck counts half;
   channels that jump at a switching event are not fitted within +-40 ms of it
   (:data:`JUMP_CHANNELS`).
-* **Staged strategy** (:data:`DEFAULT_STAGES`, paper II.C): (1) CdS, n, expopen, Ck, t_inflation
-  against the on-ramp events, ax, vx and line load; (2) Mated_cmq_wake, Mated_cmq, D, KCm_ptv
-  against pitch / q (+ az) after ramp clear and the separation times; (3) all jointly. The free
-  set is a mask over the full 9-vector: the compiled function never changes.
+* **Staged strategy** (:data:`DEFAULT_STAGES`, after paper II.C): (1) CdS, n, expopen, Ck,
+  t_inflation against the on-ramp events, ax, vx and line load; then all nine jointly.
+  :data:`PAPER_STAGES` adds the paper's middle step, Mated_cmq_wake, Mated_cmq, D, KCm_ptv
+  against pitch / q (+ az) after ramp clear with the inflation held, which can lead the joint
+  stage into a local minimum (CDT311). The free set is a mask over the full 9-vector: the
+  compiled function never changes.
 * **Levenberg-Marquardt** (:func:`levenberg_marquardt`): Marquardt-scaled damping, Nielsen's
   lambda update, a box trust region of +-2 in ``u`` per step, one line of progress per
   iteration; stops with a reason (ftol / xtol / gradient / no further decrease = converged; max
@@ -122,7 +124,11 @@ __all__ = [
     "JOINT_ONLY",
     "add_noise",
     "CHANNELS",
+    "AERO_STAGE",
     "DEFAULT_STAGES",
+    "INFLATION_STAGE",
+    "JOINT_STAGE",
+    "PAPER_STAGES",
     "EVENTS",
     "Bounds",
     "Evaluation",
@@ -247,22 +253,32 @@ class Stage:
     """Must meet the convergence criteria (False: a preparatory stage that only makes a start)."""
 
 
-#: Paper II.C: ramp performance first, then the pitch motion, then everything together. The
-#: preparatory stages stop at the first small gain (ftol 1e-3): stage 3 must converge.
-DEFAULT_STAGES = (
-    Stage(
-        "1-inflation",
-        ("cds_ft2", "n_fill", "expopen", "ck", "t_inflation_s"),
-        "ramp",
-        1e-3,
-        strict=False,
-    ),
-    Stage(
-        "2-aero", ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv"), "pitch", 1e-3, strict=False
-    ),
-    # large-residual problem: Gauss-Newton converges only linearly in curved valleys (CDT311)
-    Stage("3-joint", PARAM_NAMES, "joint", None, 2.0),
+INFLATION_STAGE = Stage(
+    "1-inflation",
+    ("cds_ft2", "n_fill", "expopen", "ck", "t_inflation_s"),
+    "ramp",
+    1e-3,
+    strict=False,
 )
+"""Paper II.C's first step: the ramp performance (inflation parameters) against the on-ramp
+events, ax, vx and line load; a preparatory stage that stops at the first small gain."""
+AERO_STAGE = Stage(
+    "2-aero", ("cmq_wake", "cmq", "wake_distance_in", "kcm_ptv"), "pitch", 1e-3, strict=False
+)
+"""Paper II.C's second step: the pitch-plane aero against pitch / q after ramp clear with the
+inflation held. Not in :data:`DEFAULT_STAGES` (see there); in :data:`PAPER_STAGES`."""
+# large-residual problem: Gauss-Newton converges only linearly in curved valleys (CDT311)
+JOINT_STAGE = Stage("3-joint", PARAM_NAMES, "joint", None, 2.0)
+"""All nine parameters against the joint weighting; must meet the convergence criteria."""
+
+#: The inflation stage, then everything jointly. Paper II.C's middle step (the aero with the
+#: inflation held, :data:`AERO_STAGE`) is left out: on CDT311 it leads to a local minimum (cost
+#: 2,685.9, D 1,700 in) where inflation-then-joint converges at 1,624.6 (D 982 in); on CDT35 the
+#: two-stage fit ends lower too (1,444.8 against 1,470.9) and on CDT33/37/39 at the same optimum
+#: (docs/development_notes.md, "CDT311: two basins").
+DEFAULT_STAGES = (INFLATION_STAGE, JOINT_STAGE)
+#: Paper II.C's three steps: ramp performance, pitch motion, then everything together.
+PAPER_STAGES = (INFLATION_STAGE, AERO_STAGE, JOINT_STAGE)
 JOINT_ONLY = (Stage("joint", PARAM_NAMES, "joint", None, 2.0),)
 
 

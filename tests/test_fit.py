@@ -679,7 +679,7 @@ def test_cli_writes_fit_json_and_report(tmp_path: Path, capsys) -> None:
     }
     assert isinstance(doc["converged"], bool) and isinstance(doc["iterations"], int)
     assert isinstance(doc["wall_s"], float) and isinstance(doc["undetermined"], list)
-    assert [s["name"] for s in doc["stages"]] == ["2-aero", "3-joint"]
+    assert [s["name"] for s in doc["stages"]] == ["3-joint"]  # 1-inflation: none free
     conv = doc["convergence"]
     assert conv["stage"] == "3-joint" and conv["stopped_by"]
     for k in ("scaled_gradient", "gn_step_sigma"):
