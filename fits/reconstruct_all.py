@@ -268,7 +268,8 @@ def main(argv=None) -> int:
         "# Table 2 reconstructed by the staged gradient fit",
         "",
         f"Line model: {', '.join(f'**{x}**' for x in lines)} (per flight below); staged "
-        f"Levenberg-Marquardt (cpasjax.fit defaults, max {args.max_iter} iterations per stage, "
+        f"Levenberg-Marquardt (cpasjax.fit defaults: the inflation stage, then all nine jointly; "
+        f"max {args.max_iter} iterations per stage, "
         "start from the cheapest Table 2 aero row); values ± 1-sigma, the honest one: the "
         "output-error covariance corrected for the residuals' autocorrelation per channel "
         "(Morelli & Klein) plus the model-form terms (contact constants, line discretisation); "
@@ -311,10 +312,10 @@ def main(argv=None) -> int:
         "",
         "## Fit details",
         "",
-        "| test | start | iterations | evaluations | wall s | s^2 | RMS ax (g) | RMS az (g) | "
-        "RMS line load (lbf) | event errors (ms) | worst-determined direction (relative "
-        "singular value) | undetermined | message |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| test | start | stages | cost | iterations | evaluations | wall s | s^2 | RMS ax (g) | "
+        "RMS az (g) | RMS line load (lbf) | event errors (ms) | worst-determined direction "
+        "(relative singular value) | undetermined | message |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for d in docs:
         ev = ", ".join(
@@ -330,8 +331,10 @@ def main(argv=None) -> int:
             + f" ({worst['relative_singular_value']:.1e})"
         )
         start = (d.get("start_search") or {}).get("chosen", "given")
+        stages = ", ".join(dict.fromkeys(s["name"] for s in d.get("stages", []))) or "-"
         md.append(
-            f"| {d['flight']} | {start} | {d['iterations']} | {d['evaluations']} | "
+            f"| {d['flight']} | {start} | {stages} | {_num(d.get('cost'), '.1f')} | "
+            f"{d['iterations']} | {d['evaluations']} | "
             f"{d['wall_s']:.1f} | "
             f"{d['residual_variance_s2']:.3g} | {_num(rms.get('ax_g'), '.4f')} | "
             f"{_num(rms.get('az_g'), '.4f')} | {_num(rms.get('line_load_lbf'), '.0f')} | {ev} | "
