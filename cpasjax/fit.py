@@ -279,7 +279,7 @@ JOINT_STAGE = Stage("3-joint", PARAM_NAMES, "joint", None, 2.0)
 DEFAULT_STAGES = (INFLATION_STAGE, JOINT_STAGE)
 #: Paper II.C's three steps: ramp performance, pitch motion, then everything together.
 PAPER_STAGES = (INFLATION_STAGE, AERO_STAGE, JOINT_STAGE)
-JOINT_ONLY = (Stage("joint", PARAM_NAMES, "joint", None, 2.0),)
+JOINT_ONLY = (dataclasses.replace(JOINT_STAGE, name="joint"),)
 
 
 def _phase_of(target: Target) -> np.ndarray:
