@@ -121,6 +121,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         data_only = res.uncertainty.get("sigma_output_error") or {}
         converged, message = res.converged, res.message
         start_search = None if res.start_search is None else res.start_search.to_dict()
+        stages = [st.name for st in res.stages]
     else:
         opt = CL.CloseLoopOptions(line=line, verbose=False)
         if pkey not in problems:
@@ -130,6 +131,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         data_only = {}
         converged, message = res.converged, res.message
         start_search = None
+        stages = None
     wall = time.perf_counter() - t0
     tv = truth.to_dict()
     rows = {}
@@ -161,6 +163,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         "fit_wall_s": wall,
         "command_frame_search": None if res.frames is None else res.frames.to_dict(),
         "start_search": start_search,
+        "stages": stages,
         "parameters": rows,
     }
 
@@ -274,16 +277,20 @@ def markdown(summary: dict, cases: list[dict], args) -> str:
         )
     md += [
         "",
-        "| case | template | start | converged | fit s | worst parameter | z |",
-        "|---|---|---|---|---|---|---|",
+        "| case | template | start | stages | converged | fit s | worst parameter | z |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for c in cases:
         zs = {k: v["z"] for k, v in c["parameters"].items() if v["z"] is not None}
         worst = max(zs, key=lambda k: abs(zs[k])) if zs else None
         ss = c.get("start_search")
         start = ss["chosen"] if ss else "nominal (no start search)"
+        if "stages" not in c:
+            stages = "three-stage (before af1dac8)"
+        else:
+            stages = ", ".join(c["stages"]) if c["stages"] else "-"
         md.append(
-            f"| {c['case']} | {c['template']} | {start} | {c['converged']} | "
+            f"| {c['case']} | {c['template']} | {start} | {stages} | {c['converged']} | "
             f"{c['fit_wall_s']:.0f} | "
             f"{worst} | {fmt(zs.get(worst))} |"
         )
