@@ -129,6 +129,8 @@ __all__ = [
     "INFLATION_STAGE",
     "JOINT_STAGE",
     "PAPER_STAGES",
+    "ALTERNATIVE_STAGES",
+    "PIPELINE_RTOL",
     "EVENTS",
     "Bounds",
     "Evaluation",
@@ -280,6 +282,50 @@ DEFAULT_STAGES = (INFLATION_STAGE, JOINT_STAGE)
 #: Paper II.C's three steps: ramp performance, pitch motion, then everything together.
 PAPER_STAGES = (INFLATION_STAGE, AERO_STAGE, JOINT_STAGE)
 JOINT_ONLY = (dataclasses.replace(JOINT_STAGE, name="joint"),)
+#: The stage sequences :func:`fit` runs by default after :attr:`FitOptions.stages`, from the same
+#: start (sharing its leading stages), keeping the lowest-cost end point. Neither sequence finds
+#: the better basin of the pitch-plane cost on every flight: on CDT311 the paper's order stops at
+#: D 1,700 in (cost 2,685.9) where inflation-then-joint reaches D 982 in (1,624.6); on three of
+#: 20 synthetic coverage flights inflation-then-joint stops at D 1,640-1,890 in (cost 2,900 on
+#: case 18) where the paper's order reaches the truth's basin (667, every parameter within 1.8
+#: sigma) (docs/development_notes.md, "Two stage sequences").
+ALTERNATIVE_STAGES = (PAPER_STAGES,)
+PIPELINE_RTOL = 1e-4
+"""An alternative stage sequence replaces the first one only when its end cost is lower by more
+than this fraction (the same optimum reached twice ends within ~1e-6)."""
+
+
+@dataclass(frozen=True)
+class _StageRun:
+    """The state of :func:`fit` after a prefix of a stage sequence."""
+
+    u: np.ndarray
+    cur: Any
+    stages: tuple = ()
+    converged: bool = True
+    message: str = "converged"
+    notes: tuple[str, ...] = ()
+    w: Any = None
+    last_free: Any = None
+    last_stage: Stage | None = None
+    stopped: bool = False
+
+
+def _run_cost(r: _StageRun, w_joint: np.ndarray) -> float:
+    """Joint-weighted cost of a sequence's end point (inf where the simulation failed)."""
+    if int(r.cur.status) != 0 or not r.cur.finite():
+        return math.inf
+    return _cost(r.cur.e, w_joint)
+
+
+def _choose_run(runs: Sequence[_StageRun], w_joint: np.ndarray) -> int:
+    """Index of the lowest-cost run; a later one must beat the best so far by PIPELINE_RTOL."""
+    best, best_cost = 0, _run_cost(runs[0], w_joint)
+    for i, r in enumerate(runs[1:], start=1):
+        c = _run_cost(r, w_joint)
+        if c < best_cost * (1.0 - PIPELINE_RTOL) or (math.isinf(best_cost) and c < best_cost):
+            best, best_cost = i, c
+    return best
 
 
 def _phase_of(target: Target) -> np.ndarray:
@@ -386,6 +432,11 @@ class FitOptions:
     entry), so a fit stays in its start's frame: on a synthetic CDT39 + tip-off flight it
     converged one frame early, 43 chi2 above the truth's cost, KCm_ptv at -5 sigma."""
     stages: tuple[Stage, ...] = DEFAULT_STAGES
+    alternative_stages: tuple[tuple[Stage, ...], ...] = ALTERNATIVE_STAGES
+    """Further stage sequences run from the same start after ``stages`` (each stage prefix they
+    share is run once); the end point with the lowest joint-weighted cost is the result (an
+    alternative must be lower by :data:`PIPELINE_RTOL` of the cost), the others are reported
+    in ``FitResult.stage_sequences``. ``()``: ``stages`` only."""
     start_search: bool = True
     """Without a given start: start from the lowest-cost of the reference nominal and the
     nominal with each Table 2 aero row (:func:`search_start`; one evaluation each)."""
@@ -798,6 +849,9 @@ class FitResult:
     """The command-frame search after the last stage (None: not run)."""
     start_search: StartSearch | None = None
     """The start search before the first stage (None: a start was given or the search is off)."""
+    stage_sequences: list[dict] | None = None
+    """Every stage sequence run (:attr:`FitOptions.alternative_stages`): its stages, end cost,
+    convergence and whether it was taken (None: one sequence)."""
 
     def to_dict(self) -> dict:
         """The fit.json content."""
@@ -839,6 +893,7 @@ class FitResult:
             "convergence": self.convergence(),
             "command_frame_search": None if self.frames is None else self.frames.to_dict(),
             "start_search": None if self.start_search is None else self.start_search.to_dict(),
+            "stage_sequences": self.stage_sequences,
         }
 
     def convergence(self) -> dict:
@@ -1055,31 +1110,26 @@ def fit(
         u = to_unconstrained(params_to_vector(start), target.bounds)
         cur = fun(u)
     start_eval = cur
-    stages: list[StageResult] = []
-    converged, message = True, "converged"
-    notes: list[str] = []
-    w = stage_weights(target, "joint")
-    last_free = free_all
-    for st in opt.stages:
+    w_joint = stage_weights(target, "joint")
+
+    def run_stage(r: _StageRun, st: Stage) -> _StageRun:
         mask = free_all & _free_mask(st.free)
-        if not mask.any():
-            continue
+        if r.stopped or not mask.any():
+            return r
         w = stage_weights(target, st.weighting)
         opt.say(f"stage {st.name}: free {', '.join(PARAM_NAMES[i] for i in np.flatnonzero(mask))}")
         u, cur, sr = levenberg_marquardt(
             fun,
-            u,
+            r.u,
             mask,
             w,
             opt,
             name=st.name,
-            start=cur,
+            start=r.cur,
             ftol=st.ftol,
             max_iter=int(round(st.iter_factor * opt.max_iter)),
             strict=st.strict,
         )
-        stages.append(sr)
-        last_free, last_stage = mask, st
         xs = np.asarray(to_physical(jnp.asarray(u), target.bounds))
         opt.say(
             f"stage {st.name}: {sr.message}; cost {sr.cost_start:.6e} -> {sr.cost_end:.6e}"
@@ -1087,12 +1137,63 @@ def fit(
         )
         opt.say("  " + ", ".join(f"{PARAM_NAMES[i]}={xs[i]:.5g}" for i in np.flatnonzero(mask)))
         # The result is that of the last stage; an earlier stage that stopped at max_iter is
-        # only noted. A simulator failure or non-finite residual ends the fit.
-        converged, message = sr.converged, f"stage {st.name}: {sr.message}"
-        if not sr.converged:
-            notes.append(message)
-            if int(cur.status) != 0 or not cur.finite():
-                break
+        # only noted. A simulator failure or non-finite residual ends the sequence.
+        message = f"stage {st.name}: {sr.message}"
+        notes = r.notes + ((message,) if not sr.converged else ())
+        return _StageRun(
+            u=u,
+            cur=cur,
+            stages=r.stages + (sr,),
+            converged=sr.converged,
+            message=message,
+            notes=notes,
+            w=w,
+            last_free=mask,
+            last_stage=st,
+            stopped=not sr.converged and (int(cur.status) != 0 or not cur.finite()),
+        )
+
+    sequences = [tuple(opt.stages)]
+    for seq in opt.alternative_stages:
+        if tuple(seq) not in sequences:
+            sequences.append(tuple(seq))
+    memo: dict[tuple[Stage, ...], _StageRun] = {}
+    runs: list[_StageRun] = []
+    for k, seq in enumerate(sequences):
+        if len(sequences) > 1:
+            opt.say(f"stage sequence {k + 1} of {len(sequences)}: {', '.join(s.name for s in seq)}")
+        r = _StageRun(u=u, cur=cur, w=w_joint, last_free=free_all)
+        for j, st in enumerate(seq):
+            key = seq[: j + 1]
+            if key not in memo:
+                memo[key] = run_stage(r, st)
+            r = memo[key]
+        runs.append(r)
+    chosen = _choose_run(runs, w_joint)
+    pipelines = None
+    if len(sequences) > 1:
+        pipelines = [
+            {
+                "stages": [st.name for st in seq],
+                "ran": [sr.name for sr in r.stages],
+                "cost": _run_cost(r, w_joint),
+                "converged": bool(r.converged and r.stages),
+                "message": r.message,
+                "chosen": i == chosen,
+            }
+            for i, (seq, r) in enumerate(zip(sequences, runs, strict=True))
+        ]
+        opt.say(
+            "stage sequences: "
+            + "; ".join(
+                f"{', '.join(p['ran']) or '-'} cost {p['cost']:.6e}" + (" (taken)" * p["chosen"])
+                for p in pipelines
+            )
+        )
+    best = runs[chosen]
+    u, cur, w, last_free, last_stage = best.u, best.cur, best.w, best.last_free, best.last_stage
+    stages: list[StageResult] = list(best.stages)
+    converged, message, notes = best.converged, best.message, list(best.notes)
     frames = None
     if opt.frame_search and stages and int(cur.status) == 0 and cur.finite():
 
@@ -1187,6 +1288,7 @@ def fit(
         },
         frames=frames,
         start_search=search,
+        stage_sequences=pipelines,
     )
     opt.say(
         f"fit {target.test_id}: {message}; {res.iterations} iterations, {n_eval} evaluations, "

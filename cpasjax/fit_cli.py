@@ -599,6 +599,19 @@ def report_markdown(result, files, *, line: str, command: str = "", profile=None
             f"| {s.name} | {', '.join(s.free)} | {s.iterations} | {s.evaluations} | "
             f"{s.cost_start:.6g} | {s.cost_end:.6g} | {s.message} | {s.wall_s:.1f} |"
         )
+    if result.stage_sequences:
+        out += [
+            "",
+            "Stage sequences run from the start (the lowest end cost is the result):",
+            "",
+            "| stages run | end cost | converged | taken |",
+            "|---|---|---|---|",
+        ]
+        out += [
+            f"| {', '.join(p['ran']) or '-'} | {p['cost']:.6g} | {p['converged']} | "
+            f"{'yes' if p['chosen'] else ''} |"
+            for p in result.stage_sequences
+        ]
     names = result.correlation_names
     if names:
         out += [

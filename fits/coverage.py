@@ -122,6 +122,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         converged, message = res.converged, res.message
         start_search = None if res.start_search is None else res.start_search.to_dict()
         stages = [st.name for st in res.stages]
+        sequences = res.stage_sequences
     else:
         opt = CL.CloseLoopOptions(line=line, verbose=False)
         if pkey not in problems:
@@ -131,7 +132,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         data_only = {}
         converged, message = res.converged, res.message
         start_search = None
-        stages = None
+        stages = sequences = None
     wall = time.perf_counter() - t0
     tv = truth.to_dict()
     rows = {}
@@ -164,6 +165,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         "command_frame_search": None if res.frames is None else res.frames.to_dict(),
         "start_search": start_search,
         "stages": stages,
+        "stage_sequences": sequences,
         "parameters": rows,
     }
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import collections
 import csv
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -588,6 +589,46 @@ def test_covariance_sigma_matches_spread_over_noise(truth, clean_synthetic) -> N
 # ---------------------------------------------------------------------------------------------
 # failures are reported, not returned as garbage
 # ---------------------------------------------------------------------------------------------
+
+
+def test_stage_sequences_lowest_end_cost_taken(base) -> None:
+    """fit.fit runs FitOptions.stages and each alternative sequence from the same start (the
+    shared inflation stage once) and keeps the lowest end cost; without alternatives it runs
+    the first sequence alone and gives that sequence's result."""
+    _, target, problem = base
+    free = ("cds_ft2", "cmq_wake", "kcm_ptv")
+    opt = dataclasses.replace(OPT, max_iter=3, frame_search=0, start_search=False)
+    n0 = fit.trace_count()
+    res = fit.fit(target, free=free, options=opt, problem=problem)
+    seqs = res.stage_sequences
+    assert [p["stages"] for p in seqs] == [
+        [s.name for s in fit.DEFAULT_STAGES],
+        [s.name for s in fit.PAPER_STAGES],
+    ]
+    assert [p["ran"] for p in seqs] == [
+        ["1-inflation", "3-joint"],
+        ["1-inflation", "2-aero", "3-joint"],
+    ]
+    costs = [p["cost"] for p in seqs]
+    taken = [p["chosen"] for p in seqs]
+    assert taken.count(True) == 1
+    k = taken.index(True)
+    assert res.cost == pytest.approx(costs[k], rel=1e-12)
+    assert costs[k] <= min(costs) * (1.0 + fit.PIPELINE_RTOL)
+    assert [s.name for s in res.stages] == seqs[k]["ran"]
+    # the shared first stage ran once: its result heads both sequences' stage lists
+    assert res.stages[0].name == "1-inflation"
+    assert fit.trace_count() == n0, "the sequences share the one compiled function"
+    one = fit.fit(
+        target,
+        free=free,
+        options=dataclasses.replace(opt, alternative_stages=()),
+        problem=problem,
+    )
+    assert one.stage_sequences is None
+    assert [s.name for s in one.stages] == seqs[0]["ran"]
+    assert one.cost == pytest.approx(costs[0], rel=1e-12)
+    assert res.to_dict()["stage_sequences"] == seqs
 
 
 def test_bad_start_at_bounds_converges_or_says_why(base) -> None:

@@ -144,23 +144,55 @@ def _start_v(problem, target, start, w, search_on: bool, say):
 
 
 def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say, strict=False):
-    cur, res, n_eval = None, None, 0
-    stages = fit.DEFAULT_STAGES if opt.baseline_stages else fit.JOINT_ONLY
-    for st in stages:
-        cols = [PARAM_NAMES.index(k) for k in st.free]
-        res = lm(
-            problem,
-            v,
-            cols,
-            fit.stage_weights(target, st.weighting),
-            max_iter=int(round(opt.max_iter * st.iter_factor)),
-            name=f"baseline {st.name}",
-            say=lm_say,
-            ftol=st.ftol or 1e-4,
-            strict=st.strict and strict,
+    """The declared-model baseline: :data:`cpasjax.fit.DEFAULT_STAGES` and each of
+    :data:`cpasjax.fit.ALTERNATIVE_STAGES` from ``v`` (their shared leading stages run once),
+    the lowest joint-weighted end cost kept, as :func:`cpasjax.fit.fit` does; one joint stage
+    with ``opt.baseline_stages`` off. Returns (v, evaluation, last LM result, evaluations)."""
+    n_eval = 0
+    seqs = [fit.JOINT_ONLY]
+    if opt.baseline_stages:
+        seqs = [fit.DEFAULT_STAGES] + [s for s in fit.ALTERNATIVE_STAGES if s != fit.DEFAULT_STAGES]
+    w_joint = fit.stage_weights(target, "joint")
+    memo: dict = {}
+    ends = []
+    for seq in seqs:
+        state = (v, None, None)
+        for j, st in enumerate(seq):
+            key = tuple(seq[: j + 1])
+            if key not in memo:
+                cols = [PARAM_NAMES.index(k) for k in st.free]
+                res = lm(
+                    problem,
+                    state[0],
+                    cols,
+                    fit.stage_weights(target, st.weighting),
+                    max_iter=int(round(opt.max_iter * st.iter_factor)),
+                    name=f"baseline {st.name}",
+                    say=lm_say,
+                    ftol=st.ftol or 1e-4,
+                    strict=st.strict and strict,
+                )
+                n_eval += res.evaluations
+                memo[key] = (res.v, res.ev, res)
+            state = memo[key]
+        ends.append(state)
+    costs = [
+        0.5 * _chi2(ev, w_joint) if int(ev.status) == 0 and ev.finite() else math.inf
+        for _, ev, _ in ends
+    ]
+    best = 0
+    for i, c in enumerate(costs[1:], start=1):
+        if c < costs[best] * (1.0 - fit.PIPELINE_RTOL):
+            best = i
+    if len(seqs) > 1 and lm_say is not None:
+        lm_say(
+            "  baseline stage sequences: "
+            + "; ".join(
+                f"{', '.join(s.name for s in seq)} cost {c:.6e}" + (" (taken)" if i == best else "")
+                for i, (seq, c) in enumerate(zip(seqs, costs, strict=True))
+            )
         )
-        v, cur = res.v, res.ev
-        n_eval += res.evaluations
+    v, cur, res = ends[best]
     return v, cur, res, n_eval
 
 

@@ -41,7 +41,8 @@ class CloseLoopOptions:
     """LM iterations per refit (baseline stages, candidates, discrepancy): a cap, not the
     stopping rule (``strict``)."""
     baseline_stages: bool = True
-    """Baseline: fit.DEFAULT_STAGES weights/free sets (True) or one joint stage (False)."""
+    """Baseline: fit.DEFAULT_STAGES and fit.ALTERNATIVE_STAGES, the lower end cost kept, as
+    fit.fit does (True), or one joint stage (False)."""
     n_candidates: int | None = None
     """How many library candidates, in the projection's order, are refitted (None: every one;
     the projection only orders them)."""
