@@ -34,9 +34,10 @@ Pieces (all pure functions of their inputs; the only state is a trace counter):
 * **Staged strategy** (:data:`DEFAULT_STAGES`, after paper II.C): (1) CdS, n, expopen, Ck,
   t_inflation against the on-ramp events, ax, vx and line load; then all nine jointly.
   :data:`PAPER_STAGES` adds the paper's middle step, Mated_cmq_wake, Mated_cmq, D, KCm_ptv
-  against pitch / q (+ az) after ramp clear with the inflation held, which can lead the joint
-  stage into a local minimum (CDT311). The free set is a mask over the full 9-vector: the
-  compiled function never changes.
+  against pitch / q (+ az) after ramp clear with the inflation held. Each order leads the joint
+  stage into a local minimum on some flights (the paper's on CDT311, the other on synthetic
+  flights), so both run from the start (:data:`ALTERNATIVE_STAGES`) and the lower end cost is
+  kept. The free set is a mask over the full 9-vector: the compiled function never changes.
 * **Levenberg-Marquardt** (:func:`levenberg_marquardt`): Marquardt-scaled damping, Nielsen's
   lambda update, a box trust region of +-2 in ``u`` per step, one line of progress per
   iteration; stops with a reason (ftol / xtol / gradient / no further decrease = converged; max
