@@ -459,3 +459,42 @@ def test_width_ladder_keeps_the_impulse():
     cheap = _lm_result(v, 10.0, converged=True)
     out, _ = cl._width_refit(cheap, "tipoff_moment", (0.5, 2.0), 8, run, probe)
     assert out is cheap and ran == []
+
+
+def test_baseline_runs_both_stage_sequences_and_keeps_the_lower(monkeypatch, capsys) -> None:
+    """The close-loop baseline runs fit.DEFAULT_STAGES and fit.ALTERNATIVE_STAGES from the same
+    start, the shared inflation stage once, and keeps the lower joint-weighted end cost (the LM
+    replaced by a stand-in whose end residual depends on the stages run before)."""
+    from types import SimpleNamespace as F
+
+    from cpasjax.close_loop import effect_fit
+
+    target = fit.target_from_flight(cj.load_flight(FLIGHTS / "CDT39"), stride=8)
+    n_res = fit.stage_weights(target, "joint").size
+    calls = []
+
+    def fake_lm(problem, v, cols, w, *, name, **kw):
+        calls.append(name)
+        v = np.append(v, len(calls))  # the path of stages taken so far
+        scale = {"baseline 3-joint": 2.0 if "baseline 2-aero" not in calls else 1.0}
+        ev = F(e=np.full(n_res, scale.get(name, 3.0) / (1 + ("2-aero" in name))), status=0)
+        ev.finite = lambda: True
+        return F(v=v, ev=ev, evaluations=1)
+
+    monkeypatch.setattr(effect_fit, "lm", fake_lm)
+    opt = cl.CloseLoopOptions(verbose=True)
+    v, ev, _, n = effect_fit._baseline_fit(None, target, np.zeros(0), opt, None)
+    assert calls == [
+        "baseline 1-inflation",
+        "baseline 3-joint",
+        "baseline 2-aero",
+        "baseline 3-joint",
+    ]  # inflation once, then each sequence's own stages
+    assert n == 4
+    assert list(v) == [1, 3, 4]  # the paper's sequence: inflation, aero, its joint stage
+    assert float(ev.e[0]) == 1.0
+    assert "(taken)" in capsys.readouterr().out
+    calls.clear()
+    one = dataclasses.replace(opt, baseline_stages=False)
+    v1, _, _, _ = effect_fit._baseline_fit(None, target, np.zeros(0), one, None)
+    assert calls == ["baseline joint"] and list(v1) == [1]

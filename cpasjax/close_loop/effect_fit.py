@@ -184,8 +184,8 @@ def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say, strict=Fals
     for i, c in enumerate(costs[1:], start=1):
         if c < costs[best] * (1.0 - fit.PIPELINE_RTOL):
             best = i
-    if len(seqs) > 1 and lm_say is not None:
-        lm_say(
+    if len(seqs) > 1:
+        opt.say(
             "  baseline stage sequences: "
             + "; ".join(
                 f"{', '.join(s.name for s in seq)} cost {c:.6e}" + (" (taken)" if i == best else "")
