@@ -132,6 +132,7 @@ __all__ = [
     "PAPER_STAGES",
     "ALTERNATIVE_STAGES",
     "PIPELINE_RTOL",
+    "choose_sequence",
     "EVENTS",
     "Bounds",
     "Evaluation",
@@ -319,14 +320,19 @@ def _run_cost(r: _StageRun, w_joint: np.ndarray) -> float:
     return _cost(r.cur.e, w_joint)
 
 
-def _choose_run(runs: Sequence[_StageRun], w_joint: np.ndarray) -> int:
-    """Index of the lowest-cost run; a later one must beat the best so far by PIPELINE_RTOL."""
-    best, best_cost = 0, _run_cost(runs[0], w_joint)
-    for i, r in enumerate(runs[1:], start=1):
-        c = _run_cost(r, w_joint)
-        if c < best_cost * (1.0 - PIPELINE_RTOL) or (math.isinf(best_cost) and c < best_cost):
-            best, best_cost = i, c
+def choose_sequence(costs: Sequence[float]) -> int:
+    """Index of the stage sequence to keep from their end costs (inf: failed): the lowest, a
+    later one only where it beats the best so far by :data:`PIPELINE_RTOL` of its cost."""
+    best = 0
+    for i, c in enumerate(costs[1:], start=1):
+        b = costs[best]
+        if c < b * (1.0 - PIPELINE_RTOL) or (math.isinf(b) and c < b):
+            best = i
     return best
+
+
+def _choose_run(runs: Sequence[_StageRun], w_joint: np.ndarray) -> int:
+    return choose_sequence([_run_cost(r, w_joint) for r in runs])
 
 
 def _phase_of(target: Target) -> np.ndarray:

@@ -598,6 +598,8 @@ def test_stage_sequences_lowest_end_cost_taken(base) -> None:
     _, target, problem = base
     free = ("cds_ft2", "cmq_wake", "kcm_ptv")
     opt = dataclasses.replace(OPT, max_iter=3, frame_search=0, start_search=False)
+    u0 = fit.to_unconstrained(fit.params_to_vector(target.nominal), target.bounds)
+    fit.evaluate(problem, u0)  # compiled (traced) here when this test runs first
     n0 = fit.trace_count()
     res = fit.fit(target, free=free, options=opt, problem=problem)
     seqs = res.stage_sequences

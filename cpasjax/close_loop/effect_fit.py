@@ -180,10 +180,7 @@ def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say, strict=Fals
         0.5 * _chi2(ev, w_joint) if int(ev.status) == 0 and ev.finite() else math.inf
         for _, ev, _ in ends
     ]
-    best = 0
-    for i, c in enumerate(costs[1:], start=1):
-        if c < costs[best] * (1.0 - fit.PIPELINE_RTOL):
-            best = i
+    best = fit.choose_sequence(costs)
     if len(seqs) > 1:
         opt.say(
             "  baseline stage sequences: "
