@@ -268,7 +268,9 @@ def main(argv=None) -> int:
         "# Table 2 reconstructed by the staged gradient fit",
         "",
         f"Line model: {', '.join(f'**{x}**' for x in lines)} (per flight below); staged "
-        f"Levenberg-Marquardt (cpasjax.fit defaults: the inflation stage, then all nine jointly; "
+        "Levenberg-Marquardt (cpasjax.fit defaults: the inflation stage, then all nine jointly, "
+        "and beside it the paper's three stages, the lower end cost kept (rows whose fit.json has "
+        "no stage_sequences ran one sequence: see the stages column); "
         f"max {args.max_iter} iterations per stage, "
         "start from the cheapest Table 2 aero row); values ± 1-sigma, the honest one: the "
         "output-error covariance corrected for the residuals' autocorrelation per channel "
