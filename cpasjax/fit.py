@@ -133,6 +133,8 @@ __all__ = [
     "ALTERNATIVE_STAGES",
     "PIPELINE_RTOL",
     "choose_sequence",
+    "run_sequences",
+    "sequences_to_run",
     "EVENTS",
     "Bounds",
     "Evaluation",
@@ -333,6 +335,40 @@ def choose_sequence(costs: Sequence[float]) -> int:
 
 def _choose_run(runs: Sequence[_StageRun], w_joint: np.ndarray) -> int:
     return choose_sequence([_run_cost(r, w_joint) for r in runs])
+
+
+def sequences_to_run(
+    first: Sequence[Stage], alternatives: Sequence[Sequence[Stage]]
+) -> list[tuple[Stage, ...]]:
+    """``first``, then each alternative sequence not already in the list."""
+    seqs = [tuple(first)]
+    for seq in alternatives:
+        if tuple(seq) not in seqs:
+            seqs.append(tuple(seq))
+    return seqs
+
+
+def run_sequences(
+    sequences: Sequence[tuple[Stage, ...]],
+    start: Any,
+    step: Callable[[Any, Stage], Any],
+    say: Callable[[str], None] | None = None,
+) -> list[Any]:
+    """The end state of each stage sequence run from ``start`` by ``step(state, stage)``; a
+    leading run of stages that several sequences share is stepped once."""
+    memo: dict[tuple[Stage, ...], Any] = {}
+    ends = []
+    for k, seq in enumerate(sequences):
+        if say is not None and len(sequences) > 1:
+            say(f"stage sequence {k + 1} of {len(sequences)}: {', '.join(s.name for s in seq)}")
+        state = start
+        for j, st in enumerate(seq):
+            key = seq[: j + 1]
+            if key not in memo:
+                memo[key] = step(state, st)
+            state = memo[key]
+        ends.append(state)
+    return ends
 
 
 def _phase_of(target: Target) -> np.ndarray:
@@ -1160,26 +1196,14 @@ def fit(
             stopped=not sr.converged and (int(cur.status) != 0 or not cur.finite()),
         )
 
-    sequences = [tuple(opt.stages)]
-    for seq in opt.alternative_stages:
-        if tuple(seq) not in sequences:
-            sequences.append(tuple(seq))
-    memo: dict[tuple[Stage, ...], _StageRun] = {}
-    runs: list[_StageRun] = []
-    for k, seq in enumerate(sequences):
-        if len(sequences) > 1:
-            opt.say(f"stage sequence {k + 1} of {len(sequences)}: {', '.join(s.name for s in seq)}")
-        r = _StageRun(u=u, cur=cur, w=w_joint, last_free=free_all)
-        for j, st in enumerate(seq):
-            key = seq[: j + 1]
-            if key not in memo:
-                memo[key] = run_stage(r, st)
-            r = memo[key]
-        runs.append(r)
+    sequences = sequences_to_run(opt.stages, opt.alternative_stages)
+    runs = run_sequences(
+        sequences, _StageRun(u=u, cur=cur, w=w_joint, last_free=free_all), run_stage, opt.say
+    )
     chosen = _choose_run(runs, w_joint)
-    pipelines = None
+    sequence_docs = None
     if len(sequences) > 1:
-        pipelines = [
+        sequence_docs = [
             {
                 "stages": [st.name for st in seq],
                 "ran": [sr.name for sr in r.stages],
@@ -1194,7 +1218,7 @@ def fit(
             "stage sequences: "
             + "; ".join(
                 f"{', '.join(p['ran']) or '-'} cost {p['cost']:.6e}" + (" (taken)" * p["chosen"])
-                for p in pipelines
+                for p in sequence_docs
             )
         )
     best = runs[chosen]
@@ -1295,7 +1319,7 @@ def fit(
         },
         frames=frames,
         start_search=search,
-        stage_sequences=pipelines,
+        stage_sequences=sequence_docs,
     )
     opt.say(
         f"fit {target.test_id}: {message}; {res.iterations} iterations, {n_eval} evaluations, "

@@ -151,31 +151,26 @@ def _baseline_fit(problem, target, v, opt: CloseLoopOptions, lm_say, strict=Fals
     n_eval = 0
     seqs = [fit.JOINT_ONLY]
     if opt.baseline_stages:
-        seqs = [fit.DEFAULT_STAGES] + [s for s in fit.ALTERNATIVE_STAGES if s != fit.DEFAULT_STAGES]
+        seqs = fit.sequences_to_run(fit.DEFAULT_STAGES, fit.ALTERNATIVE_STAGES)
     w_joint = fit.stage_weights(target, "joint")
-    memo: dict = {}
-    ends = []
-    for seq in seqs:
-        state = (v, None, None)
-        for j, st in enumerate(seq):
-            key = tuple(seq[: j + 1])
-            if key not in memo:
-                cols = [PARAM_NAMES.index(k) for k in st.free]
-                res = lm(
-                    problem,
-                    state[0],
-                    cols,
-                    fit.stage_weights(target, st.weighting),
-                    max_iter=int(round(opt.max_iter * st.iter_factor)),
-                    name=f"baseline {st.name}",
-                    say=lm_say,
-                    ftol=st.ftol or 1e-4,
-                    strict=st.strict and strict,
-                )
-                n_eval += res.evaluations
-                memo[key] = (res.v, res.ev, res)
-            state = memo[key]
-        ends.append(state)
+
+    def step(state, st):
+        nonlocal n_eval
+        res = lm(
+            problem,
+            state[0],
+            [PARAM_NAMES.index(k) for k in st.free],
+            fit.stage_weights(target, st.weighting),
+            max_iter=int(round(opt.max_iter * st.iter_factor)),
+            name=f"baseline {st.name}",
+            say=lm_say,
+            ftol=st.ftol or 1e-4,
+            strict=st.strict and strict,
+        )
+        n_eval += res.evaluations
+        return res.v, res.ev, res
+
+    ends = fit.run_sequences(seqs, (v, None, None), step)
     costs = [
         0.5 * _chi2(ev, w_joint) if int(ev.status) == 0 and ev.finite() else math.inf
         for _, ev, _ in ends
