@@ -135,6 +135,8 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         stages = sequences = None
     wall = time.perf_counter() - t0
     tv = truth.to_dict()
+    if getattr(args, "dump", None) and effect == "none":
+        dump_end_point(Path(args.dump) / f"case_{i:03d}.npz", res, tv)
     rows = {}
     for k in cj.PARAM_NAMES:
         s, sw, so = sigma.get(k), white.get(k), data_only.get(k)
@@ -168,6 +170,29 @@ def run_case(i, key, args, truth_model, templates, problems, say):
         "stage_sequences": sequences,
         "parameters": rows,
     }
+
+
+def dump_end_point(path: Path, res, truth: dict) -> None:
+    """The fit's end point as arrays, for studying covariance estimators without refitting:
+    ``G`` = d(w e)/dx of the free parameters (physical units), ``w``, ``e``, the parameter
+    ``names``, ``err`` = fit - truth, and each model-form term's shift at 1 sigma
+    (``mf_<name>``)."""
+    ev, target = res.final_eval, res.target
+    names = list(res.free)
+    idx = [cj.PARAM_NAMES.index(k) for k in names]
+    x = np.array([res.values[k] for k in cj.PARAM_NAMES])
+    u = fit.to_unconstrained(x, target.bounds)
+    D = np.asarray(fit.dphysical_du(u, target.bounds))[idx]
+    w = np.asarray(fit.stage_weights(target, "joint"))
+    G = (w[:, None] * np.asarray(ev.jac)[:, idx]) / D[None, :]
+    mf = {
+        f"mf_{k}": np.array([t["shift_at_1_sigma"][n] for n in names])
+        for k, t in (res.uncertainty.get("model_form") or {}).items()
+        if "shift_at_1_sigma" in t
+    }
+    err = np.array([res.values[k] - truth[k] for k in names])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, G=G, w=w, e=np.asarray(ev.e), names=np.array(names), err=err, **mf)
 
 
 def summarise(cases: list[dict]) -> dict:
@@ -315,6 +340,12 @@ def main(argv=None) -> int:
     ap.add_argument("--line", default="auto", choices=("auto", "massless", "lumped"))
     ap.add_argument("--effect", default="auto")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--dump",
+        default=None,
+        help="folder: also write each declared-model case's end point (weighted Jacobian, "
+        "residual, weights, model-form shifts) as case_NNN.npz",
+    )
     ap.add_argument("--summary-only", action="store_true", help="tabulate cases.jsonl only")
     ap.add_argument(
         "--shard",
