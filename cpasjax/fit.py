@@ -495,6 +495,12 @@ class FitOptions:
     """Where per-iteration lines go (default ``log``; the CLI: the logger's debug level, ``-v``)."""
 
     def sim_options(self):
+        """The simulator options of the fit: ``line``, forward-mode sensitivities, the quantised
+        command with its exact ("frame") derivative, and ``rtol`` / ``atol`` where set.
+
+        Raises:
+            ValueError: ``line`` is not "auto", "lumped" or "massless".
+        """
         tol = {k: v for k, v in (("rtol", self.rtol), ("atol", self.atol)) if v is not None}
         return api.sim_options(
             self.line,
@@ -505,14 +511,34 @@ class FitOptions:
         )
 
     def say(self, msg: str) -> None:
+        """Report a progress line to ``log`` (default print), when ``verbose``.
+
+        Arguments:
+            msg: the line.
+        """
         if self.verbose:
             (self.log or print)(msg)
 
     def say_detail(self, msg: str) -> None:
+        """Report a per-iteration line to ``log_detail`` (default ``log``, then print), when
+        ``verbose``.
+
+        Arguments:
+            msg: the line.
+        """
         if self.verbose:
             (self.log_detail or self.log or print)(msg)
 
     def tolerances(self, ftol: float | None = None) -> inference.Tolerances:
+        """The LM's stopping and convergence tolerances from these options.
+
+        Arguments:
+            ftol: the stall threshold (relative cost decrease) to use instead of ``self.ftol``.
+
+        Returns:
+            :class:`cpasjax.inference.Tolerances` with gradient_sigma, step_sigma, ftol,
+            stall_iters, lambda0 and lambda_max (its other fields at their defaults).
+        """
         return inference.Tolerances(
             gradient_sigma=self.gradient_sigma,
             step_sigma=self.step_sigma,
@@ -551,6 +577,7 @@ class StageResult:
     """gradient_sigma and step_sigma the criteria were held to."""
 
     def to_dict(self) -> dict:
+        """Every field as a plain dict (``free`` as a list), for fit.json."""
         return dataclasses.asdict(self) | {"free": list(self.free)}
 
 
@@ -1002,6 +1029,7 @@ class FrameSearch:
     avionics command's frame), accepted, message."""
 
     def to_dict(self) -> dict:
+        """The search for fit.json: the result's ``frame`` and every frame ``tried``."""
         return {"frame": self.frame, "tried": self.history}
 
 
@@ -1348,9 +1376,12 @@ class StartSearch:
 
     @property
     def start(self) -> Params:
+        """The chosen candidate's parameters (the fit's start)."""
         return self.starts[self.chosen]
 
     def to_dict(self) -> dict:
+        """The search for fit.json: method, the chosen label and every candidate's label, cost
+        (None where not finite) and Table 2 aero values."""
         return {
             "method": "lowest joint-weighted cost among the base start and the base with each "
             "distinct aero row of the paper's Table 2 (Mated_cmq_wake, Mated_cmq, D, KCm_ptv)",
@@ -1449,6 +1480,9 @@ class MultiStart:
         return sum(ok) / len(ok)
 
     def to_dict(self) -> dict:
+        """The check for fit.json's "multistart": number of starts, fraction reaching the best,
+        the criterion, the best cost and each run's start, cost, convergence, verdicts and
+        values."""
         best = self.results[self.best]
         return {
             "starts": len(self.results),

@@ -57,6 +57,15 @@ class FinerModel:
         self._sims: dict[str, Any] = {}
 
     def simulator(self, configuration: str):
+        """The finer model's lumped-line simulator of one configuration (max_steps 400,000, this
+        model's ``tolerances``), built on first use and cached.
+
+        Arguments:
+            configuration: "standard" or "backstop_reposition".
+
+        Returns:
+            The :class:`cpasjax.model.simulate.Simulator` (the same object on every later call).
+        """
         if configuration not in self._sims:
             opts = api.sim_options("lumped", max_steps=400_000, **self.tolerances)
             self._sims[configuration] = api.Simulator(self.system, configuration, opts)
@@ -108,6 +117,9 @@ class UnseenCase:
     note: str = ""
 
     def effects_pytree(self) -> Effects:
+        """The case's undeclared effect as an :class:`Effects` pytree: the given fields as float
+        arrays, the others at their defaults (zero amplitudes; a control case: the declared
+        model)."""
         return Effects(**{k: np.asarray(v, dtype=float) for k, v in self.effects.items()})
 
 

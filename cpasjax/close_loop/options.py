@@ -104,9 +104,23 @@ class CloseLoopOptions:
     """Where per-iteration lines go (default ``log``; the CLI: the logger's debug level, ``-v``)."""
 
     def line_for(self, configuration: str) -> str:
+        """The line model for ``configuration``: ``line`` with "auto" resolved
+        (:func:`cpasjax.api.resolve_line`).
+
+        Arguments:
+            configuration: the flight's configuration.
+
+        Raises:
+            ValueError: ``line`` is not "auto", "lumped" or "massless".
+        """
         return api.resolve_line(self.line, configuration)
 
     def say(self, msg: str) -> None:
+        """Report a progress line to ``log`` (default print, flushed), when ``verbose``.
+
+        Arguments:
+            msg: the line.
+        """
         if self.verbose:
             if self.log is None:
                 print(msg, flush=True)
@@ -114,6 +128,11 @@ class CloseLoopOptions:
                 self.log(msg)
 
     def say_detail(self, msg: str) -> None:
+        """Report a per-iteration line to ``log_detail`` (default :meth:`say`), when ``verbose``.
+
+        Arguments:
+            msg: the line.
+        """
         if self.verbose:
             (self.log_detail or self.say)(msg)
 
@@ -153,6 +172,9 @@ class Fitted:
     boundary": it stalled where a step onto the next command frame raises the cost."""
 
     def to_dict(self) -> dict[str, Any]:
+        """The fit for report.json (JSON-safe): name, RMS (and q's), BIC (and white), chi2
+        (and effective), k, parameters, significance, convergence, message and the
+        command-frame search."""
         return json_safe(
             {
                 "name": self.name,
@@ -208,6 +230,11 @@ class CloseLoopResult:
     line: str = "lumped"
 
     def to_dict(self) -> dict[str, Any]:
+        """The report.json content: the baseline, every scored fit (library candidates, the
+        discrepancy, the nested fit), the noise model, line, verdict, augmented model, the
+        projection and the shapes (private entries dropped), the analysis, wall time and the
+        start search."""
+
         def fd(f: Fitted) -> dict[str, Any]:
             return {"rms": f.rms, "parameters": f.base_values | f.parameters}
 

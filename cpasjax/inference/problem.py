@@ -246,6 +246,7 @@ class Problem(eqx.Module):
 
     @property
     def bounds(self) -> Bounds:
+        """The parameters' physical bounds (``lo``, ``hi``) as a :class:`Bounds`."""
         return Bounds(lo=self.lo, hi=self.hi)
 
 
@@ -286,6 +287,7 @@ class Evaluation(eqx.Module):
     frames: Any = None  # (2,) command and window entry, frames after ramp clear (command_frames)
 
     def finite(self) -> bool:
+        """Whether the residual and the Jacobian are finite everywhere."""
         return bool(np.all(np.isfinite(self.e)) and np.all(np.isfinite(self.jac)))
 
 

@@ -33,6 +33,7 @@ class Bounds(eqx.Module):
     hi: Any
 
     def as_dict(self) -> dict[str, tuple[float, float]]:
+        """Parameter name -> (lo, hi) in physical units (PARAM_UNITS), as floats."""
         lo, hi = np.asarray(self.lo), np.asarray(self.hi)
         return {k: (float(lo[i]), float(hi[i])) for i, k in enumerate(PARAM_NAMES)}
 

@@ -99,9 +99,17 @@ class NoiseModel:
 
     @property
     def n_eff(self) -> float:
+        """Effective sample size N_eff = sum over channels (and events) of N_c / tau_c."""
         return float(sum(n / self.tau.get(c, 1.0) for c, n in self.n_used.items()))
 
     def chi2(self, ev, w) -> float:
+        """chi^2_eff: the weighted squared residual, each entry divided by its channel's tau
+        (entries unused by this noise model and NaNs count 0).
+
+        Arguments:
+            ev: the evaluation (its residual ``e``).
+            w: the weights multiplying ``e``, same shape.
+        """
         r = np.nan_to_num(w * ev.e, nan=0.0)
         return float(np.sum(self.factor * r * r))
 
@@ -111,6 +119,8 @@ class NoiseModel:
         return c, c + k * math.log(max(self.n_eff, 2.0))
 
     def to_dict(self) -> dict[str, Any]:
+        """The noise model for report.json: tau (frames) and residuals used per channel, N_eff,
+        source and method."""
         return {
             "tau_frames": self.tau,
             "n_used": self.n_used,

@@ -123,9 +123,11 @@ class Effects(eqx.Module):
         return q_lag + self.rate_gyro_bias_dps
 
     def attach_offset_ft(self):
+        """The line-of-action offset ``line_offset_in`` in ft, (2,) body frame [dx, dz]."""
         return jnp.asarray(self.line_offset_in) / 12.0
 
     def cg_offset_ft(self):
+        """The mated CG error ``cg_offset_in`` in ft, (2,) body frame [dx, dz]."""
         return jnp.asarray(self.cg_offset_in) / 12.0
 
 

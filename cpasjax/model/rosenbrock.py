@@ -77,6 +77,16 @@ class RodasInterpolation(diffrax.AbstractLocalInterpolation):
     k_dense: object  # state pytree, each leaf with a leading axis of 2: the two corrections
 
     def evaluate(self, t0, t1=None, left=True):
+        """The dense-output state at ``t0``, or its increment from ``t0`` to ``t1``.
+
+        Arguments:
+            t0: time inside the step [self.t0, self.t1] (the ODE's time unit).
+            t1: None, or a second time: the increment y(t1) - y(t0) is returned.
+            left: ignored (the interpolant is continuous inside the step).
+
+        Returns:
+            A state pytree like ``y0``.
+        """
         del left
         if t1 is not None:
             return jax.tree_util.tree_map(lambda a, b: a - b, self.evaluate(t1), self.evaluate(t0))
@@ -102,17 +112,51 @@ class Rodas4(diffrax.AbstractAdaptiveSolver):
     interpolation_cls: ClassVar = RodasInterpolation
 
     def order(self, terms):
+        """The method's order: 4 (its error estimate is the embedded order 3).
+
+        Arguments:
+            terms: ignored.
+        """
         del terms
         return 4
 
     def init(self, terms, t0, t1, y0, args):
+        """The solver state: None (nothing is carried between steps).
+
+        Arguments:
+            terms, t0, t1, y0, args: ignored.
+        """
         del terms, t0, t1, y0, args
         return None
 
     def func(self, terms, t0, y0, args):
+        """The vector field of ``terms`` at (``t0``, ``y0``) (diffrax uses it, e.g., to choose the
+        initial step size).
+
+        Arguments:
+            terms: the ``ODETerm``.
+            t0: time.
+            y0: state pytree.
+            args: the vector field's extra arguments.
+        """
         return terms.vf(t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        """One RODAS step from ``t0`` to ``t1``: the six stages with one Jacobian and one LU.
+
+        Arguments:
+            terms: the ``ODETerm``.
+            t0, t1: the step's start and end times.
+            y0: the state pytree at ``t0`` (float leaves; flattened for the algebra).
+            args: the vector field's extra arguments.
+            solver_state, made_jump: ignored (no state between steps; the Jacobian is fresh).
+
+        Returns:
+            (y1, y_error, dense_info, None, diffrax.RESULTS.successful): the state at ``t1``,
+            the embedded error estimate (the last stage), the :class:`RodasInterpolation`
+            fields ``y0``, ``y1``, ``k_dense``, and no solver state. A non-finite step is not
+            flagged here: its non-finite error makes the step-size controller reject it.
+        """
         del solver_state, made_jump
         y0_flat, unravel = jax.flatten_util.ravel_pytree(y0)
         dtype = y0_flat.dtype

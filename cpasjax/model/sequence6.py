@@ -5,14 +5,15 @@ The planar model's counterparts live in :mod:`cpasjax.model.simulate` (``PLANAR`
 (``simulate._PhaseRunner``) calls only these: the initial state, the right-hand side, the event
 conditions (lock release, ramp clear, confluence release, logic window), the layouts at the
 network changes (backstop hardware at ramp clear, confluence release, PTV/CPSS separation), the
-per-frame outputs and the pitch and pitch rate of the lead body. In 3-D the events are defined
-as in the plane, on the 3-D state: ramp clear when the forward bottom corner on the centreline
-passes the ramp edge along the deck; the window on the Euler pitch angle (3-2-1) and the body
-pitch rate q. The outputs are the planar channels (pitch = Euler pitch, ax / az the specific
-force along body x / z, alpha the pitch-plane angle of attack atan2(w, u)) and the lateral ones
-(roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps, y_ft, beta_deg, alpha_total_deg), attitudes,
-positions and velocities in the level carried frame when the aircraft is rolled at release
-(``Conditions.aircraft_roll_deg``; the state lives in the rolled frame, :mod:`dynamics6`).
+per-frame outputs and the pitch and pitch rate of the lead body. In 3-D the events are defined as in
+the plane, on the 3-D state: ramp clear when the forward bottom corner on the centreline passes the
+ramp edge along the deck; the window on the pitch (below) and the body pitch rate q. The outputs are
+the planar channels (pitch = the pitch angle of the body x axis in the vertical x-z plane,
+atan2(-R_zx, R_xx): the 3-2-1 Euler pitch at zero yaw, and like the planar angle continuous through
++-90 deg; ax / az the specific force along body x / z, alpha the pitch-plane angle of attack
+atan2(w, u)) and the lateral ones (roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps, y_ft, beta_deg,
+alpha_total_deg), attitudes, positions and velocities in the level carried frame when the aircraft
+is rolled at release (``Conditions.aircraft_roll_deg``; the state lives in the rolled frame, :mod:`dynamics6`).
 Effects (planar) are not taken in 3-D.
 """
 
@@ -93,15 +94,48 @@ class Model6:
 
     @staticmethod
     def system6(system) -> System6:
+        """The 3-D additions to ``system`` at their defaults (:meth:`System6.from_system`).
+
+        Arguments:
+            system: the reference-file constants.
+        """
         return System6.from_system(system)
 
     @staticmethod
     def evaluate(spec, t, y, params, cond, system, ctx, effects):
+        """Time derivative of the 3-D state and auxiliary outputs (:func:`evaluate6`, with the
+        default :meth:`system6`).
+
+        Arguments:
+            spec: the phase (kind, line network, number of bodies).
+            t: time, s (flight t-RC axis).
+            y: the :class:`State6` (rolled carried frame).
+            params, cond, system, ctx: as :func:`cpasjax.model.dynamics.evaluate`.
+            effects: must be None (effects are planar).
+
+        Returns:
+            (dy, aux) as :func:`evaluate6`.
+
+        Raises:
+            ValueError: ``effects`` is not None.
+        """
         _no_effects(effects)
         return evaluate6(spec, t, y, params, cond, system, Model6.system6(system), ctx)
 
     @staticmethod
     def initial_state(net, system, cond, t0):
+        """The planar initial layout (locked on the deck, extraction line straight aft along it)
+        lifted to 3-D, the platform centred on the rails (the CG at its lateral body offset).
+
+        Arguments:
+            net: the locked phase's line network.
+            system: the reference-file constants.
+            cond: the flight's conditions.
+            t0: simulation start (inflation start), s t-RC.
+
+        Returns:
+            (y, ctx): the :class:`State6` and the run's :class:`Context`.
+        """
         from .simulate import _initial_state
 
         y, ctx = _initial_state(net, system, cond, t0)
@@ -112,7 +146,8 @@ class Model6:
 
     @staticmethod
     def pitch_rad(y: State6, cond):
-        """Lead body's 3-2-1 pitch relative to the level frame, rad (the aircraft roll undone)."""
+        """Lead body's pitch relative to the level frame, rad (the aircraft roll undone): the
+        angle of its x axis in the vertical x-z plane (the 3-2-1 pitch at zero yaw)."""
         return _pitch_rad(to_level(y, cond).body_quat[0])
 
     @staticmethod
@@ -141,19 +176,49 @@ class Model6:
 
     @staticmethod
     def q_rps(y: State6):
+        """Lead body's pitch rate q (body y axis), rad/s.
+
+        Arguments:
+            y: the 3-D state.
+        """
         return y.body_omega_rps[0, 1]
 
     @staticmethod
     def edge(t, y, cond, system, ctx):
+        """Ramp edge position (3,) [x, 0, z], ft, in the rolled carried frame of the state.
+
+        Arguments:
+            t: time, s t-RC.
+            y: the 3-D state (only its aircraft deck angle is read).
+            cond, system, ctx: the flight's conditions, the constants and the run's context.
+        """
         return _edge(t, y, cond, system, ctx)[0]
 
     # --- events (rising through zero) ---------------------------------------------------------
     @staticmethod
     def lock_cond(spec):
+        """The lock-release event function: rises through zero when the EFTC segment tension
+        reaches the release fraction of the weight.
+
+        Arguments:
+            spec: the locked phase.
+
+        Returns:
+            ``cond_fn(t, y, args, **kw)`` on the 3-D state.
+        """
         return _lock_cond(spec, _segment_delta)
 
     @staticmethod
     def ramp_clear_cond(t, y, args, **kw):
+        """The ramp-clear event function: minus the distance (ft, along the deck) of the forward
+        bottom corner on the centreline past the ramp edge; rises through zero as it passes.
+
+        Arguments:
+            t: time, s t-RC.
+            y: the 3-D state.
+            args: (params, cond, system, ctx, _), the solver's arguments.
+            kw: ignored (diffrax's event keywords).
+        """
         params, cond, system, ctx, _ = args
         edge, e_deck = _edge(t, y, cond, system, ctx)
         r, _, _ = _point(y, _cgs(system, cond, 1), 0, _xz(system.fwd_corner_ft))
@@ -161,10 +226,29 @@ class Model6:
 
     @staticmethod
     def release_cond(spec):
+        """The confluence-release event function: rises through zero when the last Kevlar
+        segment goes taut, or at the window opening, whichever comes first.
+
+        Arguments:
+            spec: the backstop phase on the stowed network.
+
+        Returns:
+            ``cond_fn(t, y, args, **kw)`` on the 3-D state.
+        """
         return _release_cond(spec, _segment_delta)
 
     @staticmethod
     def window_cond(t, y, args, **kw):
+        """The logic-window event function (:func:`window_margin`) of the lead body's pitch
+        (:meth:`pitch_rad`) and pitch rate q (:meth:`q_rps`): rises through zero on entry into
+        the open pitch/rate box, or at window close.
+
+        Arguments:
+            t: time, s t-RC.
+            y: the 3-D state.
+            args: (params, cond, system, ctx, _), the solver's arguments.
+            kw: ignored (diffrax's event keywords).
+        """
         params, cond, system, ctx, _ = args
         th = jnp.degrees(Model6.pitch_rad(y, cond))
         return window_margin(t, th, jnp.degrees(Model6.q_rps(y)), cond, ctx)
@@ -172,6 +256,18 @@ class Model6:
     # --- network changes ----------------------------------------------------------------------
     @staticmethod
     def backstop_layout(net_old, net_new, y, system, cond):
+        """The state on the backstop network at ramp clear: the EPJD at the EFTC, the slack
+        Kevlar and sling nodes on straight lines between their ends on the mated body.
+
+        Arguments:
+            net_old: the deck phase's network.
+            net_new: the stowed (backstop) network.
+            y: the 3-D state at ramp clear.
+            system, cond: the constants and the flight's conditions.
+
+        Returns:
+            The :class:`State6` with its nodes on ``net_new`` (existing ones carried by name).
+        """
         cg = _cgs(system, cond, 1)
 
         def pt(p):
@@ -182,6 +278,18 @@ class Model6:
 
     @staticmethod
     def release_confluence(net_old, net_new, y, system, cond):
+        """The state on the released network at confluence release: the new confluence node at
+        the mated body's stowed confluence point, with that point's velocity.
+
+        Arguments:
+            net_old: the stowed network.
+            net_new: the released network.
+            y: the 3-D state at confluence release.
+            system, cond: the constants and the flight's conditions.
+
+        Returns:
+            The :class:`State6` with its nodes on ``net_new`` (existing ones carried by name).
+        """
         r, v, _ = _point(y, _cgs(system, cond, 1), 0, _xz(system.confluence_stowed_ft))
         return _remap_nodes(net_old, y, net_new, {"confluence": (r, v)})
 
@@ -204,6 +312,19 @@ class Model6:
     # --- outputs ------------------------------------------------------------------------------
     @staticmethod
     def frame_fn(spec, effects, line_sizes: dict):
+        """The per-frame output function of a phase: the planar channels (pitch as
+        :meth:`pitch_rad`, ax / az the body-axis specific force in g) and the lateral ones;
+        attitudes, positions and velocities in the level carried frame.
+
+        Arguments:
+            spec: the phase.
+            effects: must be None (effects are planar; :meth:`evaluate` raises otherwise when
+                the function is called).
+            line_sizes: line name -> number of segments (the ``<line>_segments_lbf`` sizes).
+
+        Returns:
+            ``fn(t, y, args)`` -> dict of channel name -> value at one frame.
+        """
         net = spec.network
 
         def fn(t, y, args):
@@ -249,6 +370,15 @@ class Model6:
 
     @staticmethod
     def loads_fn(spec, effects):
+        """The loads-grid output function of a phase: the probed line loads, lbf.
+
+        Arguments:
+            spec: the phase.
+            effects: must be None (as :meth:`evaluate`).
+
+        Returns:
+            ``fn(t, y, args)`` -> dict of load name -> value (:func:`line_loads`).
+        """
         return _loads_fn(spec, effects, Model6.evaluate)
 
 

@@ -110,11 +110,12 @@ class Solution(eqx.Module):
     PTV after), plus ``reposition_line_lbf``, ``sling_lbf`` (per leg), ``alpha_deg`` and
     ``alpha_capsule_deg``, ``cds_ft2``, ``qd`` (wake blend), and the tension of every line segment
     ``ext_segments_lbf`` / ``kev_segments_lbf`` / ``sling_segments_lbf`` (frame x segment, chute or
-    EPJD end first); a 6-DOF run (``SimOptions(dof=6)``) adds ``roll_deg``, ``yaw_deg`` (3-2-1
-    Euler angles; pitch_deg is the Euler pitch), ``p_dps``, ``r_dps``, ``ay_g``, ``vy_fps``,
-    ``y_ft``, ``beta_deg`` and ``alpha_total_deg``; NaN where ``valid`` is False. ``loads``:
-    the three line loads on the optional loads grid. ``events``: event times (s, t-RC axis).
-    ``outputs``: derived scalars. ``status``: 0 or a code of ``STATUS``.
+    EPJD end first); a 6-DOF run (``SimOptions(dof=6)``) adds ``roll_deg``, ``yaw_deg`` (3-2-1 Euler
+    angles; pitch_deg is the angle of the body x axis in the vertical x-z plane, the Euler pitch at
+    zero yaw and continuous through +-90 deg as in the plane), ``p_dps``, ``r_dps``, ``ay_g``,
+    ``vy_fps``, ``y_ft``, ``beta_deg`` and ``alpha_total_deg``; NaN where ``valid`` is False.
+    ``loads``: the three line loads on the optional loads grid. ``events``: event times (s, t-RC
+    axis). ``outputs``: derived scalars. ``status``: 0 or a code of ``STATUS``.
     """
 
     t_s: Any
@@ -145,6 +146,7 @@ class Solution(eqx.Module):
     """() int: solver steps (accepted + rejected) over all phases."""
 
     def status_message(self) -> str:
+        """The text of ``status`` (:data:`STATUS`; "unknown" for a code it lacks; a single run)."""
         return STATUS.get(int(self.status), "unknown")
 
     def to_xarray(self):
@@ -604,7 +606,8 @@ def body_model(dof: int):
 
 
 class Simulator(eqx.Module):
-    """Planar extraction-separation simulator for one configuration and option set.
+    """Extraction-separation simulator (planar, or 6-DOF with ``SimOptions(dof=6)``) for one
+    configuration and option set.
 
     ``sim = Simulator(system, "standard", SimOptions())``; ``sol = sim(params, cond, ts)``.
     The call is jit-compiled once per (configuration, options, len(ts), len(loads_ts)).
@@ -635,6 +638,9 @@ class Simulator(eqx.Module):
         return dataclasses.replace(self.static_options, rtol=r, atol=a, deck_rtol=d)
 
     def phases(self):
+        """The phase specs of the configuration: (phases before the window, the window phase,
+        the separated phase); before the window: locked, deck and the first free mated phase
+        (the stowed network on a backstop flight, the window phase itself on a standard one)."""
         return self._phases
 
     def _build_phases(self):
