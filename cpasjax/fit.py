@@ -152,6 +152,8 @@ __all__ = [
     "frame_search",
     "model_form_covariance",
     "model_form_terms",
+    "model_form_error_scale",
+    "form_residual_change",
     "profile_direction",
     "covariance",
     "default_bounds",
@@ -486,6 +488,13 @@ class FitOptions:
     model_form: bool = True
     """Add the model-form covariance (:func:`model_form_covariance`: the declared model's
     modelling choices the data cannot fix, propagated into the parameters) to ``sigma``."""
+    model_form_weights: bool = True
+    """With ``model_form``: after the stage sequences, weight every residual entry by 1 / a,
+    a = sqrt(1 + the model-form terms' output spread^2) at the end point
+    (:func:`model_form_error_scale`), refit the last stage from there, and take the
+    uncertainty with that noise model. On the coverage study's 35k-ft flights the contact
+    ringing after first motion (tens of sigmas in az between the contact alternatives) had
+    pulled expopen, Ck and CdS by 3-4.5 sigma."""
     verbose: bool = True
     progress_bar: bool = False
     """A progress bar over each stage's LM iterations on a terminal's stderr (the CLI's)."""
@@ -745,6 +754,61 @@ def _variant_residual(problem: Problem, alt: dict, u) -> np.ndarray:
     return residual(pv, u)
 
 
+def form_residual_change(
+    form: ModelForm, residual_with: Callable[[dict], np.ndarray], e0: np.ndarray
+) -> np.ndarray:
+    """The standardized residual's change when ``form`` is moved by 1 sigma (half the
+    difference of a central pair; the one alternative minus the model for a one-sided term).
+
+    Arguments:
+        form: the model-form term.
+        residual_with: the standardized residual of the model with an alternative, at the point.
+        e0: the model's standardized residual at the same point.
+
+    Returns:
+        (n_res,) the change, in sensor sigmas (NaN where an alternative did not solve).
+    """
+    es = [np.asarray(residual_with(a)) for a in form.alternatives]
+    return 0.5 * (es[1] - es[0]) if form.kind == "central" else es[0] - e0
+
+
+def model_form_error_scale(
+    residual_with: Callable[[dict], np.ndarray],
+    e0: np.ndarray,
+    forms: Sequence[ModelForm],
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Per residual entry, how much larger than the sensor noise the residual's standard
+    deviation is once the model-form terms' output spread is counted: a = sqrt(1 + sum_f de_f^2),
+    de_f the standardized residual's change when term f moves by 1 sigma
+    (:func:`form_residual_change`). A fit weighted by w / a ("model-form weights") no longer
+    lets frames where the declared model's numerical choices (contact constants, line masses)
+    decide the output by tens of sigmas - the contact ringing sampled just after first motion
+    is the case in point - pull the parameters; with a 1-sigma change of the output there,
+    such a frame counts as a frame with noise sqrt(2) sigma.
+
+    Arguments:
+        residual_with: the standardized residual of the model with an alternative, at the point.
+        e0: (n_res,) the model's standardized residual at the point.
+        forms: the model-form terms (:func:`model_forms_for`).
+
+    Returns:
+        (a, doc): ``a`` (n_res,) >= 1 (1 where an alternative did not solve); ``doc``: per
+        term whether it solved, and per channel the mean and minimum of 1 / a over its entries.
+    """
+    spread2 = np.zeros(np.shape(e0))
+    solved = {}
+    for f in forms:
+        de = form_residual_change(f, residual_with, e0)
+        solved[f.name] = bool(np.all(np.isfinite(de[np.isfinite(e0)])))
+        spread2 += np.nan_to_num(de, nan=0.0, posinf=0.0, neginf=0.0) ** 2
+    a = np.sqrt(1.0 + spread2)
+    per = {}
+    for lo, hi, name in residual_blocks(a.size):
+        f = 1.0 / a[lo:hi]
+        per[name] = {"mean_weight_factor": float(f.mean()), "min_weight_factor": float(f.min())}
+    return a, {"terms_solved": solved, "channels": per}
+
+
 def consider_shift(J: np.ndarray, dr: np.ndarray, Ainv: np.ndarray | None = None) -> np.ndarray:
     """First-order change of the least-squares estimate when the weighted residual changes by
     ``dr`` at fixed parameters (J: weighted Jacobian): -(J'J)^-1 J' dr."""
@@ -794,8 +858,7 @@ def model_form_terms(
     cov = np.zeros((len(names), len(names)))
     terms = {}
     for f in forms:
-        es = [np.asarray(residual_with(a)) for a in f.alternatives]
-        de = 0.5 * (es[1] - es[0]) if f.kind == "central" else es[0] - e0
+        de = form_residual_change(f, residual_with, e0)
         if not np.all(np.isfinite(de)):
             terms[f.name] = {"description": f.description, "error": "alternative did not solve"}
             continue
@@ -879,6 +942,7 @@ def uncertainty_doc(unc: Mapping[str, Any]) -> dict[str, Any]:
         "residual_correlation_lag_frames": unc.get("lags", {}),
         "sigma_output_error": unc.get("sigma_output_error"),
         "model_form": unc.get("model_form"),
+        "model_form_weights": unc.get("model_form_weights"),
     }
 
 
@@ -1253,6 +1317,43 @@ def fit(
     u, cur, w, last_free, last_stage = best.u, best.cur, best.w, best.last_free, best.last_stage
     stages: list[StageResult] = list(best.stages)
     converged, message, notes = best.converged, best.message, list(best.notes)
+    err_scale, mf_weights = None, None
+    if (
+        opt.model_form
+        and opt.model_form_weights
+        and stages
+        and last_free.any()
+        and int(cur.status) == 0
+        and cur.finite()
+    ):
+        forms = model_forms_for(opt.line)
+        opt.say("model-form weights: " + ", ".join(f.name for f in forms))
+        err_scale, mf_weights = model_form_error_scale(
+            lambda alt: _variant_residual(problem, alt, u), np.asarray(cur.e), forms
+        )
+        n_eval += sum(len(f.alternatives) for f in forms)
+        w = w / err_scale
+        u, cur, sr = levenberg_marquardt(
+            fun,
+            u,
+            last_free,
+            w,
+            opt,
+            name=f"{last_stage.name} (model-form weights)",
+            start=cur,
+            ftol=last_stage.ftol,
+            max_iter=int(round(last_stage.iter_factor * opt.max_iter)),
+            strict=last_stage.strict,
+        )
+        opt.say(
+            f"stage {sr.name}: {sr.message}; cost {sr.cost_start:.6e} -> {sr.cost_end:.6e}"
+            f" in {sr.iterations} iterations, {sr.wall_s:.1f} s"
+        )
+        stages.append(sr)
+        converged, message = sr.converged, f"stage {sr.name}: {sr.message}"
+        notes = [n for n in notes if not n.startswith(f"stage {last_stage.name}:")]
+        if not sr.converged:
+            notes.append(message)
     frames = None
     if opt.frame_search and stages and int(cur.status) == 0 and cur.finite():
 
@@ -1299,7 +1400,7 @@ def fit(
             message += " (earlier: " + "; ".join(notes) + ")"
     elif len(notes) > 1:
         message = "; ".join(notes)
-    cov = covariance(cur, w, u, last_free, target.bounds)
+    cov = covariance(cur, w, u, last_free, target.bounds, err_scale)
     mf = None
     if opt.model_form and cov["names"] and cur.finite() and int(cur.status) == 0:
         opt.say("model-form terms: " + ", ".join(f.name for f in model_forms_for(opt.line)))
@@ -1344,6 +1445,7 @@ def fit(
             "identifiability": cov["identifiability"],
             "sigma_output_error": cov.get("sigma_output_error"),
             "model_form": None if mf is None else mf["terms"],
+            "model_form_weights": mf_weights,
         },
         frames=frames,
         start_search=search,

@@ -31,7 +31,12 @@ CORR_MAX = 0.95
 
 
 def covariance(
-    ev: Evaluation, w: np.ndarray, u: np.ndarray, free: np.ndarray, bounds: Bounds
+    ev: Evaluation,
+    w: np.ndarray,
+    u: np.ndarray,
+    free: np.ndarray,
+    bounds: Bounds,
+    error_scale: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Covariance of the free parameters at ``u``, in physical units.
 
@@ -41,7 +46,9 @@ def covariance(
     ``cov_white`` / ``sigma_white``: the plain s^2 (J^T J)^-1 bound, s^2 = sum of the weighted
     squared residuals / (n - p), which assumes independent residuals and is too small when they
     are coloured. Also ``identifiability`` (singular directions), ``lags`` (autocorrelation
-    truncation per channel, frames), flags of poorly determined parameters.
+    truncation per channel, frames), flags of poorly determined parameters. ``error_scale``
+    (n_res,): where the fit's weights are the stage weights divided by it (the model-form
+    weights, :func:`cpasjax.fit.model_form_error_scale`), see :func:`covariance_of`.
     """
     idx = np.flatnonzero(free)
     p = idx.size
@@ -65,7 +72,7 @@ def covariance(
         return out
     D = dphysical_du(u, bounds)[idx]
     Jx = (w[:, None] * ev.jac[:, idx]) / D[None, :]  # d(w e)/dx
-    core = covariance_of(Jx, w, ev.e, names)
+    core = covariance_of(Jx, w, ev.e, names, error_scale)
     corr = core["corr"]
     sig = np.array([core["sigma"][k] for k in names])
     scale = np.linalg.norm(Jx, axis=0)
@@ -99,7 +106,13 @@ def covariance(
     return out
 
 
-def covariance_of(Jx: np.ndarray, w: np.ndarray, e: np.ndarray, names: Sequence[str]) -> dict:
+def covariance_of(
+    Jx: np.ndarray,
+    w: np.ndarray,
+    e: np.ndarray,
+    names: Sequence[str],
+    error_scale: np.ndarray | None = None,
+) -> dict:
     """The one covariance of a fit's coordinates (reconstruction and close-the-loop alike).
 
     Arguments: ``Jx`` (n_res, p): d(w e)/dx of the weighted standardized residual in the
@@ -108,8 +121,17 @@ def covariance_of(Jx: np.ndarray, w: np.ndarray, e: np.ndarray, names: Sequence[
     output-error covariance corrected for the residuals' autocorrelation per channel
     (:func:`cpasjax.inference.uncertainty.output_error_covariance`, the honest one); ``cov_white`` /
     ``sigma_white``: the plain s^2 (J^T J)^-1; ``corr``, ``s2``, ``method``, ``lags`` and
-    ``identifiability`` (singular directions in these names)."""
+    ``identifiability`` (singular directions in these names).
+
+    ``error_scale`` (n_res,) >= 1: the residual's standard deviation in sensor sigmas, entry by
+    entry, when it is more than the sensor noise (the model-form output spread) and the fit's
+    weights ``w`` are the stage weights divided by it. Cov(e) is then diag(a) R diag(a) with R
+    the autocorrelation of the rescaled residual e / a, which is what is stationary: the
+    output-error sum is taken over e / a with the weights w a."""
     names = list(names)
+    if error_scale is not None:
+        a = np.asarray(error_scale, dtype=float)
+        w, e = w * a, np.asarray(e, dtype=float) / a
     oe = uncertainty.output_error_covariance(Jx, w, e, residual_blocks(e.size), len(names))
     cov, cov_white = oe["cov"], oe["cov_white"]
     sig = np.sqrt(np.maximum(np.diag(cov), 0.0))

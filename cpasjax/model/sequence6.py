@@ -13,8 +13,8 @@ atan2(-R_zx, R_xx): the 3-2-1 Euler pitch at zero yaw, and like the planar angle
 +-90 deg; ax / az the specific force along body x / z, alpha the pitch-plane angle of attack
 atan2(w, u)) and the lateral ones (roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps, y_ft, beta_deg,
 alpha_total_deg), attitudes, positions and velocities in the level carried frame when the aircraft
-is rolled at release (``Conditions.aircraft_roll_deg``; the state lives in the rolled frame, :mod:`dynamics6`).
-Effects (planar) are not taken in 3-D.
+is rolled at release (``Conditions.aircraft_roll_deg``; the state lives in the rolled frame,
+:mod:`dynamics6`). Effects (planar) are not taken in 3-D.
 """
 
 from __future__ import annotations
