@@ -978,6 +978,10 @@ class FitResult:
     sigmas_white: dict[str, float | None] = field(default_factory=dict)
     """The plain s^2 (J^T J)^-1 bound (independent residuals assumed): a lower bound."""
     uncertainty: dict = field(default_factory=dict)
+    weights: np.ndarray | None = field(default=None, repr=False)
+    """(n_res,) the weights of ``cost`` and of the uncertainty: the joint stage weights divided
+    by the model-form error scale (:func:`model_form_error_scale`) where the model-form weights
+    were used (None: the plain joint stage weights)."""
     """Method, residual-autocorrelation lags per channel, identifiability."""
     frames: FrameSearch | None = None
     """The command-frame search after the last stage (None: not run)."""
@@ -1450,6 +1454,7 @@ def fit(
         frames=frames,
         start_search=search,
         stage_sequences=sequence_docs,
+        weights=None if err_scale is None else w,
     )
     opt.say(
         f"fit {target.test_id}: {message}; {res.iterations} iterations, {n_eval} evaluations, "
@@ -1754,7 +1759,7 @@ def cost_profile(
     ident = result.uncertainty.get("identifiability") or {}
     names = list(ident.get("names", []))
     target = result.target
-    w = stage_weights(target, "joint")
+    w = result.weights if result.weights is not None else stage_weights(target, "joint")
     cost0 = _cost(result.final_eval.e, w)
     s2 = 2.0 * cost0 / max(int(np.sum(w > 0)) - len(names), 1)
     opt = options or FitOptions(verbose=False)

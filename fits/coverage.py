@@ -183,7 +183,7 @@ def dump_end_point(path: Path, res, truth: dict) -> None:
     x = np.array([res.values[k] for k in cj.PARAM_NAMES])
     u = fit.to_unconstrained(x, target.bounds)
     D = np.asarray(fit.dphysical_du(u, target.bounds))[idx]
-    w = np.asarray(fit.stage_weights(target, "joint"))
+    w = res.weights if res.weights is not None else np.asarray(fit.stage_weights(target, "joint"))
     G = (w[:, None] * np.asarray(ev.jac)[:, idx]) / D[None, :]
     mf = {
         f"mf_{k}": np.array([t["shift_at_1_sigma"][n] for n in names])

@@ -219,6 +219,40 @@ def test_fit_with_effect_recovers_the_tipoff_moment(base, tmp_path, capsys):
     assert "with tipoff_moment" in capsys.readouterr().out
 
 
+def test_fit_with_effect_model_form_weights(base, monkeypatch):
+    """With model_form on (the CLI's fit --effect), the baseline is refitted with the model-form
+    weights (1/a at its end point) and the effect fit, its cost and its uncertainty use them:
+    the weights are recorded, the contact terms leave no new compile (same state layout), and
+    the tip-off amplitude is still recovered within 3 sigma."""
+    target, problem, truth = base
+    contact = fit.MODEL_FORMS[:2]
+    monkeypatch.setattr(fit, "model_forms_for", lambda line: contact)
+    syn = cl.synthetic_with_effect(target, problem, truth, LIBRARY_CASES["tipoff_moment"], seed=4)
+    opt = dataclasses.replace(OPT, model_form=True, frame_search=0)
+    cl.fit_with_effect(  # compiled here when this test runs first
+        syn,
+        "tipoff_moment",
+        start=truth,
+        options=dataclasses.replace(opt, max_iter=0),
+        problem=problem,
+    )
+    before = cl.trace_count()
+    res = cl.fit_with_effect(syn, "tipoff_moment", start=truth, options=opt, problem=problem)
+    assert cl.trace_count() == before
+    doc = res.uncertainty["model_form_weights"]
+    assert set(doc["terms_solved"]) == {"contact_stiffness", "contact_damping"}
+    assert doc["channels"]["az_g"]["min_weight_factor"] < 0.9
+    w0 = fit.stage_weights(syn, "joint")
+    assert res.weights is not None and np.all(res.weights <= w0 + 1e-15)
+    assert np.any(res.weights < 0.9 * w0)
+    # the reported costs are those of the weighted noise model
+    r = res.weights * np.nan_to_num(res.fitted.ev.e)
+    assert res.fitted.chi2 == pytest.approx(float(r @ r), rel=1e-9)
+    d = res.to_dict()
+    amp = d["effect"]["parameters"]["tipoff_moment_lbf_ft"]
+    assert abs(amp["value"] - 4.0e4) <= 3.0 * amp["sigma"] + 0.02 * 4.0e4, amp
+
+
 def _residual_layout(n_t: int, rng, rho: float) -> np.ndarray:
     """A residual vector in fit's layout (channels x n_t frames, then the events) whose channel
     blocks are AR(1) with coefficient rho and unit variance."""

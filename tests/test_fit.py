@@ -633,6 +633,113 @@ def test_stage_sequences_lowest_end_cost_taken(base) -> None:
     assert res.to_dict()["stage_sequences"] == seqs
 
 
+def test_model_form_weights_refit_and_noise_model(base, monkeypatch) -> None:
+    """With model_form on, fit.fit weights each entry by 1/a (a = sqrt(1 + model-form output
+    spread^2) at the sequences' end point), refits the last stage with those weights, and takes
+    the uncertainty with that noise model: no retrace (the contact terms share the compiled
+    function); the weights are those of model_form_error_scale at the pre-refit point."""
+    _, target, problem = base
+    contact = fit.MODEL_FORMS[:2]  # same state layout: no extra compile here
+    assert [f.name for f in contact] == ["contact_stiffness", "contact_damping"]
+    monkeypatch.setattr(fit, "model_forms_for", lambda line: contact)
+    free = ("cmq_wake", "kcm_ptv")  # the joint stage alone (no inflation parameter free)
+    opt = dataclasses.replace(
+        OPT, model_form=True, max_iter=2, frame_search=0, start_search=False, alternative_stages=()
+    )
+    u0 = fit.to_unconstrained(fit.params_to_vector(target.nominal), target.bounds)
+    fit.evaluate(problem, u0)  # compiled (traced) here when this test runs first
+    n0 = fit.trace_count()
+    res = fit.fit(target, free=free, options=opt, problem=problem)
+    assert fit.trace_count() == n0
+    names = [s.name for s in res.stages]
+    assert names[-1] == "3-joint (model-form weights)" and names[-2] == "3-joint"
+    doc = res.uncertainty["model_form_weights"]
+    assert doc["terms_solved"] == {"contact_stiffness": True, "contact_damping": True}
+    for ch, d in doc["channels"].items():
+        assert 0.0 < d["min_weight_factor"] <= d["mean_weight_factor"] <= 1.0, ch
+    # the ramp contact decides the accelerations on the deck: somewhere they lose weight
+    assert doc["channels"]["az_g"]["min_weight_factor"] < 0.9
+    # the weights are those of the pre-refit end point, recomputed here from its parameters
+    pre = fit.fit(
+        target,
+        free=free,
+        options=dataclasses.replace(opt, model_form=False),
+        problem=problem,
+    )
+    u_pre = fit.to_unconstrained(fit.params_to_vector(pre.params), target.bounds)
+    ev_pre = fit.evaluate(problem, u_pre)
+    a, doc2 = fit.model_form_error_scale(
+        lambda alt: np.asarray(fit.evaluate(fit.variant_problem(problem, alt)[0], u_pre).e),
+        np.asarray(ev_pre.e),
+        contact,
+    )
+    assert doc2["channels"]["az_g"]["min_weight_factor"] == pytest.approx(
+        doc["channels"]["az_g"]["min_weight_factor"], rel=1e-9
+    )
+    w = fit.stage_weights(target, "joint") / a
+    assert np.allclose(res.weights, w, rtol=1e-9, atol=0.0)
+    assert res.cost == pytest.approx(0.5 * float(np.nansum((w * res.final_eval.e) ** 2)), rel=1e-9)
+    # the reported sigma: the rescaled-residual output-error covariance plus the contact terms
+    u = fit.to_unconstrained(fit.params_to_vector(res.params), target.bounds)
+    mask = np.array([k in free for k in fit.PARAM_NAMES])
+    cov = fit.covariance(res.final_eval, w, u, mask, target.bounds, a)
+    assert all(res.sigmas_white[k] == pytest.approx(cov["sigma_white"][k], rel=1e-9) for k in free)
+    assert all(
+        res.uncertainty["sigma_output_error"][k] == pytest.approx(cov["sigma"][k], rel=1e-9)
+        for k in free
+    )
+
+
+def test_model_form_error_scale_is_the_spread_in_quadrature() -> None:
+    """a = sqrt(1 + sum_f de_f^2): a central pair counts half its difference, a one-sided term
+    its difference to the model; an alternative that did not solve (NaN) adds nothing there."""
+    n = 6 * len(fit.CHANNELS) + len(fit.EVENTS)
+    e0 = np.linspace(-1.0, 1.0, n)
+    d1, d2 = np.zeros(n), np.zeros(n)
+    d1[3], d2[3], d2[5] = 4.0, 3.0, 2.0
+    forms = (
+        fit.ModelForm("c", "central", ({"k": 0}, {"k": 1})),
+        fit.ModelForm("o", "one-sided", ({"j": 0},), "one_sided"),
+    )
+
+    def residual_with(alt):
+        if "k" in alt:
+            return e0 + (d1 if alt["k"] else -d1)  # half difference d1
+        r = e0 + d2
+        r[7] = np.nan
+        return r
+
+    a, doc = fit.model_form_error_scale(residual_with, e0, forms)
+    want = np.sqrt(1.0 + d1**2 + d2**2)
+    assert np.allclose(a, want, rtol=1e-14)
+    assert a[3] == pytest.approx(np.sqrt(26.0)) and a[7] == 1.0
+    assert doc["terms_solved"] == {"c": True, "o": False}
+    first = doc["channels"][fit.CHANNELS[0]]
+    assert first["min_weight_factor"] == pytest.approx(1.0 / np.sqrt(26.0))
+
+
+def test_covariance_with_error_scale_matches_the_heteroscedastic_truth() -> None:
+    """Residual e = a * white noise, fitted with weights 1/a: the estimator's covariance is
+    (G^T G)^-1 (G = d(e/a)/dx). covariance_of with error_scale=a recovers it; without it, the
+    stationary per-channel estimate of the raw residual does not."""
+    rng = np.random.default_rng(3)
+    nt, p = 2000, 2
+    n = nt * len(fit.CHANNELS) + len(fit.EVENTS)
+    a = np.ones(n)
+    a[:nt] = np.where(np.arange(nt) < 200, 30.0, 1.0)  # a burst of model-form spread
+    D = rng.normal(size=(n, p))  # de/dx
+    D[:nt, 0] += np.where(np.arange(nt) < 200, 0.0, 1.0)  # the clean frames carry x0
+    w = 1.0 / a
+    G = w[:, None] * D
+    e = a * rng.normal(size=n)
+    want = np.linalg.inv(G.T @ G)
+    got = fit.covariance_of(G, w, e, ["x0", "x1"], error_scale=a)
+    raw = fit.covariance_of(G, w, e, ["x0", "x1"])
+    for j, k in enumerate(["x0", "x1"]):
+        assert got["sigma"][k] == pytest.approx(np.sqrt(want[j, j]), rel=0.1)
+    assert raw["sigma"]["x0"] > 2.0 * np.sqrt(want[0, 0])
+
+
 def test_bad_start_at_bounds_converges_or_says_why(base) -> None:
     _, target, problem = base
     lo = np.asarray(target.bounds.lo)

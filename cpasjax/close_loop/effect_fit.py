@@ -59,6 +59,10 @@ class EffectFit:
     """The command-frame search after the joint fit (None: not run)."""
     start_search: fit.StartSearch | None = None
     """The start search before the declared-model fit (None: a start was given or it is off)."""
+    weights: np.ndarray | None = field(default=None, repr=False)
+    """(n_res,) the weights of the baseline and effect fits, their costs and the uncertainty:
+    the joint stage weights divided by the model-form error scale at the baseline's end point
+    (:func:`cpasjax.fit.model_form_error_scale`; None: the plain joint stage weights)."""
 
     def to_dict(self) -> dict[str, Any]:
         """fit.json layout (+ "effect" and the declared-model baseline for comparison)."""
@@ -199,7 +203,7 @@ def effect_cost_profile(
         if problem is None
         else bind_target(problem, target)
     )
-    w = fit.stage_weights(target, "joint")
+    w = res.weights if res.weights is not None else fit.stage_weights(target, "joint")
     v0 = res.fitted.v
     cols = list(range(N_BASE)) + effect_indices(res.effect)
     names, dxs = _coord_names_scales(v0, cols, target.bounds)
@@ -271,6 +275,32 @@ def fit_with_effect(
     lm_say = inference.Reporter(opt.say_detail, bar=opt.progress_bar) if opt.verbose else None
     opt.say(f"[fit {target.test_id} + {effect}] 1/3: declared-model staged fit")
     v_base, ev0, res0, n_eval = _baseline_fit(problem, target, v, opt, lm_say, strict=True)
+    err_scale, mf_weights = None, None
+    if opt.model_form and opt.model_form_weights and int(ev0.status) == 0 and ev0.finite():
+        # the fit's noise model: the declared model's output spread under its model-form terms
+        # (fit.FitOptions.model_form_weights), fixed at the baseline's end point
+        forms = fit.model_forms_for(line)
+        opt.say("  model-form weights: " + ", ".join(f.name for f in forms))
+
+        def residual_with(alt, v=v_base):
+            return np.asarray(evaluate_ext(fit.variant_problem(problem, alt)[0], v, ()).e)
+
+        err_scale, mf_weights = fit.model_form_error_scale(residual_with, np.asarray(ev0.e), forms)
+        n_eval += sum(len(f.alternatives) for f in forms)
+        w = w / err_scale
+        res0 = lm(
+            problem,
+            v_base,
+            list(range(N_BASE)),
+            w,
+            max_iter=opt.max_iter,
+            name="baseline 3-joint (model-form weights)",
+            say=lm_say,
+            ftol=1e-4,
+            strict=True,
+        )
+        n_eval += res0.evaluations
+        v_base, ev0 = res0.v, res0.ev
     chi2_0 = _chi2(ev0, w)
     baseline = Fitted(
         "baseline",
@@ -318,7 +348,7 @@ def fit_with_effect(
     )
     n_eval += n_fs
     n_eval += 1  # the projection (project_effect)
-    unc = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds)
+    unc = effect_covariance(fitted.ev, w, fitted.v, cols, target.bounds, err_scale)
     mf = None
     if opt.model_form and int(fitted.ev.status) == 0 and fitted.ev.finite():
         forms = fit.model_forms_for(line)
@@ -360,8 +390,10 @@ def fit_with_effect(
         | {
             "sigma_output_error": unc.get("sigma_output_error"),
             "model_form": None if mf is None else mf["terms"],
+            "model_form_weights": mf_weights,
         },
         line=line,
         frames=frames,
         start_search=search,
+        weights=None if err_scale is None else w,
     )

@@ -27,13 +27,16 @@ def _coord_names_scales(v: np.ndarray, cols, bounds) -> tuple[list[str], np.ndar
     return names, dx
 
 
-def effect_covariance(ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bounds) -> dict:
+def effect_covariance(
+    ev: fit.Evaluation, w: np.ndarray, v: np.ndarray, cols, bounds, error_scale=None
+) -> dict:
     """Covariance of the fitted coordinates ``cols`` of v in physical units, corrected for
     coloured residuals (:func:`cpasjax.inference.uncertainty.output_error_covariance`, as the
     reconstruction fit). Returns names, sigma (honest), sigma_white, corr, method, lags and
-    identifiability (singular directions in these names)."""
+    identifiability (singular directions in these names). ``error_scale``: as in
+    :func:`cpasjax.fit.covariance_of` (the model-form weights)."""
     names, dx = _coord_names_scales(v, cols, bounds)
-    return fit.covariance_of((w[:, None] * ev.jac) / dx[None, :], w, ev.e, names)
+    return fit.covariance_of((w[:, None] * ev.jac) / dx[None, :], w, ev.e, names, error_scale)
 
 
 def _base_values(target, v):
