@@ -113,7 +113,9 @@ def run_case(i, key, args, truth_model, templates, problems, say):
     pkey = (cfg, line, effect)
     t0 = time.perf_counter()
     if effect == "none":
-        opt = fit.FitOptions(line=line, verbose=False)
+        opt = fit.FitOptions(
+            line=line, verbose=False, model_form_weights=not args.no_model_form_weights
+        )
         if pkey not in problems:
             problems[pkey] = fit.make_problem(target, opt)
         res = fit.fit(target, options=opt, problem=CL.bind_target(problems[pkey], target))
@@ -345,6 +347,11 @@ def main(argv=None) -> int:
         default=None,
         help="folder: also write each declared-model case's end point (weighted Jacobian, "
         "residual, weights, model-form shifts) as case_NNN.npz",
+    )
+    ap.add_argument(
+        "--no-model-form-weights",
+        action="store_true",
+        help="declared-model fits without the model-form weights (for comparison)",
     )
     ap.add_argument("--summary-only", action="store_true", help="tabulate cases.jsonl only")
     ap.add_argument(
