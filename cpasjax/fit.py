@@ -488,13 +488,15 @@ class FitOptions:
     model_form: bool = True
     """Add the model-form covariance (:func:`model_form_covariance`: the declared model's
     modelling choices the data cannot fix, propagated into the parameters) to ``sigma``."""
-    model_form_weights: bool = True
+    model_form_weights: bool = False
     """With ``model_form``: after the stage sequences, weight every residual entry by 1 / a,
     a = sqrt(1 + the model-form terms' output spread^2) at the end point
     (:func:`model_form_error_scale`), refit the last stage from there, and take the
-    uncertainty with that noise model. On the coverage study's 35k-ft flights the contact
-    ringing after first motion (tens of sigmas in az between the contact alternatives) had
-    pulled expopen, Ck and CdS by 3-4.5 sigma."""
+    uncertainty with that noise model. Off by default: on the coverage study's seed-0 flights
+    it took the 35k-ft template from 81 % to 89 % of |z| <= 2 (the contact ringing after first
+    motion no longer pulls the inflation parameters), but it shrinks the 35k-ft inflation
+    sigmas 3-10x, and on three fresh seed-1 flights it gave 59 % against 81 % and more |z|
+    above 4 (README "Model-form weights")."""
     verbose: bool = True
     progress_bar: bool = False
     """A progress bar over each stage's LM iterations on a terminal's stderr (the CLI's)."""

@@ -220,7 +220,8 @@ def test_fit_with_effect_recovers_the_tipoff_moment(base, tmp_path, capsys):
 
 
 def test_fit_with_effect_model_form_weights(base, monkeypatch):
-    """With model_form on (the CLI's fit --effect), the baseline is refitted with the model-form
+    """With model_form and model_form_weights on (fit --effect's model form, and the weights
+    asked for), the baseline is refitted with the model-form
     weights (1/a at its end point) and the effect fit, its cost and its uncertainty use them:
     the weights are recorded, the contact terms leave no new compile (same state layout), and
     the tip-off amplitude is still recovered within 3 sigma."""
@@ -228,7 +229,7 @@ def test_fit_with_effect_model_form_weights(base, monkeypatch):
     contact = fit.MODEL_FORMS[:2]
     monkeypatch.setattr(fit, "model_forms_for", lambda line: contact)
     syn = cl.synthetic_with_effect(target, problem, truth, LIBRARY_CASES["tipoff_moment"], seed=4)
-    opt = dataclasses.replace(OPT, model_form=True, frame_search=0)
+    opt = dataclasses.replace(OPT, model_form=True, model_form_weights=True, frame_search=0)
     cl.fit_with_effect(  # compiled here when this test runs first
         syn,
         "tipoff_moment",

@@ -634,17 +634,24 @@ def test_stage_sequences_lowest_end_cost_taken(base) -> None:
 
 
 def test_model_form_weights_refit_and_noise_model(base, monkeypatch) -> None:
-    """With model_form on, fit.fit weights each entry by 1/a (a = sqrt(1 + model-form output
-    spread^2) at the sequences' end point), refits the last stage with those weights, and takes
-    the uncertainty with that noise model: no retrace (the contact terms share the compiled
-    function); the weights are those of model_form_error_scale at the pre-refit point."""
+    """With model_form and model_form_weights on, fit.fit weights each entry by 1/a
+    (a = sqrt(1 + model-form output spread^2) at the sequences' end point), refits the last
+    stage with those weights, and takes the uncertainty with that noise model: no retrace (the
+    contact terms share the compiled function); the weights are those of model_form_error_scale
+    at the pre-refit point."""
     _, target, problem = base
     contact = fit.MODEL_FORMS[:2]  # same state layout: no extra compile here
     assert [f.name for f in contact] == ["contact_stiffness", "contact_damping"]
     monkeypatch.setattr(fit, "model_forms_for", lambda line: contact)
     free = ("cmq_wake", "kcm_ptv")  # the joint stage alone (no inflation parameter free)
     opt = dataclasses.replace(
-        OPT, model_form=True, max_iter=2, frame_search=0, start_search=False, alternative_stages=()
+        OPT,
+        model_form=True,
+        model_form_weights=True,
+        max_iter=2,
+        frame_search=0,
+        start_search=False,
+        alternative_stages=(),
     )
     u0 = fit.to_unconstrained(fit.params_to_vector(target.nominal), target.bounds)
     fit.evaluate(problem, u0)  # compiled (traced) here when this test runs first
@@ -663,7 +670,7 @@ def test_model_form_weights_refit_and_noise_model(base, monkeypatch) -> None:
     pre = fit.fit(
         target,
         free=free,
-        options=dataclasses.replace(opt, model_form=False),
+        options=dataclasses.replace(opt, model_form=False),  # the same fit before the weights
         problem=problem,
     )
     u_pre = fit.to_unconstrained(fit.params_to_vector(pre.params), target.bounds)

@@ -95,10 +95,10 @@ class CloseLoopOptions:
     model_form: bool = False
     """fit_with_effect: add the model-form covariance (:func:`cpasjax.fit.model_form_terms`) to
     the sigmas (the CLI's ``fit --effect`` turns it on)."""
-    model_form_weights: bool = True
+    model_form_weights: bool = False
     """fit_with_effect, with ``model_form``: weight the residual by the model-form error scale
     at the baseline's end point and refit the baseline with it before the effect
-    (:attr:`cpasjax.fit.FitOptions.model_form_weights`)."""
+    (:attr:`cpasjax.fit.FitOptions.model_form_weights`, off by default as there)."""
     verbose: bool = True
     progress_bar: bool = False
     """A progress bar over each refit's LM iterations on a terminal's stderr (the CLI's)."""
