@@ -980,11 +980,11 @@ class FitResult:
     sigmas_white: dict[str, float | None] = field(default_factory=dict)
     """The plain s^2 (J^T J)^-1 bound (independent residuals assumed): a lower bound."""
     uncertainty: dict = field(default_factory=dict)
+    """Method, residual-autocorrelation lags per channel, identifiability."""
     weights: np.ndarray | None = field(default=None, repr=False)
     """(n_res,) the weights of ``cost`` and of the uncertainty: the joint stage weights divided
     by the model-form error scale (:func:`model_form_error_scale`) where the model-form weights
     were used (None: the plain joint stage weights)."""
-    """Method, residual-autocorrelation lags per channel, identifiability."""
     frames: FrameSearch | None = None
     """The command-frame search after the last stage (None: not run)."""
     start_search: StartSearch | None = None

@@ -95,8 +95,7 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-model-form",
         action="store_true",
         help="sigma from the data only (output-error), without the model-form terms (contact "
-        "constants, line discretisation / line model) and without the model-form weights "
-        "(README 'Uncertainties')",
+        "constants, line discretisation / line model; README 'Uncertainties')",
     )
     parser.add_argument(
         "--frame-search",
