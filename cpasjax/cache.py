@@ -35,6 +35,9 @@ def set_equinox_error_default() -> None:
 def default_cache_dir() -> Path:
     """The cache folder: ``$CPASJAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/cpasjax/xla``, else
     ``~/.cache/cpasjax/xla`` (not created here).
+
+    Returns:
+        The folder, a :class:`~pathlib.Path` (``~`` expanded).
     """
     if os.environ.get(ENV_DIR):
         return Path(os.environ[ENV_DIR]).expanduser()
@@ -43,7 +46,11 @@ def default_cache_dir() -> Path:
 
 
 def cache_disabled_by_env() -> bool:
-    """True where ``CPASJAX_NO_CACHE`` is anything but "", "0", "false" or "no" (any case)."""
+    """True where ``CPASJAX_NO_CACHE`` is anything but "", "0", "false" or "no" (any case).
+
+    Returns:
+        Whether the environment turns the cache off, a bool (surrounding blanks ignored).
+    """
     return os.environ.get(ENV_OFF, "").strip().lower() not in ("", "0", "false", "no")
 
 
@@ -52,6 +59,14 @@ def enable_compilation_cache(path: str | Path | None = None) -> Path | None:
 
     Returns the folder in use, or None where the cache is off (``CPASJAX_NO_CACHE``) or the
     folder cannot be created (then jax compiles as usual).
+
+    Arguments:
+        path: the cache folder (created where missing); None (default): a folder already set in
+            jax's ``jax_compilation_cache_dir`` is kept as it is (jax's other cache settings
+            untouched), else :func:`default_cache_dir`.
+
+    Returns:
+        The cache folder in use, a :class:`~pathlib.Path`, or None (cache off: see above).
     """
     import jax
 

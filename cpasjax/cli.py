@@ -128,7 +128,16 @@ def _channel_table(ch: Channels, sigmas: dict[str, str]) -> list[str]:
 
 
 def format_summary(flight: Flight) -> str:
-    """One-screen text summary of a validated flight."""
+    """One-screen text summary of a validated flight.
+
+    Arguments:
+        flight: the loaded flight.
+
+    Returns:
+        The summary (lines joined by newlines, ending in "OK"): Table 1, the density and
+        aircraft pitch-rate tables, the BET (and loads) channels with their sigmas and spans,
+        and the events in time order (s t-RC).
+    """
     t1 = flight.table1
     out = [
         f"{flight.test_id} (flight {flight.flight_id}): {flight.configuration}  [{flight.path}]",
@@ -307,7 +316,13 @@ _NO_CACHE_HELP = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every registered subcommand."""
+    """The top-level parser with every registered subcommand.
+
+    Returns:
+        The ``argparse.ArgumentParser`` (``--version``, ``--debug``, ``--no-cache``; each
+        subcommand's parser with its arguments, ``--debug``, ``--no-cache``, ``-q/--quiet`` and
+        ``-v/--verbose``, and its ``run`` hook as the ``run`` default).
+    """
     parser = argparse.ArgumentParser(
         prog="cpasjax",
         description="CPAS extraction-separation simulator: flight data tools.",
@@ -353,7 +368,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``cpasjax`` console script; returns the exit status."""
+    """Entry point of the ``cpasjax`` console script; returns the exit status.
+
+    Arguments:
+        argv: the command-line arguments without the program name (None: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status (:data:`cpasjax.io.inputs.EXIT_TEXT`): argparse's for ``--help``,
+        ``--version`` and usage errors (0, 2), else the subcommand's under
+        :func:`cpasjax.io.inputs.run_guarded` (2 for a data or OS error, 3 internal, 130
+        interrupted).
+    """
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

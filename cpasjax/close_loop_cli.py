@@ -41,7 +41,13 @@ CLOSE_LOOP_HELP = (
 
 
 def add_close_loop_parser(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``cpasjax close-loop`` (the cli.py Subcommand ``add_parser`` hook)."""
+    """Arguments of ``cpasjax close-loop`` (the cli.py Subcommand ``add_parser`` hook).
+
+    Arguments:
+        parser: the subcommand's (already created) parser; gets FLIGHT_DIR, ``--out``,
+            ``--line``, ``--params``, ``--max-iter``, ``--candidates``, ``--stride``,
+            ``--t-range`` and ``-q/--quiet``.
+    """
     parser.add_argument("flight_dir", metavar="FLIGHT_DIR", help="flight folder")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     parser.add_argument(
@@ -83,23 +89,58 @@ def _error(message: str) -> None:
 
 
 def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically."""
+    """Write ``text`` to ``path`` atomically.
+
+    Arguments:
+        path: the file (its folder is created if missing).
+        text: the content (UTF-8).
+
+    Raises:
+        OSError: the file cannot be written.
+    """
     atomic_write_text(path, text)
 
 
 def write_json(path: Path, obj) -> None:
-    """Write ``obj`` as JSON (non-finite numbers as null) to ``path`` atomically."""
+    """Write ``obj`` as JSON (non-finite numbers as null) to ``path`` atomically.
+
+    Arguments:
+        path: the file (its folder is created if missing).
+        obj: the content (through :func:`cpasjax.io.atomic.json_safe`).
+
+    Raises:
+        OSError: the file cannot be written.
+    """
     atomic_write_json(path, obj)
 
 
 def report_dict(result) -> dict:
-    """report.json content (schema of the issue, plus details)."""
+    """report.json content (schema of the issue, plus details).
+
+    Arguments:
+        result: the :class:`cpasjax.close_loop.CloseLoopResult`.
+
+    Returns:
+        Its :meth:`~cpasjax.close_loop.CloseLoopResult.to_dict`.
+    """
     return result.to_dict()
 
 
 def make_plots(result, out: Path) -> list[tuple[str, str]]:
     """The close-the-loop figures of ``result`` in ``out`` (pitch before / after, residuals,
-    discrepancy); returns (caption, file name) per figure."""
+    discrepancy), as PNG files written atomically.
+
+    Arguments:
+        result: the :class:`cpasjax.close_loop.CloseLoopResult`.
+        out: the output folder.
+
+    Returns:
+        (file name, caption) per figure: pitch_before_after.png, residuals.png and
+        discrepancy.png.
+
+    Raises:
+        OSError: a figure cannot be written.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -203,7 +244,16 @@ def _yn(x) -> str:
 
 def report_markdown(result, files, *, line: str) -> str:
     """report.md of a close-the-loop run: the verdict, RMS before and after, every candidate's BIC,
-    size, honest sigma and convergence, the discrepancy, the figures."""
+    size, honest sigma and convergence, the discrepancy, the figures.
+
+    Arguments:
+        result: the :class:`cpasjax.close_loop.CloseLoopResult`.
+        files: (file name, caption) per figure (:func:`make_plots`), linked at the end.
+        line: the line model named in the header ("lumped" or "massless").
+
+    Returns:
+        The Markdown text.
+    """
     from . import close_loop as cl
     from .close_loop import _fmt_shape
 
@@ -337,7 +387,18 @@ def report_markdown(result, files, *, line: str) -> str:
 
 def run_close_loop(args: argparse.Namespace) -> int:
     """``cpasjax close-loop FLIGHT --out DIR``: run :func:`cpasjax.close_loop.close_loop` and write
-    report.json, report.md and the figures. Returns the exit status."""
+    report.json, report.md and the figures. Returns the exit status.
+
+    Arguments:
+        args: the parsed ``close-loop`` arguments (:func:`add_close_loop_parser`).
+
+    Returns:
+        EXIT_OK (0) done, or EXIT_BAD_INPUT (2) after one ``error:`` line on stderr where the
+        folder, the flight, ``--params`` or ``--out`` is unusable.
+
+    Raises:
+        OSError: writing the outputs fails (``cli.main`` turns it into exit 2).
+    """
     import cpasjax as cj
 
     from . import close_loop as cl
@@ -396,5 +457,12 @@ def run_close_loop(args: argparse.Namespace) -> int:
 
 
 def cmd_close_loop(args: argparse.Namespace) -> int:
-    """Run ``cpasjax close-loop`` (the cli.py Subcommand ``run`` hook)."""
+    """Run ``cpasjax close-loop`` (the cli.py Subcommand ``run`` hook).
+
+    Arguments:
+        args: as :func:`run_close_loop`.
+
+    Returns:
+        The exit status (:func:`run_close_loop`).
+    """
     return run_close_loop(args)

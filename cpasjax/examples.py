@@ -21,7 +21,11 @@ def _root():
 
 
 def example_flights() -> list[str]:
-    """Names of the shipped flights (test ids, e.g. "CDT39")."""
+    """Names of the shipped flights (test ids, e.g. "CDT39").
+
+    Returns:
+        The sorted names of the package-data folders that hold a meta.json.
+    """
     root = _root()
     return sorted(
         p.name for p in root.iterdir() if p.is_dir() and p.joinpath("meta.json").is_file()
@@ -29,7 +33,17 @@ def example_flights() -> list[str]:
 
 
 def example_path(name: str) -> Path:
-    """The installed folder of a shipped flight (read it in place; copy it to change it)."""
+    """The installed folder of a shipped flight (read it in place; copy it to change it).
+
+    Arguments:
+        name: the flight's name (one of :func:`example_flights`).
+
+    Returns:
+        The folder, a :class:`~pathlib.Path`.
+
+    Raises:
+        DataError: ``name`` is not a shipped flight.
+    """
     names = example_flights()
     if name not in names:
         raise DataError(
@@ -41,7 +55,20 @@ def example_path(name: str) -> Path:
 def copy_example(name: str, dest: str | Path) -> Path:
     """Copy the shipped flight ``name`` into the new folder ``dest`` (refused where ``dest``
     exists and is not an empty folder); the copy is written beside it and renamed, so nothing
-    is half-written. Returns ``dest``."""
+    is half-written. Returns ``dest``.
+
+    Arguments:
+        name: the flight's name (one of :func:`example_flights`).
+        dest: the folder to create (its parents are created too), str or Path.
+
+    Returns:
+        ``dest`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        DataError: ``name`` is not a shipped flight, or ``dest`` exists and is not an empty
+            folder.
+        OSError: the copy or the rename fails (the partial copy is removed first).
+    """
     src = example_path(name)
     dest = Path(dest)
     if dest.exists() and (not dest.is_dir() or any(dest.iterdir())):

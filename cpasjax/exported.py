@@ -121,7 +121,12 @@ _environment_digest()
 
 
 def enabled() -> bool:
-    """The store is in use: the XLA cache is on (:mod:`cpasjax.cache`) and not turned off."""
+    """The store is in use: the XLA cache is on (:mod:`cpasjax.cache`) and not turned off.
+
+    Returns:
+        True where neither ``CPASJAX_NO_EXPORT_CACHE`` nor ``CPASJAX_NO_CACHE`` turns it off
+        and jax has the compilation cache enabled with a folder set; else False.
+    """
     off = os.environ.get(ENV_OFF, "").strip().lower() not in ("", "0", "false", "no")
     return not (
         off
@@ -132,7 +137,12 @@ def enabled() -> bool:
 
 
 def store_dir() -> Path:
-    """``exported/`` beside the XLA cache folder in use (or the default one)."""
+    """``exported/`` beside the XLA cache folder in use (or the default one).
+
+    Returns:
+        The folder, a :class:`~pathlib.Path` (not created here): ``exported`` beside an XLA
+        folder named ``xla``, else inside it.
+    """
     xla = jax.config.jax_compilation_cache_dir
     base = Path(xla).expanduser() if xla else default_cache_dir()
     return base.parent / "exported" if base.name == "xla" else base / "exported"
@@ -151,7 +161,11 @@ def _prune(folder: Path, keep: int = MAX_PROGRAMS) -> None:
 
 def map_areas() -> tuple[int, int] | None:
     """(memory map areas this process uses, the kernel's limit ``vm.max_map_count``); None where
-    /proc does not tell."""
+    /proc does not tell.
+
+    Returns:
+        (used, limit), ints, or None (no readable /proc, e.g. not Linux).
+    """
     try:
         with open("/proc/self/maps", "rb") as fh:
             used = sum(1 for _ in fh)
@@ -172,7 +186,16 @@ def release_if_crowded(fraction: float = CROWDED_FRACTION) -> bool:
     ERROR: Unable to allocate section memory"). A long process (a coverage study, a test
     session) that compiles many programs therefore frees them all now and then: those it calls
     again are reloaded from the store and the XLA cache. Called before every new program of a
-    :class:`CachedJit`; returns whether it freed anything."""
+    :class:`CachedJit`; returns whether it freed anything.
+
+    Arguments:
+        fraction: threshold, a fraction of ``vm.max_map_count`` (default
+            :data:`CROWDED_FRACTION`).
+
+    Returns:
+        True where it freed the executables, False where the process is below the threshold
+        or /proc does not tell (:func:`map_areas`).
+    """
     m = map_areas()
     if m is None or m[0] < fraction * m[1]:
         return False
@@ -328,7 +351,16 @@ class CachedJit:
 
 
 def cached_jit(fun=None, *, name: str | None = None):
-    """Decorator: :class:`CachedJit` (``@cached_jit(name="simulate")`` or ``@cached_jit``)."""
+    """Decorator: :class:`CachedJit` (``@cached_jit(name="simulate")`` or ``@cached_jit``).
+
+    Arguments:
+        fun: the function to wrap; None: called with ``name`` alone, as a decorator factory.
+        name: the program's name in the store's file names, its key and the log (default
+            ``fun.__name__``).
+
+    Returns:
+        The :class:`CachedJit` of ``fun``, or (``fun`` None) a decorator that makes one.
+    """
     if fun is None:
         return lambda f: CachedJit(f, name or f.__name__)
     return CachedJit(fun, name or fun.__name__)

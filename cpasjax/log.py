@@ -28,7 +28,14 @@ class _Stderr(logging.Handler):
 
 
 def configure(verbosity: int = 0) -> None:
-    """-1 (``-q``): warnings only; 0: progress; >= 1 (``-v``): details too."""
+    """-1 (``-q``): warnings only; 0: progress; >= 1 (``-v``): details too.
+
+    Installs (or replaces) the stderr handler of the ``cpasjax`` logger and sets its level; the
+    logger no longer propagates to the root logger.
+
+    Arguments:
+        verbosity: < 0: WARNING; 0: INFO (default); >= 1: DEBUG.
+    """
     level = logging.WARNING if verbosity < 0 else logging.INFO if verbosity == 0 else logging.DEBUG
     for h in list(logger.handlers):
         if isinstance(h, _Stderr):
@@ -49,17 +56,29 @@ def _ready() -> logging.Logger:
 
 
 def info(msg: str) -> None:
-    """Log ``msg`` at INFO (progress: shown unless ``-q``) on the ``cpasjax`` logger."""
+    """Log ``msg`` at INFO (progress: shown unless ``-q``) on the ``cpasjax`` logger.
+
+    Arguments:
+        msg: the message, logged as it is (no %-formatting arguments).
+    """
     _ready().info(msg)
 
 
 def debug(msg: str) -> None:
-    """Log ``msg`` at DEBUG (details: shown at ``-v``) on the ``cpasjax`` logger."""
+    """Log ``msg`` at DEBUG (details: shown at ``-v``) on the ``cpasjax`` logger.
+
+    Arguments:
+        msg: the message, logged as it is (no %-formatting arguments).
+    """
     _ready().debug(msg)
 
 
 def warning(msg: str) -> None:
-    """Log ``msg`` at WARNING (shown even at ``-q``) on the ``cpasjax`` logger."""
+    """Log ``msg`` at WARNING (shown even at ``-q``) on the ``cpasjax`` logger.
+
+    Arguments:
+        msg: the message, logged as it is (no %-formatting arguments).
+    """
     _ready().warning(msg)
 
 
@@ -90,11 +109,19 @@ class Progress:
 
     @property
     def stream(self):
-        """The output stream: the one given, else the ``sys.stderr`` of the moment."""
+        """The output stream: the one given, else the ``sys.stderr`` of the moment.
+
+        Returns:
+            The stream (a text file object).
+        """
         return self._stream if self._stream is not None else sys.stderr
 
     def text(self) -> str:
-        """The bar line: label, bar, k/n, elapsed s, ETA and the note."""
+        """The bar line: label, bar, k/n, elapsed s, ETA and the note.
+
+        Returns:
+            The line, a str (ETA "?" before the first step).
+        """
 
         el = time.perf_counter() - self.t0
         done = int(self.WIDTH * self.k / self.total)
@@ -111,7 +138,11 @@ class Progress:
         print("\r" + t.ljust(self._drawn), end="", file=self.stream, flush=True)
 
     def update(self, n: int = 1) -> None:
-        """Advance by ``n`` steps (at most to ``total``); redraw where active."""
+        """Advance by ``n`` steps (at most to ``total``); redraw where active.
+
+        Arguments:
+            n: number of steps done since the last update (default 1).
+        """
         self.k = min(self.k + n, self.total)
         if self.active:
             self._draw()

@@ -120,7 +120,11 @@ def _common(p: argparse.ArgumentParser, *, n_default, line_default, lanes_defaul
 
 
 def add_montecarlo_parser(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``cpasjax montecarlo``."""
+    """Arguments of ``cpasjax montecarlo``.
+
+    Arguments:
+        p: the subcommand's parser; the options are added to it.
+    """
     from .montecarlo import DEFAULT_LANES
 
     _common(p, n_default=100, line_default="auto", lanes_default=DEFAULT_LANES)
@@ -136,7 +140,19 @@ def add_montecarlo_parser(p: argparse.ArgumentParser) -> None:
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """``cpasjax montecarlo FLIGHT --n N --out DIR``: run :func:`cpasjax.montecarlo.run_montecarlo`
-    and print its summary. Returns the exit status."""
+    and print its summary. Returns the exit status.
+
+    Arguments:
+        args: the parsed arguments (:func:`add_montecarlo_parser`).
+
+    Returns:
+        0, or 1 where some chunks failed (:class:`~cpasjax.montecarlo.ChunksFailed`, its
+        message printed to stderr).
+
+    Raises:
+        DataError: bad input (from :func:`cpasjax.montecarlo.run_montecarlo`; ``cli.main``
+            exits with 2).
+    """
     from . import log
     from . import montecarlo as mc
 
@@ -198,7 +214,11 @@ def _pct(x) -> str:
 
 
 def add_window_tune_parser(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``cpasjax window-tune``."""
+    """Arguments of ``cpasjax window-tune``.
+
+    Arguments:
+        p: the subcommand's parser; the options are added to it.
+    """
     _common(p, n_default=24, line_default="auto", lanes_default=8)
     p.add_argument(
         "--rounds",
@@ -233,7 +253,18 @@ def add_window_tune_parser(p: argparse.ArgumentParser) -> None:
 
 def cmd_window_tune(args: argparse.Namespace) -> int:
     """``cpasjax window-tune FLIGHT --out DIR``: run :func:`cpasjax.montecarlo.tune_window` and
-    print the tuned window. Returns the exit status."""
+    print the tuned window. Returns the exit status.
+
+    Arguments:
+        args: the parsed arguments (:func:`add_window_tune_parser`).
+
+    Returns:
+        0.
+
+    Raises:
+        DataError: bad input (from :func:`cpasjax.montecarlo.tune_window`; ``cli.main`` exits
+            with 2).
+    """
     from . import log
     from . import montecarlo as mc
 

@@ -123,5 +123,13 @@ TABLE2_KEYS: dict[str, str] = {s.name: s.table2_key for s in PARAM_SPECS if s.ta
 
 
 def table2_values(test_row: dict) -> dict[str, float | None]:
-    """The paper's Table 2 values in a reference-file ``tests[TEST]`` row, by parameter name."""
+    """The paper's Table 2 values in a reference-file ``tests[TEST]`` row, by parameter name.
+
+    Arguments:
+        test_row: one test's dict of the reference file (``tests[TEST]``).
+
+    Returns:
+        {parameter name: the row's value as stored, or None where the row lacks its key} for
+        the parameters of :data:`TABLE2_KEYS`, in their units (nondimensional, in).
+    """
     return {k: test_row.get(key) for k, key in TABLE2_KEYS.items()}

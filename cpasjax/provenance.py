@@ -28,7 +28,14 @@ _FLIGHT_FILES = ("meta.json", "bet.csv", "loads.csv")
 
 
 def file_sha256(path: str | Path) -> str | None:
-    """Hex SHA-256 of a file's bytes (None when it cannot be read)."""
+    """Hex SHA-256 of a file's bytes (None when it cannot be read).
+
+    Arguments:
+        path: the file, str or Path.
+
+    Returns:
+        The 64-character hex digest, or None (missing or unreadable file).
+    """
     h = hashlib.sha256()
     try:
         with Path(path).open("rb") as fh:
@@ -40,7 +47,15 @@ def file_sha256(path: str | Path) -> str | None:
 
 
 def flight_inputs(flight_dir: str | Path) -> dict[str, str]:
-    """{"FLIGHT/meta.json": path, ...} for the files of a flight folder that exist."""
+    """{"flight/meta.json": path, ...} for the files of a flight folder that exist.
+
+    Arguments:
+        flight_dir: the flight folder, str or Path.
+
+    Returns:
+        {"flight/NAME": path as str} for NAME among meta.json, bet.csv and loads.csv where
+        that file exists (the ``inputs`` of :func:`provenance`).
+    """
     d = Path(flight_dir)
     return {f"flight/{n}": str(d / n) for n in _FLIGHT_FILES if (d / n).is_file()}
 
@@ -79,7 +94,21 @@ def provenance(
     command: list[str] | None = None,
 ) -> dict[str, Any]:
     """The provenance block of an output JSON. ``inputs``: {label: path} (or paths, labelled by
-    themselves), hashed with SHA-256; ``command``: the argument vector (default ``sys.argv``)."""
+    themselves), hashed with SHA-256; ``command``: the argument vector (default ``sys.argv``).
+
+    Arguments:
+        inputs: {label: path} of the input files, or an iterable of paths (each its own label);
+            a None path is left out.
+        command: the argument vector recorded as ``command`` (default ``sys.argv``; a first
+            element ending in "cpasjax" or "__main__.py" is written "cpasjax").
+
+    Returns:
+        A JSON-ready dict: ``format`` (:data:`PROVENANCE_FORMAT`), ``cpasjax`` (version),
+        ``git_commit`` (or None), ``command`` (shell-quoted), ``created_utc`` (ISO 8601,
+        seconds), ``versions`` (Python and the numeric stack, None where not installed),
+        ``platform`` and ``inputs`` ({label: {"path", "sha256"}}, sha256 None where
+        unreadable).
+    """
     from . import __version__
 
     items = inputs.items() if isinstance(inputs, Mapping) else ((str(p), p) for p in inputs)

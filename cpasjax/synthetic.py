@@ -41,7 +41,16 @@ FINER_TOLERANCES = {"rtol": 1e-9, "atol": 1e-9, "deck_rtol": 1e-10}
 
 def table2_truth(flight) -> Params:
     """A flight's nominal parameters with its own Table 2 aero row (the truth of the unseen-flight
-    table)."""
+    table).
+
+    Arguments:
+        flight: the :class:`~cpasjax.io.flight.Flight` (its ``test_id`` must be a test of the
+            reference file).
+
+    Returns:
+        The :class:`~cpasjax.config.Params` of :func:`cpasjax.api.nominal_params_for` with the
+        parameters of :data:`cpasjax.params.TABLE2_KEYS` that the test's row gives set to them.
+    """
     row = api.reference()["tests"][flight.test_id]
     nom = api.nominal_params_for(flight)
     return nom.replace(**{k: float(row[key]) for k, key in TABLE2_KEYS.items() if key in row})
@@ -72,7 +81,18 @@ class FinerModel:
         return self._sims[configuration]
 
     def simulate(self, target: fit.Target, truth: Params, effects: Effects | None = None):
-        """(Solution, fit.Evaluation without residual) of ``truth`` on ``target``'s grid."""
+        """(Solution, fit.Evaluation without residual) of ``truth`` on ``target``'s grid.
+
+        Arguments:
+            target: the fit target whose configuration, conditions and frame times are used.
+            truth: the parameters to simulate.
+            effects: None (the declared model) or the undeclared effects to add.
+
+        Returns:
+            (sol, ev): the simulator's Solution and a ``fit.Evaluation`` with ``e`` and ``jac``
+            None, ``channels`` (C, N) in ``fit.CHANNELS`` order, ``valid`` (N,), ``events``
+            (E,) s t-RC in ``fit.EVENTS`` order, ``status`` and ``steps`` (ints).
+        """
         sim = self.simulator(target.configuration)
         sol = jax.block_until_ready(sim(truth, target.conditions, target.t_s, effects=effects))
         channels = np.stack([np.asarray(sol.channels[c], dtype=float) for c in fit.CHANNELS])
@@ -98,7 +118,22 @@ class FinerModel:
     ) -> fit.Target:
         """A synthetic flight: the finer model's output at ``truth`` (and ``effects``) plus the
         sensor noise of ``target``'s meta.json sigmas. Raises ValueError naming the solver
-        status when the truth simulation fails."""
+        status when the truth simulation fails.
+
+        Arguments:
+            target: the template fit target (grid, conditions, sigmas, what is present).
+            truth: the parameters to simulate.
+            effects: None (the declared model) or the undeclared effects to add.
+            seed: seed of the noise draw (default 0).
+            test_id: the new target's ``test_id`` (default: the template's).
+
+        Returns:
+            The synthetic ``fit.Target`` (:func:`cpasjax.fit.target_from_evaluation`; the line-load
+            sigmas re-derived from the simulated load).
+
+        Raises:
+            ValueError: the truth simulation's status is not 0.
+        """
         sol, ev = self.simulate(target, truth, effects)
         if int(sol.status) != 0:
             raise ValueError(f"truth simulation failed: {sol.status_message()}")
@@ -119,7 +154,11 @@ class UnseenCase:
     def effects_pytree(self) -> Effects:
         """The case's undeclared effect as an :class:`Effects` pytree: the given fields as float
         arrays, the others at their defaults (zero amplitudes; a control case: the declared
-        model)."""
+        model).
+
+        Returns:
+            The :class:`~cpasjax.model.effects.Effects`.
+        """
         return Effects(**{k: np.asarray(v, dtype=float) for k, v in self.effects.items()})
 
 

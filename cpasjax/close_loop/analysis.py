@@ -31,7 +31,20 @@ from .residual import evaluate_ext
 def segments(target: fit.Target) -> dict[str, tuple[float, float]]:
     """The residual-analysis segments of a flight (s, t-RC): locked, deck, the tip-off window
     around ramp clear, free mated to the (observed) separation command, to physical separation,
-    separated; name -> (start, end)."""
+    separated; name -> (start, end).
+
+    The tip-off window is ramp clear - 0.2 s to ramp clear + 0.3 s
+    (:data:`TIPOFF_HALF_WINDOW_S`); without an observed separation command the physical
+    separation stands in for it.
+
+    Arguments:
+        target: the flight's fit target (its phase times and observed events).
+
+    Returns:
+        Segment name ("locked", "deck", "tipoff_window", "free_mated",
+        "window_to_separation", "separated") -> (start, end), s t-RC, in time order; the first
+        starts at -inf, the last ends at +inf.
+    """
     pt = target.phase_times_s
     rc = pt["ramp_clear_s"]
     j = fit.EVENTS.index("separation_command_s")
@@ -85,7 +98,26 @@ def _gn_reduction(r, J0, Jc):
 def analyse(
     target: fit.Target, problem: fit.Problem, v: np.ndarray, w: np.ndarray, ev_lib=None
 ) -> dict[str, Any]:
-    """Residual analysis at a baseline best fit ``v`` (base only, effects off)."""
+    """Residual analysis at a baseline best fit ``v`` (base only, effects off).
+
+    Arguments:
+        target: the flight's fit target.
+        problem: the extended problem bound to ``target``.
+        v: (N_ALL,) the baseline's extended vector.
+        w: (n_res,) weights of the residual (the joint stage weights).
+        ev_lib: an evaluation at ``v`` to take the residual from (:func:`project_candidates`'
+            second value); None: one evaluation here.
+
+    Returns:
+        A dict: "per_channel": for every channel with data, "chi2" (its weighted chi^2), per
+        :func:`segments` segment its "share" of that chi^2 and the "rms_std" / "mean_std" of the
+        standardized (unweighted) residual there, in sigmas; "concentrated_in" (the segment of
+        the largest share) and "densest" (the largest share per second of :func:`seg_len`).
+        "q_spectrum": "dominant_hz" (Hz), the frequency of the largest non-DC peak of the
+        pitch-rate residual's spectrum after ramp clear (mean removed, Hann window), and
+        "amplitude_dps" (deg/s), its sinusoid amplitude; NaN with 16 frames or fewer.
+        "segments_s": the :func:`segments` of the flight.
+    """
     e = ev_lib.e if ev_lib is not None else evaluate_ext(problem, v, ()).e
     C, N = len(fit.CHANNELS), target.t_s.size
     we = (w * e)[: C * N].reshape(C, N)
@@ -128,7 +160,15 @@ def analyse(
 
 
 def seg_len(ab, target):
-    """Length (s) of the segment ``ab`` inside the target's grid and fit window (0 if outside)."""
+    """Length (s) of the segment ``ab`` inside the target's grid and fit window (0 if outside).
+
+    Arguments:
+        ab: (start, end), s t-RC (a :func:`segments` value; infinite ends allowed).
+        target: the flight's fit target (first frame time, fit window).
+
+    Returns:
+        The length, s (float, >= 0), of ``ab`` clipped to [first frame, end of the fit window].
+    """
     a, b = ab
     a = max(a, float(target.t_s[0]))
     b = min(b, float(target.window_s[1]))
@@ -140,7 +180,25 @@ def project_candidates(
 ) -> tuple[dict[str, dict[str, Any]], fit.Evaluation]:
     """Gauss-Newton predicted chi^2 reduction of each library candidate (amplitude columns,
     time fields at their defaults) augmented with the base Jacobian; plus the spline discrepancy
-    (unregularised) and a BET time-offset diagnostic. Two evaluations of the compiled function."""
+    (unregularised) and a BET time-offset diagnostic. Two evaluations of the compiled function.
+
+    Arguments:
+        target: the flight's fit target.
+        problem: the extended problem bound to ``target``.
+        v: (N_ALL,) the baseline's extended vector (effects off).
+        w: (n_res,) weights of the residual (the joint stage weights).
+
+    Returns:
+        (projection, ev_lib). ``projection``: for each library effect "predicted_chi2_reduction"
+        (weighted chi^2), "fraction" (of the baseline chi^2), "category", "gn_step" (coordinate
+        name -> Gauss-Newton step of its amplitude, physical units) and "_step" (the same step,
+        coordinate units, as :func:`amplitude_indices` orders it); "spline_discrepancy": the
+        reduction, fraction and category, "moment_only_chi2_reduction" and
+        "normal_force_only_chi2_reduction", and "_ev" (the evaluation along base +
+        :data:`DISC_IDX`); "bet_time_offset": the reduction, fraction, category and "gn_step"
+        {"offset_s": s} of shifting the data's time axis. ``ev_lib``: the evaluation at ``v``
+        along the base and every library amplitude column.
+    """
     lib_cols = sorted({i for n in LIBRARY for i in amplitude_indices(n)})
     base = list(range(N_BASE))
     ev_lib = evaluate_ext(problem, v, base + lib_cols)
@@ -193,7 +251,21 @@ def project_candidates(
 def project_effect(problem: fit.Problem, v: np.ndarray, w: np.ndarray, name: str) -> np.ndarray:
     """The Gauss-Newton step of the library effect ``name``'s amplitude coordinates (with the base
     columns beside them), as :func:`project_candidates` gives it, from one evaluation (at most
-    :data:`K` columns: one call of the compiled function)."""
+    :data:`K` columns: one call of the compiled function).
+
+    Arguments:
+        problem: the extended problem.
+        v: (N_ALL,) the baseline's extended vector.
+        w: (n_res,) weights of the residual.
+        name: a library effect.
+
+    Returns:
+        (len(amplitude_indices(name)),) the step of the effect's amplitude coordinates,
+        coordinate units (physical / scale), in :func:`amplitude_indices` order.
+
+    Raises:
+        KeyError: ``name`` is not a library effect.
+    """
     amp = amplitude_indices(name)
     ev = evaluate_ext(problem, v, list(range(N_BASE)) + amp)
     r = w * ev.e

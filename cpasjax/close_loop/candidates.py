@@ -56,7 +56,18 @@ def _ridge_gn_start(v, cols, ev, w, prior):
 
 def spline_shape(v: np.ndarray) -> dict[str, Any]:
     """Fitted discrepancy histories on t-RC: the pitch moment (lbf ft) and the body-z normal
-    force (lbf), their weights and when each peaks."""
+    force (lbf), their weights and when each peaks.
+
+    Arguments:
+        v: (N_ALL,) extended vector (its :data:`SPLINE_IDX` and :data:`FORCE_IDX` coordinates).
+
+    Returns:
+        A dict of lists and floats: "weights_lbf_ft" and "force_weights_lbf" (N_SPLINE each),
+        "knot_centers_s" (N_SPLINE basis centres, s t-RC), "t_s" (743 times over the splines'
+        support, s t-RC) with "moment_lbf_ft" and "force_lbf" there, "peak_time_s" /
+        "peak_lbf_ft" (time and signed value of the largest |moment|) and "force_peak_time_s" /
+        "force_peak_lbf" (the same for the force).
+    """
 
     wts = v[SPLINE_IDX] * _SCALE[SPLINE_IDX[0] - N_BASE]
     fw = v[FORCE_IDX] * _SCALE[FORCE_IDX[0] - N_BASE]
@@ -158,7 +169,18 @@ def _usable(r: LMResult) -> bool:
 def ladder_starts(step: np.ndarray, levels: Sequence[float]) -> list[np.ndarray]:
     """Amplitude starts (coordinate units) at the ``levels`` along the projected step's direction
     (the diagonal where the projection is flat), both signs, the projection's sign first; a start
-    within 0.5 units of the projected one is left out."""
+    within 0.5 units of the projected one is left out.
+
+    Arguments:
+        step: (n_amp,) the Gauss-Newton step of the effect's amplitude coordinates (coordinate
+            units, :func:`cpasjax.close_loop.project_effect`); a norm below :data:`FLAT_STEP`
+            counts as flat.
+        levels: the start amplitudes, coordinate units (the Euclidean norm of each start).
+
+    Returns:
+        The starts, (n_amp,) arrays of amplitude offsets (coordinate units), for each level
+        +level then -level along the direction; those within 0.5 of ``step`` omitted.
+    """
     step = np.asarray(step, dtype=float)
     nrm = float(np.linalg.norm(step))
     d = step / nrm if nrm >= FLAT_STEP else np.ones_like(step) / np.sqrt(step.size)
@@ -175,7 +197,20 @@ def width_starts(v: np.ndarray, name: str, factors: Sequence[float]) -> list[np.
     """Starts of ``name``'s pulse at its width in ``v`` times each of ``factors`` (clipped to the
     width's bounds), every amplitude divided by the same ratio so that the pulse keeps its impulse
     (amplitude x width); a factor that the bounds bring back to the width in ``v`` is left out.
-    [] for an effect without a width (:func:`width_indices`)."""
+    [] for an effect without a width (:func:`width_indices`).
+
+    Arguments:
+        v: (N_ALL,) the end point whose pulse width and amplitude are rescaled.
+        name: a library effect.
+        factors: width multipliers (e.g. 0.5, 2.0).
+
+    Returns:
+        One (N_ALL,) start vector per factor kept: ``v`` with the width coordinates set to the
+        clipped width and the amplitude coordinates divided by the width ratio.
+
+    Raises:
+        KeyError: ``name`` is not a library effect.
+    """
     wi = np.asarray(width_indices(name), dtype=int)
     if wi.size == 0:
         return []
@@ -288,7 +323,26 @@ def amplitude_significance(
     """Is the fitted library effect ``name`` physically there? Its amplitude in honest sigmas
     (output-error covariance of the joint fit; the Mahalanobis norm over the amplitude
     components) and the share of the excess pitch-rate error it removes (:func:`excess_share`
-    against ``rms_ref``)."""
+    against ``rms_ref``).
+
+    Arguments:
+        f: the fit over the base + ``name``'s coordinates (its ``ev.jac`` along those columns).
+        target: the flight's fit target (the parameter bounds).
+        w: (n_res,) weights of the residual.
+        name: the library effect.
+        rms_ref: RMS per channel of the reference fit (the baseline), BET units.
+        sigma_q: pitch-rate sensor-noise sd, deg/s (:func:`cpasjax.inference.stats.q_noise_dps`).
+
+    Returns:
+        A dict: "excess_q_share" (float); "z" (honest sigmas from zero); "amplitude"
+        (coordinate name -> fitted amplitude, physical units), "sigma" and "sigma_white" of
+        those amplitudes, "sigma_all" (the honest sigma of every fitted coordinate, base
+        included). Only "excess_q_share" and "z" = NaN where ``f.ev`` has no Jacobian over
+        exactly those columns or is not finite.
+
+    Raises:
+        KeyError: ``name`` is not a library effect.
+    """
     cols = list(range(N_BASE)) + effect_indices(name)
     amp = amplitude_indices(name)
     out: dict[str, Any] = {"excess_q_share": excess_share(rms_ref, f.rms, sigma_q)}
@@ -312,7 +366,17 @@ def amplitude_significance(
 def is_supported(baseline: Fitted, f: Fitted, opt: CloseLoopOptions) -> bool:
     """A library fit that may be named: it lowers the BIC by more than the margin, its amplitude
     is ``opt.significance_sigma`` honest sigmas from zero, and it removes ``opt.min_excess_share``
-    of the excess pitch-rate error."""
+    of the excess pitch-rate error.
+
+    Arguments:
+        baseline: the scored baseline fit.
+        f: a scored library fit (with its :func:`amplitude_significance` in ``significance``).
+        opt: the options giving the margin and the thresholds (``bic_margin``,
+            ``significance_sigma``, ``min_excess_share``).
+
+    Returns:
+        True when all three hold (a missing "z" or "excess_q_share" counts as 0).
+    """
     sig = f.significance
     return bool(
         baseline.bic - f.bic > opt.bic_margin

@@ -71,7 +71,18 @@ def _coord_index(name: str, comp: int | None = None) -> int:
 
 
 def effect_indices(name: str) -> list[int]:
-    """Indices into v of a library effect's fitted fields (amplitudes first)."""
+    """Indices into v of a library effect's fitted fields (amplitudes first).
+
+    Arguments:
+        name: a library effect (:data:`cpasjax.model.effects.LIBRARY`).
+
+    Returns:
+        The indices (``N_BASE`` and up) of every component of every field of
+        ``EFFECT_PARAMS[name]``, in field order (the amplitude field is the first of each effect).
+
+    Raises:
+        KeyError: ``name`` is not a library effect.
+    """
     fields = EFFECT_PARAMS[name][0]
     out = []
     for f in fields:
@@ -81,7 +92,18 @@ def effect_indices(name: str) -> list[int]:
 
 
 def amplitude_indices(name: str) -> list[int]:
-    """Indices of the coordinates that size the effect (zero = off; EffectField.amplitude)."""
+    """Indices of the coordinates that size the effect (zero = off; EffectField.amplitude).
+
+    Arguments:
+        name: a library effect (:data:`cpasjax.model.effects.SPECS`).
+
+    Returns:
+        The indices into v of every component of the effect's amplitude fields (e.g. one for
+        tipoff_moment, two for line_of_action_offset's dx, dz).
+
+    Raises:
+        KeyError: ``name`` is not a library effect.
+    """
     out = []
     for f in SPECS[name].fields:
         if f.amplitude:
@@ -91,7 +113,17 @@ def amplitude_indices(name: str) -> list[int]:
 
 def width_indices(name: str) -> list[int]:
     """Indices of the coordinates that set the duration of the effect's pulse (the fields named
-    ``*_width_s``: tipoff_moment, chute_axial_force); [] for the others."""
+    ``*_width_s``: tipoff_moment, chute_axial_force); [] for the others.
+
+    Arguments:
+        name: a library effect (:data:`cpasjax.model.effects.SPECS`).
+
+    Returns:
+        The indices into v of the width coordinates ([] without one).
+
+    Raises:
+        KeyError: ``name`` is not a library effect.
+    """
     return [
         _coord_index(f.name, None if f.size == 1 else k)
         for f in SPECS[name].fields
@@ -119,7 +151,18 @@ DEFAULT_EFFECT_VALUES = _default_eff_values()
 
 
 def effects_from_values(x_eff) -> Effects:
-    """Effects pytree from the N_EFF physical effect values (jnp or numpy)."""
+    """Effects pytree from the N_EFF physical effect values (jnp or numpy).
+
+    Arguments:
+        x_eff: (N_EFF,) physical effect values in coordinate order (the library's fields, the 10
+            moment-spline weights in lbf ft, the 10 normal-force-spline weights in lbf, then
+            gust_vz_fps), i.e. ``v[N_BASE:] * scale``, not the coordinates themselves.
+
+    Returns:
+        The :class:`cpasjax.model.effects.Effects` with those values (jax arrays; 2-component
+        and spline fields as vectors); its fields without a coordinate (the gust's centre and
+        width) keep their defaults.
+    """
     x = jnp.asarray(x_eff)
     kw: dict[str, Any] = {}
     for f in dict.fromkeys(ff for ff, _, _ in _COORDS):
@@ -129,7 +172,20 @@ def effects_from_values(x_eff) -> Effects:
 
 
 def values_dict(v: np.ndarray, name: str) -> dict[str, Any]:
-    """Physical fitted values of a library effect (vectors as lists)."""
+    """Physical fitted values of a library effect (vectors as lists).
+
+    Arguments:
+        v: (N_ALL,) extended vector (base coordinates, then effect coordinates = physical
+            value / scale).
+        name: a library effect.
+
+    Returns:
+        Field name -> value in the field's unit (:data:`cpasjax.model.effects.EFFECT_PARAMS`:
+        e.g. lbf ft, s t-RC, in): a float, or a list of floats for a 2-component field.
+
+    Raises:
+        KeyError: ``name`` is not a library effect.
+    """
     x = v[N_BASE:] * _SCALE
     out: dict[str, Any] = {}
     for f in EFFECT_PARAMS[name][0]:

@@ -18,7 +18,20 @@ from .stats import _base_values
 
 def chi2_gain(target: fit.Target, w: np.ndarray, ev_ref, ev_new) -> dict[str, Any]:
     """Where in time a model improves on a reference: per-frame chi^2 gain (all channels),
-    smoothed over 0.2 s; its peak time (t-RC) and the share of the gain in each event segment."""
+    smoothed over 0.2 s; its peak time (t-RC) and the share of the gain in each event segment.
+
+    Arguments:
+        target: the flight's fit target (frame times, :func:`segments`).
+        w: (n_res,) weights of the residual.
+        ev_ref: the reference evaluation (its residual ``e``).
+        ev_new: the improved model's evaluation.
+
+    Returns:
+        A dict: "peak_time_s" (s t-RC, where the smoothed gain is largest), "total" (the summed
+        gain, weighted chi^2; event residuals not counted), "segment_share" (segment name ->
+        share of the total; 0 where the total is not positive), and the private "_t"
+        (N_FRAMES_PAD,) frame times and "_gain" (N_FRAMES_PAD,) per-frame gain (unsmoothed).
+    """
     C, N = len(fit.CHANNELS), target.t_s.size
     r0 = np.nan_to_num(w * ev_ref.e)[: C * N].reshape(C, N)
     r1 = np.nan_to_num(w * ev_new.e)[: C * N].reshape(C, N)
@@ -49,7 +62,17 @@ gain lies inside the effect's own active window (:func:`active_window_s`)."""
 def active_window_s(name: str, values: dict[str, Any], target: fit.Target):
     """Time window (s, t-RC) where a time-localised library effect acts: a pulse's centre +-3
     widths, the downdraft's deck phase (first motion to ramp clear); None for the effects that
-    are not localised in time (offsets, sensor terms)."""
+    are not localised in time (offsets, sensor terms).
+
+    Arguments:
+        name: a library effect.
+        values: its fitted values (field name -> value, :func:`values_dict`; the pulse's
+            ``*_center_s`` and ``*_width_s``, s).
+        target: the flight's fit target (observed phase times, for the downdraft).
+
+    Returns:
+        (start, end), s t-RC, or None.
+    """
     if name == "tipoff_moment":
         c, w = values["tipoff_center_s"], values["tipoff_width_s"]
         return c - 3.0 * w, c + 3.0 * w
@@ -63,7 +86,16 @@ def active_window_s(name: str, values: dict[str, Any], target: fit.Target):
 
 
 def window_share(gain: dict[str, Any], window) -> float:
-    """Share of a :func:`chi2_gain`'s total inside ``window`` (0 without one)."""
+    """Share of a :func:`chi2_gain`'s total inside ``window`` (0 without one).
+
+    Arguments:
+        gain: a :func:`chi2_gain` result (its "total", "_t" and "_gain").
+        window: (start, end), s t-RC, ends included; None: no window.
+
+    Returns:
+        The share (float; 0 when ``window`` is None or the total is not positive; per-frame
+        gains may be negative, so it may lie outside [0, 1]).
+    """
     if window is None or gain["total"] <= 0:
         return 0.0
     t, g = gain["_t"], gain["_gain"]

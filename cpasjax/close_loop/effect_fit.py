@@ -65,7 +65,16 @@ class EffectFit:
     (:func:`cpasjax.fit.model_form_error_scale`; None: the plain joint stage weights)."""
 
     def to_dict(self) -> dict[str, Any]:
-        """fit.json layout (+ "effect" and the declared-model baseline for comparison)."""
+        """fit.json layout (+ "effect" and the declared-model baseline for comparison).
+
+        Returns:
+            A dict: "flight", "parameters" (per base parameter value, sigma, sigma_white, unit,
+            free), "effect" (name, description, per field value, sigma, sigma_white, unit;
+            vectors as lists), "correlation" (names, matrix), "rms", "event_time_errors_s",
+            "converged", "message", "iterations" (None), "evaluations", "wall_s", "bic",
+            "declared_model" (rms, parameters, bic), "uncertainty", "identifiability",
+            "convergence", "command_frame_search" and "start_search".
+        """
 
         params = {
             k: {
@@ -196,7 +205,26 @@ def effect_cost_profile(
     res: EffectFit, problem: fit.Problem | None = None, *, direction: int = 0, points=None
 ) -> dict:
     """:func:`cpasjax.fit.profile_direction` of a :func:`fit_with_effect` result: the cost along
-    its worst-determined direction (base parameters and effect fields together)."""
+    its worst-determined direction (base parameters and effect fields together).
+
+    Arguments:
+        res: the :func:`fit_with_effect` result (its end point, Jacobian, weights, sigmas,
+            correlation and identifiability).
+        problem: an extended problem to reuse (bound here to ``res.target``); None: a new one
+            with ``res.line``.
+        direction: which worst-determined direction (0: the worst).
+        points: displacements along it, in honest sigmas of the combination; None:
+            :data:`cpasjax.fit.PROFILE_POINTS`.
+
+    Returns:
+        The :func:`cpasjax.fit.profile_direction` dict: the combination, its honest and white
+        sigmas (scaled units), s2, and per point the cost change in units of s^2 beside the
+        white quadratic model and the physical displacement (None cost where the simulation
+        fails); one evaluation per point.
+
+    Raises:
+        ValueError: the fit has no worst-determined direction number ``direction``.
+    """
     target = res.target
     problem = (
         make_ext_problem(target, fit.FitOptions(line=res.line, verbose=False))
@@ -251,7 +279,33 @@ def fit_with_effect(
 ) -> EffectFit:
     """Reconstruction with the library ``effect`` on: the declared model's staged fit, then the 9
     parameters and the effect's fields jointly (starting from the Gauss-Newton projection of the
-    residual onto the effect). Same compiled function as :func:`close_loop`."""
+    residual onto the effect). Same compiled function as :func:`close_loop`.
+
+    The joint fit starts from the projection (and from the amplitude ladder,
+    :attr:`CloseLoopOptions.ladder`), runs to the convergence criteria, and is followed by the
+    command-frame search; with ``options.model_form`` the model-form covariance is added to the
+    sigmas.
+
+    Arguments:
+        flight_or_target: a :class:`~cpasjax.io.flight.Flight`, a flight folder path, or a
+            :class:`cpasjax.fit.Target`.
+        effect: the library effect (:data:`cpasjax.model.effects.LIBRARY`).
+        start: parameters to start the declared-model fit from (None: the options' start
+            search, else the target's nominal parameters).
+        options: :class:`CloseLoopOptions` (None: the defaults).
+        problem: an extended problem to reuse (its simulator and compiled function) with this
+            target's data; None: a new one with the options' line model.
+
+    Returns:
+        An :class:`EffectFit`: the declared-model baseline, the joint fit, honest and white
+        sigmas, correlation, event time errors, convergence and the command-frame search.
+
+    Raises:
+        DataError: ``effect`` is not a library effect, or the flight gives no fit target
+            (:func:`cpasjax.fit.target_from_flight`).
+        OSError: a flight folder path that cannot be read (:func:`cpasjax.load_flight`).
+        ValueError: ``options.line`` is not "auto", "lumped" or "massless" (no ``problem``).
+    """
     if effect not in EFFECT_PARAMS:
         raise DataError(
             "--effect", None, f"{effect!r} is not a library effect", "one of " + ", ".join(LIBRARY)

@@ -245,7 +245,8 @@ def close_loop(
     """Close the loop on a flight: find the residual, trace it to an effect, report before/after.
 
     Arguments:
-        flight_or_target: a :class:`~cpasjax.io.flight.Flight` or a :class:`cpasjax.fit.Target`.
+        flight_or_target: a :class:`~cpasjax.io.flight.Flight`, a flight folder path, or a
+            :class:`cpasjax.fit.Target`.
         start: parameters to start the baseline from (None: the options' start search).
         options: :class:`CloseLoopOptions` (None: the defaults).
         problem: an extended problem to reuse (its simulator and compiled function) with this
@@ -255,6 +256,11 @@ def close_loop(
         A :class:`CloseLoopResult`: the baseline, the discrepancy, every library candidate
         refitted, the selection under the residuals' own noise model (:class:`NoiseModel`) with
         physical significance, and the augmented model.
+
+    Raises:
+        DataError: the flight gives no fit target (:func:`cpasjax.fit.target_from_flight`).
+        OSError: a flight folder path that cannot be read (:func:`cpasjax.load_flight`).
+        ValueError: ``options.line`` is not "auto", "lumped" or "massless" (no ``problem``).
     """
     t0 = time.perf_counter()
     c = _context(flight_or_target, options, problem)

@@ -112,7 +112,10 @@ class CloseLoopOptions:
         (:func:`cpasjax.api.resolve_line`).
 
         Arguments:
-            configuration: the flight's configuration.
+            configuration: the flight's configuration ("standard" or "backstop_reposition").
+
+        Returns:
+            "lumped" or "massless".
 
         Raises:
             ValueError: ``line`` is not "auto", "lumped" or "massless".
@@ -178,7 +181,13 @@ class Fitted:
     def to_dict(self) -> dict[str, Any]:
         """The fit for report.json (JSON-safe): name, RMS (and q's), BIC (and white), chi2
         (and effective), k, parameters, significance, convergence, message and the
-        command-frame search."""
+        command-frame search.
+
+        Returns:
+            A JSON-safe dict (non-finite floats as None): "name", "rms", "q_rms_dps", "bic",
+            "bic_white", "chi2", "chi2_eff", "k", "parameters", "significance", "converged",
+            "criteria", "message", "command_frame_search".
+        """
         return json_safe(
             {
                 "name": self.name,
@@ -237,7 +246,15 @@ class CloseLoopResult:
         """The report.json content: the baseline, every scored fit (library candidates, the
         discrepancy, the nested fit), the noise model, line, verdict, augmented model, the
         projection and the shapes (private entries dropped), the analysis, wall time and the
-        start search."""
+        start search.
+
+        Returns:
+            A dict: "flight", "baseline" (rms, parameters: the base values, bic, chi2),
+            "candidates" (:meth:`Fitted.to_dict` of each library candidate, the discrepancy and
+            the nested fit), "noise_model", "line", "identified_effect", "augmented" (rms,
+            parameters: base and effect values, name), "n_residuals", "projection",
+            "analysis", "discrepancy_shape", "nested_shape", "wall_s" (s) and "start_search".
+        """
 
         def fd(f: Fitted) -> dict[str, Any]:
             return {"rms": f.rms, "parameters": f.base_values | f.parameters}

@@ -39,7 +39,18 @@ class LMResult:
 
 
 def disc_prior(moment_lbf_ft: float = SPLINE_PRIOR_LBF_FT, force_lbf: float = FORCE_PRIOR_LBF):
-    """Ridge prior sd of each DISC_IDX coordinate, physical units."""
+    """Ridge prior sd of each DISC_IDX coordinate, physical units.
+
+    Arguments:
+        moment_lbf_ft: prior sd of each moment-spline weight, lbf ft (default
+            :data:`SPLINE_PRIOR_LBF_FT`).
+        force_lbf: prior sd of each normal-force-spline weight, lbf (default
+            :data:`FORCE_PRIOR_LBF`).
+
+    Returns:
+        (2 N_SPLINE,) array in :data:`DISC_IDX` order: ``moment_lbf_ft`` for the N_SPLINE moment
+        weights, then ``force_lbf`` for the N_SPLINE force weights.
+    """
     return np.array([moment_lbf_ft] * N_SPLINE + [force_lbf] * N_SPLINE)
 
 
@@ -75,9 +86,39 @@ def lm(
     """Minimise 0.5 ||w e(v)||^2 (+ ridge rows) over the unit directions ``cols`` of v with the
     project's one Levenberg-Marquardt (:func:`cpasjax.inference.minimize`: converged only when
     the scaled gradient and the remaining Gauss-Newton step are within tolerance). ``strict``:
-    a small cost gain does not stop it (the reported fits of fit_with_effect); False (the
-    selection refits of close_loop) stops at the first small gain, as a means to compare
-    candidates."""
+    a small cost gain does not stop it (fit_with_effect's fits, and close_loop's refits with
+    :attr:`CloseLoopOptions.strict`, the default); False (the ladder probes, the preparatory
+    baseline stages, close_loop with ``strict`` off) stops at the first small gain, as a means
+    to compare candidates.
+
+    Effect coordinates are clipped into their bounds after every step; a step is scaled down
+    (direction kept) so that no base coordinate moves more than 2 in u.
+
+    Arguments:
+        problem: the extended problem (:func:`evaluate_ext`).
+        v0: (N_ALL,) start vector; the coordinates outside ``cols`` stay at their values.
+        cols: indices into v of the free coordinates.
+        w: (n_res,) weights multiplying the standardized residual (e.g.
+            :func:`cpasjax.fit.stage_weights`).
+        max_iter: iteration cap.
+        ftol: a step gaining less than ``ftol`` x cost counts as a stall (strict: three in a row
+            end the run, not converged; otherwise the first one ends it).
+        ridge_idx: indices into v (a subset of ``cols``, e.g. :data:`DISC_IDX`) that get a ridge
+            row ``physical value / prior`` each (default (): none).
+        prior: ridge prior sd, physical units: one for all ``ridge_idx`` or one per entry
+            (:func:`disc_prior`).
+        start: the evaluation at ``v0`` along ``cols``, to save the first one (ignored unless its
+            Jacobian has len(cols) columns).
+        name: label of the progress lines and bar.
+        say: where the per-iteration lines go (an :class:`cpasjax.inference.Reporter` with
+            ``bar`` also draws a progress bar); None: nowhere.
+        strict: see above.
+
+    Returns:
+        The :class:`LMResult`: end point v (N_ALL,), its evaluation along ``cols``, cost
+        0.5 (||w e||^2 + ||ridge rows||^2), iterations, evaluations, message, converged,
+        criteria and stopped_by ("branch boundary": stalled at a command-frame boundary).
+    """
     cols, ridge_idx = list(cols), list(ridge_idx)
     v_full = np.asarray(v0, dtype=float).copy()
     if start is not None and start.jac.shape[1] != len(cols):

@@ -30,19 +30,44 @@ _TRACES = {"ext": 0}
 
 def trace_count() -> int:
     """How many times the extended residual + Jacobian was traced in this process (no-recompile
-    checks)."""
+    checks).
+
+    Returns:
+        The trace count (int; 0 before the first :func:`evaluate_ext`).
+    """
     return _TRACES["ext"]
 
 
 def make_ext_problem(target: fit.Target, options: fit.FitOptions | None = None) -> fit.Problem:
     """fit.Problem of the target (the shared simulator of its configuration; default line:
-    :func:`cpasjax.fit.default_line`)."""
+    :func:`cpasjax.fit.default_line`).
+
+    Arguments:
+        target: the flight's fit target (data, sigmas, masks, bounds, conditions).
+        options: the fit options whose simulator settings (line model, ...) the problem takes
+            (:meth:`cpasjax.fit.FitOptions.sim_options`); None: ``FitOptions(line=default line
+            of the target's configuration, verbose=False)``.
+
+    Returns:
+        The :class:`cpasjax.fit.Problem` (simulator + the target's data as jax arrays) that
+        :func:`evaluate_ext` takes.
+    """
     line = fit.default_line(target.configuration)
     return fit.make_problem(target, options or fit.FitOptions(line=line, verbose=False))
 
 
 def bind_target(problem: fit.Problem, target: fit.Target) -> fit.Problem:
-    """``problem`` (its simulator, so its compiled function) bound to ``target``'s data."""
+    """``problem`` (its simulator, so its compiled function) bound to ``target``'s data.
+
+    Arguments:
+        problem: a problem whose simulator (configuration, line model) is reused.
+        target: the flight whose data replace the problem's: conditions, frame times, values,
+            1/sigma, masks, observed events and their 1/sigma, parameter bounds. It must share
+            the problem's configuration (the simulator is not replaced) and padded grid size.
+
+    Returns:
+        A new :class:`cpasjax.fit.Problem` (``problem`` is not modified).
+    """
     f = jnp.asarray
     return eqx.tree_at(
         lambda p: (
@@ -99,7 +124,21 @@ def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evalu
     evaluation (the suite's clean fast-tier flight: 137 s warm with two calls, 117 s with it)
     but costs its own compile (100-130 s measured, in every cold process and test session).
     The residual and the solution are those of the first call (the primal is the same in every
-    call: the step sizes do not depend on the tangents)."""
+    call: the step sizes do not depend on the tangents).
+
+    Arguments:
+        problem: the extended problem (:func:`make_ext_problem` / :func:`bind_target`).
+        v: (N_ALL,) extended vector: the 9 base coordinates in fit's unconstrained space, then
+            the effect coordinates (physical value / scale, :data:`EFFECT_SCALES`).
+        cols: indices into v of the Jacobian's columns (default (): the residual only, jac
+            (n_res, 0)).
+
+    Returns:
+        The :class:`cpasjax.fit.Evaluation` as numpy: ``e`` (n_res,) the standardized residual
+        (frames channel-major, then events), ``jac`` (n_res, len(cols)) de/dv along ``cols``
+        (per unit of each coordinate), the simulated channels (BET units), validity, simulated
+        event times (s t-RC), solver status and the command frames.
+    """
     cols = list(cols)
     chunks = [cols[i : i + K] for i in range(0, len(cols), K)] or [[]]
     x = jnp.asarray(v, dtype=float)
@@ -116,7 +155,17 @@ def evaluate_ext(problem: fit.Problem, v, cols: Sequence[int] = ()) -> fit.Evalu
 
 def initial_v(u_base: np.ndarray) -> np.ndarray:
     """The extended vector v of base coordinates ``u_base`` (fit's unconstrained space) with every
-    effect at its default (off)."""
+    effect at its default (off).
+
+    Arguments:
+        u_base: (N_BASE,) base coordinates, :data:`cpasjax.config.PARAM_NAMES` order
+            (:func:`cpasjax.fit.to_unconstrained` of the physical parameters).
+
+    Returns:
+        (N_ALL,) float array: ``u_base``, then every effect coordinate at its
+        :class:`cpasjax.model.effects.Effects` default divided by its scale (amplitudes 0;
+        pulse centres and widths at their defaults).
+    """
     v = np.zeros(N_ALL)
     v[:N_BASE] = u_base
     v[N_BASE:] = DEFAULT_EFFECT_VALUES / _SCALE

@@ -82,7 +82,22 @@ def ambiguous_effect(
 ) -> dict:
     """The identified-effect record of an "ambiguous" verdict: ``best`` and the supported
     ``rivals`` within ``margin`` of its BIC, each with its parameters and significance; the
-    augmented model is ``best`` (the lowest BIC), none of them is named."""
+    augmented model is ``best`` (the lowest BIC), none of them is named.
+
+    Arguments:
+        baseline: the scored baseline fit.
+        best: the supported library fit of the lowest BIC.
+        rivals: the other supported library fits within ``margin`` of ``best``'s BIC.
+        nested: the discrepancy fitted on top of ``best`` (None: not fitted).
+        margin: the BIC margin (:attr:`CloseLoopOptions.bic_margin`).
+
+    Returns:
+        The record for :attr:`CloseLoopResult.identified_effect`: "name" ("ambiguous"),
+        "candidates" (names), "parameters" and "significance" (name -> each fit's),
+        "description", "category" (None), "delta_bic" (baseline - best), "best_library",
+        "augmented_model" (best's name), and "nested_discrepancy_delta_bic" (best - nested)
+        with a nested fit.
+    """
     tied = [best, *rivals]
     ident = {
         "name": "ambiguous",

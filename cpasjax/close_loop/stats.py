@@ -34,7 +34,24 @@ def effect_covariance(
     coloured residuals (:func:`cpasjax.inference.uncertainty.output_error_covariance`, as the
     reconstruction fit). Returns names, sigma (honest), sigma_white, corr, method, lags and
     identifiability (singular directions in these names). ``error_scale``: as in
-    :func:`cpasjax.fit.covariance_of` (the model-form weights)."""
+    :func:`cpasjax.fit.covariance_of` (the model-form weights).
+
+    Arguments:
+        ev: the evaluation at ``v`` with its Jacobian along ``cols`` (jac (n_res, len(cols))).
+        w: (n_res,) weights of the residual the fit minimised.
+        v: (N_ALL,) the fitted extended vector.
+        cols: indices into v of the fitted coordinates, in the Jacobian's column order.
+        bounds: the base parameters' physical bounds (the reparametrisation's derivative).
+        error_scale: (n_res,) >= 1, the residual's sd in sensor sigmas when ``w`` are the stage
+            weights divided by it; None: sensor noise only.
+
+    Returns:
+        The :func:`cpasjax.fit.covariance_of` dict over the coordinates' names (base:
+        :data:`cpasjax.config.PARAM_NAMES`; effects: field or ``field[i]``), physical units
+        (:data:`cpasjax.config.PARAM_UNITS`, the effect fields' units): "names", "cov" /
+        "sigma" (honest), "cov_white" / "sigma_white", "corr", "s2", "method", "lags",
+        "identifiability".
+    """
     names, dx = _coord_names_scales(v, cols, bounds)
     return fit.covariance_of((w[:, None] * ev.jac) / dx[None, :], w, ev.e, names, error_scale)
 

@@ -43,12 +43,33 @@ def covariance(
     ``cov`` / ``sigma``: the output-error covariance corrected for coloured residuals
     (:func:`cpasjax.inference.uncertainty.output_error_covariance`, per-channel residual
     autocorrelation);
-    ``cov_white`` / ``sigma_white``: the plain s^2 (J^T J)^-1 bound, s^2 = sum of the weighted
-    squared residuals / (n - p), which assumes independent residuals and is too small when they
+    ``cov_white`` / ``sigma_white``: the plain s^2 (J^T J)^-1 bound (for 0/1 weights; in general
+    s^2 M^-1 G^T W^2 G M^-1), s^2 = sum of the squared standardized residuals over the used
+    entries (w > 0) / (n - p), which assumes independent residuals and is too small when they
     are coloured. Also ``identifiability`` (singular directions), ``lags`` (autocorrelation
     truncation per channel, frames), flags of poorly determined parameters. ``error_scale``
     (n_res,): where the fit's weights are the stage weights divided by it (the model-form
     weights, :func:`cpasjax.fit.model_form_error_scale`), see :func:`covariance_of`.
+
+    Arguments:
+        ev: the :class:`~cpasjax.inference.problem.Evaluation` at ``u``: ``e`` (n_res,) the
+            standardized residual, ``jac`` (n_res, 9) its Jacobian d e / d u.
+        w: (n_res,) the fit's weights of ``e`` (0: entry not used).
+        u: (9,) unconstrained coordinates of all nine parameters, PARAM_NAMES order.
+        free: (9,) bool, the fitted parameters (the others are held and get no covariance).
+        bounds: the physical bounds that map ``u`` to the parameters
+            (:func:`~cpasjax.inference.space.to_physical`).
+        error_scale: (n_res,) >= 1, or None (the weights are the stage weights).
+
+    Returns:
+        dict: :func:`covariance_of`'s entries over the p free parameters (``names``, ``cov``
+        and ``cov_white`` (p, p) in PARAM_UNITS products, ``sigma`` / ``sigma_white`` name ->
+        float, ``corr`` (p, p), ``s2``, ``method``, ``lags``, ``identifiability``), plus
+        ``singular_values`` (the column-scaled weighted Jacobian's, relative to the largest,
+        descending) and ``flags``: name -> list of texts (at a bound, relative sigma above
+        :data:`REL_SIGMA_MAX`, |corr| above :data:`CORR_MAX`, tiny singular value) for the
+        flagged parameters only. With no free parameter: empty arrays and dicts, ``s2`` NaN,
+        ``identifiability`` None.
     """
     idx = np.flatnonzero(free)
     p = idx.size
@@ -115,19 +136,31 @@ def covariance_of(
 ) -> dict:
     """The one covariance of a fit's coordinates (reconstruction and close-the-loop alike).
 
-    Arguments: ``Jx`` (n_res, p): d(w e)/dx of the weighted standardized residual in the
-    coordinates' physical units; ``w`` (n_res,) the weights; ``e`` (n_res,) the residual at the
-    optimum (frames channel-major, then events); ``names`` (p,). Returns ``cov`` / ``sigma``: the
-    output-error covariance corrected for the residuals' autocorrelation per channel
-    (:func:`cpasjax.inference.uncertainty.output_error_covariance`, the honest one); ``cov_white`` /
-    ``sigma_white``: the plain s^2 (J^T J)^-1; ``corr``, ``s2``, ``method``, ``lags`` and
-    ``identifiability`` (singular directions in these names).
-
     ``error_scale`` (n_res,) >= 1: the residual's standard deviation in sensor sigmas, entry by
     entry, when it is more than the sensor noise (the model-form output spread) and the fit's
     weights ``w`` are the stage weights divided by it. Cov(e) is then diag(a) R diag(a) with R
     the autocorrelation of the rescaled residual e / a, which is what is stationary: the
-    output-error sum is taken over e / a with the weights w a."""
+    output-error sum is taken over e / a with the weights w a.
+
+    Arguments:
+        Jx: (n_res, p) d(w e)/dx of the weighted standardized residual in the coordinates'
+            physical units.
+        w: (n_res,) the fit's weights (0: entry not used).
+        e: (n_res,) the standardized residual at the optimum (frames channel-major, then the
+            events: :func:`cpasjax.inference.problem.residual_blocks`).
+        names: (p,) the coordinates' names, column order of ``Jx``.
+        error_scale: (n_res,) ``a`` >= 1 as above, or None (the weights are the stage weights).
+
+    Returns:
+        dict: ``names`` (list); ``cov`` (p, p) / ``sigma`` (name -> float): the output-error
+        covariance corrected for the residuals' autocorrelation per channel
+        (:func:`cpasjax.inference.uncertainty.output_error_covariance`, the honest one);
+        ``cov_white`` / ``sigma_white``: the plain s^2 (J^T J)^-1; ``corr`` (p, p, from
+        ``cov``; 0 where a sigma is 0); ``s2``, ``method``, ``lags`` as
+        :func:`~cpasjax.inference.uncertainty.output_error_covariance`; and ``identifiability``
+        (:func:`~cpasjax.inference.uncertainty.identifiability`, singular directions in these
+        names). Units: products of the coordinates' physical units.
+    """
     names = list(names)
     if error_scale is not None:
         a = np.asarray(error_scale, dtype=float)

@@ -94,7 +94,21 @@ class Outcome:
 def criteria(J: np.ndarray, r: np.ndarray, n_data: int, p_rows: int = 0) -> dict[str, float]:
     """Scaled gradient G and Gauss-Newton step S (module docstring) of the weighted least-squares
     problem with Jacobian ``J`` and residual ``r`` (the last ``p_rows`` rows are prior rows: they
-    enter g and A but not s^2)."""
+    enter g and A but not s^2).
+
+    Columns of ``J`` that vanish (sum of squares <= 1e-200) are left out of both criteria.
+
+    Arguments:
+        J: (m, p) Jacobian of ``r`` in the coordinates z (the weighted data rows, then the prior
+            rows).
+        r: (m,) the residual: the weighted data rows ``w e``, then the ``p_rows`` prior rows.
+        n_data: number of data entries used (w > 0): s^2 = ||r_data||^2 / (n_data - p).
+        p_rows: number of prior rows at the end of ``r`` and ``J``.
+
+    Returns:
+        dict: ``scaled_gradient`` (G) and ``gn_step_sigma`` (S), floats; both 0 when there is
+        no coordinate or every column vanishes.
+    """
     p = J.shape[1]
     if p == 0:
         return {"scaled_gradient": 0.0, "gn_step_sigma": 0.0}
@@ -149,7 +163,46 @@ def minimize(
     of a progress bar over the iterations (:class:`cpasjax.log.Progress`: drawn on a terminal's
     stderr only). ``branch(ev)``: a label of the piece of a piecewise-smooth cost the evaluation
     lies on (close-the-loop: the separation command's frame); a stop for no decrease whose last
-    trial lies on another piece is reported as stopped_by "branch boundary"."""
+    trial lies on another piece is reported as stopped_by "branch boundary".
+
+    A trial is accepted when its cost reduction is more than 1e-4 of the predicted one; an
+    unusable trial (``bad``) is rejected like a cost increase, and lambda grows until it passes
+    ``tol.lambda_max`` (a "no decrease" stop). NaN entries of ``e`` count as 1e6 in the cost.
+
+    Arguments:
+        fun: z -> an evaluation object with ``.e``, the (n,) standardized residual.
+        z0: (p,) start coordinates.
+        w: (n,) weights of ``e`` (0: entry not used; the used count is s^2's N).
+        jac_of: evaluation -> (n, p) Jacobian d e / d z (default its ``.jac``).
+        bad: evaluation -> the reason it is unusable, or None (default: non-finite residual
+            or Jacobian). An unusable start ends the run at once (stopped_by "failure").
+        prior: z -> (rows (m,), Jacobian (m, p)), unweighted rows added to the cost (None:
+            none).
+        project: z -> z in the feasible set, applied to every trial point (the step becomes
+            the projected difference; None: none).
+        step_cap: bound of each step component |delta_i|, scalar or (p,) (default none).
+        cap_mode: ``"clip"`` or ``"scale"``, as above.
+        tol: the tolerances (:class:`Tolerances`).
+        max_iter: most accepted steps (iterations).
+        strict: the convergence test of the module docstring; False: a preparatory run that
+            stops at the first stall.
+        start: an evaluation already made at ``z0`` (saves one call of ``fun``; None: ``fun``
+            is called).
+        name: label of the run in the lines passed to ``say``.
+        say: takes each per-iteration line and the final message (None: silent).
+        bar: the progress bar's label (None: no bar).
+        branch: evaluation -> the label of its piece of the cost, as above (None: not
+            checked).
+
+    Returns:
+        :class:`Outcome`: the end point ``z`` and its evaluation, the cost
+        0.5 (||w e||^2 + ||p||^2) there and at the start, iterations, evaluations of ``fun``,
+        ``converged``, the message, ``stopped_by``, the end-point ``criteria`` and the wall
+        time, s.
+
+    Raises:
+        ValueError: ``cap_mode`` is not ``"clip"`` or ``"scale"``.
+    """
     if cap_mode not in ("clip", "scale"):
         raise ValueError(f"cap_mode: expected 'clip' or 'scale', got {cap_mode!r}")
     t0 = time.perf_counter()

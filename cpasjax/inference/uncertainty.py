@@ -51,7 +51,21 @@ def _pinv_sym(M: np.ndarray) -> np.ndarray:
 
 def autocorrelation_lag(r: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, int]:
     """Biased autocovariance R(k), k = 0..L, of the residual entries ``r`` (zero where not
-    ``used``) and the truncation lag L (see module doc)."""
+    ``used``) and the truncation lag L (see module doc).
+
+    R(k) = sum_t x_t x_(t+k) / n_used, x = ``r`` with the unused entries zeroed. L is twice the
+    first lag where R(k) / R(0) < :data:`RHO_CUT`, at most k_max = min(:data:`MAX_LAG_FRAMES`,
+    max(n_used // 3, 1), n - 1) (k_max where it never falls below).
+
+    Arguments:
+        r: (n,) one block's residual entries in time order (frames).
+        used: (n,) bool, the entries that count.
+
+    Returns:
+        (acov, L): ``acov`` (L + 1,) numpy array R(0..L), in the squared unit of ``r``; ``L``
+        int, frames. With fewer than 3 used entries ``([sum(r^2) / max(n_used, 1)], 0)`` (over
+        every entry of ``r``), and ``(R(0:1), 0)`` where R(0) <= 0.
+    """
     n_used = int(used.sum())
     n = r.size
     if n_used < 3:
@@ -88,7 +102,7 @@ def output_error_covariance(
 
     The fit minimises 0.5 ||w e||^2; at the optimum a residual perturbation moves the estimate by
     M^-1 H^T e with M = G^T G and H = w G, so cov = M^-1 H^T Cov(e) H M^-1. ``white`` takes
-    Cov(e) = s^2 I (s^2 pooled from w e, as the plain Gauss-Newton bound); the output-error value
+    Cov(e) = s^2 I (s^2 pooled from e over the used entries); the output-error value
     takes Cov(e) block-Toeplitz per channel, from the autocorrelation of the standardized residual
     e over the channel's used frames (module doc).
 
@@ -149,6 +163,19 @@ def identifiability(G: np.ndarray, names: Sequence[str], n_worst: int = 3) -> di
     the table shows. ``combination`` lists the direction's components above 0.2 in magnitude
     (the direction is in scaled units: a component says how much of that parameter, relative
     to its own scale ``column_scale``, the direction moves).
+
+    Arguments:
+        G: (n, p) weighted Jacobian d(w e)/dx in physical units.
+        names: (p,) the parameters' names, column order of ``G``.
+        n_worst: how many of the smallest singular values' directions to list.
+
+    Returns:
+        dict: ``names`` (list); ``relative_singular_values`` (descending, relative to the
+        largest); ``condition_number`` (largest / smallest singular value; 1 with no column);
+        ``column_scale`` (p,) the column norms (1 for a zero column); ``worst_directions``: up
+        to ``n_worst`` dicts, smallest singular value first, with ``relative_singular_value``,
+        ``combination`` (name -> component, |component| > 0.2, largest first) and
+        ``direction`` (the (p,) unit right singular vector, its largest component positive).
     """
     scale = np.linalg.norm(G, axis=0)
     scale = np.where(scale > 0, scale, 1.0)

@@ -74,8 +74,19 @@ _STRING_RE = re.compile(r'"(?:[^"\\\n]|\\.)*"', re.DOTALL)
 
 
 def short(value: Any, n: int = ECHO_CHARS, quote: bool = True) -> str:
-    """``repr``-like text of a value for messages (strings quoted unless ``quote`` is False), at
-    most ``n`` characters (``...`` and the total length where cut)."""
+    """``repr``-like text of a value for messages (strings quoted unless ``quote`` is False); a
+    text longer than ``n`` characters is cut to its first ``n - 3``, followed by ``...`` and the
+    total length.
+
+    Arguments:
+        value: the value to show: a string through ``repr`` (``quote``), anything else through
+            ``str``.
+        n: longest text shown uncut (characters).
+        quote: quote strings (``repr``); False shows them as they are.
+
+    Returns:
+        str: the text, or ``"<first n - 3 characters>... (<length> characters)"`` where cut.
+    """
     text = repr(value) if isinstance(value, str) and quote else str(value)
     if len(text) <= n:
         return text
@@ -89,7 +100,21 @@ def short(value: Any, n: int = ECHO_CHARS, quote: bool = True) -> str:
 
 def read_text_file(path: str | Path, what: str, max_bytes: int = MAX_JSON_BYTES) -> str:
     """UTF-8 text (optional BOM) of ``path``; DataError if it is missing, not a regular file,
-    unreadable, larger than ``max_bytes``, not UTF-8 or empty."""
+    unreadable, larger than ``max_bytes``, not UTF-8 or empty.
+
+    Arguments:
+        path: the file.
+        what: what the file should be (the "expected" part of the messages).
+        max_bytes: largest size accepted, bytes (no more than ``max_bytes + 1`` bytes are read).
+
+    Returns:
+        str: the decoded text, the BOM removed.
+
+    Raises:
+        DataError: naming the file: not found, not accessible, a folder or not a regular file,
+            larger than ``max_bytes`` (also when it grows while read), unreadable, not UTF-8
+            (the row is the line of the first bad byte) or empty / whitespace only.
+    """
     p = Path(path)
     name = str(p)
     try:
@@ -133,7 +158,19 @@ def _line_of(text: str, pos: int) -> int:
 
 
 def json_depth_guard(text: str, file: str, max_depth: int = MAX_JSON_DEPTH) -> None:
-    """DataError where objects/lists nest deeper than ``max_depth`` (strings skipped)."""
+    """DataError where objects/lists nest deeper than ``max_depth`` (strings skipped).
+
+    A bracket count over the text with its string literals blanked: it needs no parse, so it is
+    safe on any text, and does not check the JSON is valid.
+
+    Arguments:
+        text: the JSON text.
+        file: the file named in the message.
+        max_depth: deepest nesting of objects and lists accepted.
+
+    Raises:
+        DataError: an object or list opens at depth ``max_depth + 1`` (the row is its line).
+    """
     depth = 0
     pos = 0
     stripped = _STRING_RE.sub('""', text) if '"' in text else text
@@ -156,7 +193,26 @@ def json_depth_guard(text: str, file: str, max_depth: int = MAX_JSON_DEPTH) -> N
 
 
 def loads_json(text: str, file: str, what: str, object_pairs_hook=None) -> Any:
-    """``json.loads`` with the depth guard and number hooks; DataError naming the file."""
+    """``json.loads`` with the depth guard and number hooks; DataError naming the file.
+
+    The literals ``NaN``, ``Infinity`` and ``-Infinity`` are accepted (``json.loads``' default)
+    and give non-finite floats; a repeated key keeps its last value (without a hook).
+
+    Arguments:
+        text: the JSON text.
+        file: the file named in the messages.
+        what: what the text should be (the "expected" part of an invalid-JSON message).
+        object_pairs_hook: forwarded to ``json.loads`` (None: plain dicts).
+
+    Returns:
+        The parsed value (dict, list, str, int, float, bool or None).
+
+    Raises:
+        DataError: nested deeper than :data:`MAX_JSON_DEPTH` (:func:`json_depth_guard`), an
+            integer of more than :data:`MAX_INT_DIGITS` digits, a number with a fraction or
+            exponent longer than :data:`MAX_NUMBER_CHARS` characters, or invalid JSON (the row
+            is the line; for a number, the line where its text first occurs).
+    """
     json_depth_guard(text, file)
 
     def parse_int(s: str) -> int | float:
@@ -199,13 +255,39 @@ def loads_json(text: str, file: str, what: str, object_pairs_hook=None) -> Any:
 
 
 def read_json_file(path: str | Path, what: str, max_bytes: int = MAX_JSON_BYTES) -> Any:
-    """Parsed JSON of ``path`` through :func:`read_text_file` and :func:`loads_json`."""
+    """Parsed JSON of ``path`` through :func:`read_text_file` and :func:`loads_json`.
+
+    Arguments:
+        path: the JSON file.
+        what: what the file should be (the "expected" part of the messages).
+        max_bytes: largest file size accepted, bytes.
+
+    Returns:
+        The parsed value (dict, list, str, int, float, bool or None).
+
+    Raises:
+        DataError: from :func:`read_text_file` or :func:`loads_json`, naming the file.
+    """
     return loads_json(read_text_file(path, what, max_bytes), str(path), what)
 
 
 def check_out_dir(path: str | Path, option: str = "--out") -> Path:
     """``--out`` is a folder, or can be created, and a file can be created in it; DataError
-    otherwise. Nothing is left behind (a probe file is created and removed)."""
+    otherwise. Nothing is left behind (a probe file is created and removed).
+
+    The folder itself is not created: the probe goes into its deepest existing ancestor.
+
+    Arguments:
+        path: the output folder asked for.
+        option: the option named in the messages.
+
+    Returns:
+        Path: ``path`` as a Path (which may not exist yet).
+
+    Raises:
+        DataError: ``path`` is an existing non-folder, its deepest existing part is a file, or
+            no file can be created there (an OSError or ValueError of the probe).
+    """
     p = Path(path)
     name = str(p)
     try:
@@ -246,7 +328,18 @@ def check_out_dir(path: str | Path, option: str = "--out") -> Path:
 
 
 def ascii_int(lo: int | None = None, hi: int | None = None, what: str = "an integer"):
-    """argparse type: an ASCII integer in [lo, hi]."""
+    """argparse type: an ASCII integer in [lo, hi].
+
+    Arguments:
+        lo: smallest value accepted (None: no lower limit).
+        hi: largest value accepted (None: no upper limit).
+        what: what the value should be (in the message of a text that is not an integer).
+
+    Returns:
+        A function ``parse(text) -> int`` for argparse's ``type=``: optional sign and ASCII
+        digits (surrounding whitespace allowed), at most :data:`MAX_INT_DIGITS` digits, within
+        [lo, hi]; otherwise it raises ``argparse.ArgumentTypeError``.
+    """
 
     def parse(text: str) -> int:
         if not _ASCII_INT_RE.fullmatch(text.strip()):
@@ -263,7 +356,19 @@ def ascii_int(lo: int | None = None, hi: int | None = None, what: str = "an inte
 
 
 def ascii_float(lo: float | None = None, hi: float | None = None, what: str = "a number"):
-    """argparse type: a finite ASCII decimal number in [lo, hi]."""
+    """argparse type: a finite ASCII decimal number in [lo, hi].
+
+    Arguments:
+        lo: smallest value accepted (None: no lower limit).
+        hi: largest value accepted (None: no upper limit).
+        what: what the value should be (in the message of a text that is not a number).
+
+    Returns:
+        A function ``parse(text) -> float`` for argparse's ``type=``: optional sign, ASCII
+        digits with an optional decimal point and exponent (no ``inf`` / ``nan``, no ``_``;
+        surrounding whitespace allowed), at most :data:`MAX_NUMBER_CHARS` characters, finite
+        and within [lo, hi]; otherwise it raises ``argparse.ArgumentTypeError``.
+    """
 
     def parse(text: str) -> float:
         t = text.strip()
@@ -307,7 +412,15 @@ def _interval(lo, hi) -> str:
 
 def param_bounds(bag_strip_s: float) -> dict[str, tuple[float, float]]:
     """Physical bounds of the nine parameters for a flight (:data:`cpasjax.params.BOUNDS`,
-    t_inflation_s around the observed bag strip)."""
+    t_inflation_s around the observed bag strip).
+
+    Arguments:
+        bag_strip_s: the flight's observed bag strip time, s t-RC.
+
+    Returns:
+        dict: parameter name -> (lo, hi) in its unit (:data:`cpasjax.params.PARAM_UNITS`);
+        t_inflation_s as absolute times, s t-RC (its relative bounds plus ``bag_strip_s``).
+    """
     from ..params import BOUNDS
 
     out = dict(BOUNDS)
@@ -317,7 +430,24 @@ def param_bounds(bag_strip_s: float) -> dict[str, tuple[float, float]]:
 
 
 def check_value(source: str, field: str, value: Any, lo: float, hi: float, unit: str) -> float:
-    """A finite JSON number in [lo, hi]; DataError naming ``field`` otherwise."""
+    """A finite JSON number in [lo, hi]; DataError naming ``field`` otherwise.
+
+    Arguments:
+        source: the file (or option) named in the message.
+        field: the field named in the message (its last dotted component also names the
+            quantity in the expected range).
+        value: the parsed JSON value.
+        lo: smallest value accepted, in ``unit``.
+        hi: largest value accepted, in ``unit``.
+        unit: the unit text of the messages (e.g. ``"s"``, ``"ft^2"``).
+
+    Returns:
+        float: the value.
+
+    Raises:
+        DataError: ``value`` is not a number (null, a boolean, a string, a list, an object), is
+            not finite or lies outside [lo, hi].
+    """
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         kind = "null" if value is None else type(value).__name__
         raise DataError(source, field, f"is {kind} ({short(value)})", f"a number in {unit}")
@@ -333,7 +463,20 @@ def check_value(source: str, field: str, value: Any, lo: float, hi: float, unit:
 
 
 def check_params(values: dict, bag_strip_s: float, source: str, prefix: str = "") -> None:
-    """Each of ``values`` (name -> number) is a known parameter within its bounds."""
+    """Each of ``values`` (name -> number) is a known parameter within its bounds.
+
+    Arguments:
+        values: parameter name -> parsed JSON value, in the parameter's unit
+            (:data:`cpasjax.params.PARAM_UNITS`).
+        bag_strip_s: the flight's observed bag strip, s t-RC (the t_inflation_s bounds,
+            :func:`param_bounds`).
+        source: the file (or option) named in the messages.
+        prefix: put before each name in the messages (e.g. ``"parameters."``).
+
+    Raises:
+        DataError: a name that is not one of :data:`cpasjax.params.PARAM_NAMES`, or a value
+            :func:`check_value` refuses.
+    """
     from ..config import PARAM_NAMES, PARAM_UNITS
 
     bounds = param_bounds(bag_strip_s)
@@ -363,18 +506,53 @@ def read_params_file(
 ) -> ParamsFile:
     """The one reader of parameter files (``--params``, :func:`cpasjax.load_fit`).
 
-    Arguments: ``path``: ``{"name": value}`` or a fit.json (``parameters.name.value``); ``base``:
-    the Params that fields the file lacks keep; ``bag_strip_s``: the observed bag strip that
-    t_inflation_s is bounded around [s, t-RC]; ``with_effect``: also read a fit.json's
-    ``effect``. Returns a :class:`ParamsFile`. Raises DataError naming the file, the field and
-    what was expected when it is not JSON, not an object, or a value is unknown or out of bounds.
+    Arguments:
+        path: a JSON file: ``{"name": value}`` or a fit.json (``parameters.name.value``).
+        base: the :class:`~cpasjax.config.Params` whose values the parameters the file lacks
+            keep.
+        bag_strip_s: the observed bag strip that t_inflation_s is bounded around, s t-RC.
+        with_effect: also read the file's ``effect``.
+
+    Returns:
+        The :class:`ParamsFile` (:func:`params_from_doc`).
+
+    Raises:
+        DataError: naming the file, the field and what was expected: the file cannot be read
+            or is not JSON (:func:`read_json_file`), is not an object, or a value is unknown or
+            out of bounds (:func:`params_from_doc`).
     """
     doc = read_json_file(path, 'a JSON object {"name": value} or a fit.json')
     return params_from_doc(doc, str(path), base, bag_strip_s, with_effect)
 
 
 def params_from_doc(doc, src: str, base, bag_strip_s: float, with_effect: bool = True):
-    """:func:`read_params_file` on a JSON document already read from ``src``."""
+    """:func:`read_params_file` on a JSON document already read from ``src``.
+
+    ``doc`` is either ``{"name": value, ...}`` (a key ``"effect"`` there is the effect, not a
+    parameter) or holds ``"parameters": {"name": value, ...}`` (a fit.json; then its ``"line"``
+    is read too, and other top-level keys are ignored). In either form a value may be given as
+    ``{"value": value, ...}``.
+
+    Arguments:
+        doc: the parsed JSON document.
+        src: the file named in the messages.
+        base: the :class:`~cpasjax.config.Params` whose values the parameters ``doc`` lacks
+            keep.
+        bag_strip_s: the observed bag strip that t_inflation_s is bounded around, s t-RC.
+        with_effect: also read ``doc["effect"]`` (a fit.json's ``{"name", "parameters"}``,
+            its fields checked against :data:`cpasjax.model.effects.EFFECT_PARAMS`; absent,
+            null or false: none).
+
+    Returns:
+        :class:`ParamsFile`: the Params, the Effects (None: none, or not asked for), the
+        ``line`` (None unless a fit.json records one) and ``doc``.
+
+    Raises:
+        DataError: ``doc`` or its ``parameters`` is not an object, a parameter dict lacks
+            ``value``, a name is unknown or a value out of bounds (:func:`check_params`), the
+            effect is malformed, unknown or out of bounds, or ``line`` is not ``"lumped"`` /
+            ``"massless"``.
+    """
     from ..config import Params
 
     if not isinstance(doc, dict):
@@ -448,7 +626,15 @@ def _effect_of(doc: dict, src: str):
 
 
 def json_type(value: Any) -> str:
-    """JSON type name of a parsed value (for messages)."""
+    """JSON type name of a parsed value (for messages).
+
+    Arguments:
+        value: a value as ``json.loads`` returns it.
+
+    Returns:
+        str: ``"null"``, ``"boolean"``, ``"number"``, ``"string"``, ``"list"``, or ``"object"``
+        (anything else).
+    """
     if value is None:
         return "null"
     if isinstance(value, bool):
@@ -470,7 +656,17 @@ def json_type(value: Any) -> str:
 def check_flight_model(flight) -> None:
     """DataError where the vehicle model cannot represent the flight's Table 1 mass properties:
     the mated mass must exceed the PTV's (the CPSS gets the rest), and the CPSS pitch inertia
-    left by the parallel-axis split (reference ``mass_properties.split_rule``) must be positive."""
+    left by the parallel-axis split (reference ``mass_properties.split_rule``) must be positive.
+
+    Arguments:
+        flight: the :class:`~cpasjax.io.flight.Flight`: its ``table1`` (``mated_mass_lbm``,
+            lbm; ``mated_iyy_lbm_in2``, lbm in^2 about the mated CG) and ``path`` (the folder
+            whose meta.json the message names).
+
+    Raises:
+        DataError: naming meta.json and ``table1.mated_mass_lbm`` (not above the reference PTV
+            mass) or ``table1.mated_iyy_lbm_in2`` (leaves a CPSS pitch inertia <= 0).
+    """
     ref = json.loads(resources.files("cpasjax").joinpath("data/cpas_reference.json").read_text())
     mp = ref["mass_properties"]
     t1 = flight.table1
@@ -507,12 +703,24 @@ def check_flight_model(flight) -> None:
 
 def print_error(message: str) -> None:
     """One ``error: ...`` line on stderr (the hostile-input contract: one line, then the exit
-    status)."""
+    status).
+
+    Arguments:
+        message: the text after ``error:`` (flushed at once).
+    """
     print(f"error: {message}", file=sys.stderr, flush=True)
 
 
 def os_error_text(e: OSError) -> str:
-    """``<what>: <path>`` of an OSError (the path truncated)."""
+    """``<what>: <path>`` of an OSError (the path truncated).
+
+    Arguments:
+        e: the OSError.
+
+    Returns:
+        str: its ``strerror`` (or type name) and ``filename`` (cut to 200 characters as
+        :func:`short`); without a filename, ``str(e)`` (or the type name where that is empty).
+    """
     what = e.strerror or type(e).__name__
     if e.filename is not None:
         return f"{what}: {short(str(e.filename), 200).strip(chr(39))}"
@@ -522,7 +730,19 @@ def os_error_text(e: OSError) -> str:
 def run_guarded(run: Callable[[], int], debug: bool = False) -> int:
     """``run()`` under the exit-status contract of :data:`EXIT_TEXT`: a DataError or an OSError
     -> one line, 2; KeyboardInterrupt -> 130; anything else -> one line, 3 (the traceback too
-    with ``debug``)."""
+    with ``debug``).
+
+    Lines go to stderr through :func:`print_error`; an OSError of a full disk says so. A
+    ``SystemExit`` (not an ``Exception``) passes through.
+
+    Arguments:
+        run: the subcommand: takes no argument, returns its exit status.
+        debug: also print the traceback of an internal error (exit 3) on stderr.
+
+    Returns:
+        int: ``run()``'s status, or :data:`EXIT_BAD_INPUT` (2), :data:`EXIT_INTERRUPTED` (130)
+        or :data:`EXIT_INTERNAL` (3).
+    """
     try:
         return run()
     except DataError as e:

@@ -72,6 +72,13 @@ def trajectory_csv(sol: Solution) -> str:
     column; a 6-DOF run adds the :data:`LATERAL` columns (roll and yaw: 3-2-1 Euler angles,
     deg; p, r body rates, deg/s; ay body-axis specific force, g; vy earth frame, ft/s). A cell is
     empty where the frame is not valid or the value is not finite.
+
+    Arguments:
+        sol: a single run's :class:`Solution` (not a vmapped batch): ``t_s`` (N,), ``valid``
+            (N,) and the written ``channels`` (N,) each.
+
+    Returns:
+        str: the CSV text (header row, then N rows; ``\\n`` line ends, :func:`csv_text`).
     """
     t = np.asarray(sol.t_s)
     valid = np.asarray(sol.valid)
@@ -90,6 +97,10 @@ def trajectory_csv(sol: Solution) -> str:
 
 def events_dict(sol: Solution) -> dict:
     """Events and derived outputs of a simulation as a JSON-ready dict (events.json).
+
+    Arguments:
+        sol: a single run's :class:`Solution` (its ``events``, ``outputs``, ``window_entered``,
+            ``status`` and ``steps``).
 
     Returns:
         dict: the :data:`EVENT_NAMES` times (s, t-RC axis), ``min_pitch_deg``, ``max_q_dps``
@@ -134,7 +145,27 @@ def write_simulation(
 ) -> dict:
     """Write trajectory.csv, events.json (simulated and observed events, the parameters, the
     provenance block with ``inputs`` {label: path} hashed beside the flight's files) and the
-    plots of a simulation into ``out_dir``; returns the events dict."""
+    plots of a simulation into ``out_dir``; returns the events dict.
+
+    events.json holds ``flight`` (the test id, or null), ``parameters``, the
+    :func:`events_dict` entries, ``observed`` (the flight's events, s t-RC; only with a flight)
+    and ``provenance``; the plots (:func:`plot_simulation`) go to ``out_dir / "plots"``. Each
+    file is written atomically.
+
+    Arguments:
+        sol: a single run's :class:`Solution`.
+        out_dir: the output folder (created if missing).
+        flight: the simulated flight (its test id, observed events, input files in the
+            provenance and BET in the plots); None: none.
+        params: written as ``parameters`` (name -> value in the parameter's unit; None: null).
+        inputs: further input files for the provenance block, label -> path (hashed).
+
+    Returns:
+        dict: :func:`events_dict` of ``sol``.
+
+    Raises:
+        OSError: a file cannot be written.
+    """
     out_dir = Path(out_dir)
     ev = events_dict(sol)
     atomic_write_text(out_dir / "trajectory.csv", trajectory_csv(sol))

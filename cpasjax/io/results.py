@@ -40,7 +40,15 @@ _UNIT_SUFFIX = {
 
 
 def unit_of_channel(name: str) -> str:
-    """The unit a channel's name carries in its suffix ("pitch_deg" -> "deg"; "" for none)."""
+    """The unit a channel's name carries in its suffix ("pitch_deg" -> "deg"; "" for none).
+
+    Arguments:
+        name: a channel, column or output name (e.g. ``"q_dps"``, ``"cds_ft2"``).
+
+    Returns:
+        str: ``"deg"``, ``"deg/s"``, ``"g"``, ``"ft/s"``, ``"lbf"``, ``"ft^2"``, ``"s"``,
+        ``"ft"`` or ``"in"`` (the longest matching suffix), or ``""``.
+    """
     for suffix, unit in sorted(_UNIT_SUFFIX.items(), key=lambda kv: -len(kv[0])):
         if name.endswith(suffix):
             return unit
@@ -83,7 +91,15 @@ class FitRecord:
     """The whole fit.json."""
 
     def table(self) -> list[dict[str, Any]]:
-        """Paper-Table-2 rows: name, paper name, unit, value, sigma, sigma_white, free."""
+        """Paper-Table-2 rows: name, paper name, unit, value, sigma, sigma_white, free.
+
+        Returns:
+            list of dict, one per entry of the file's ``parameters`` (file order), then one per
+            field of its ``effect``: ``name``, ``paper_name`` (None for a parameter not in
+            :data:`cpasjax.params.PARAM_SPECS` and for effect fields), ``unit``, ``value``,
+            ``sigma``, ``sigma_white`` (as the file has them, None where missing) and ``free``
+            (default True; always True for effect fields).
+        """
         from ..params import PARAM_SPECS
 
         specs = {p.name: p for p in PARAM_SPECS}
@@ -117,7 +133,14 @@ class FitRecord:
         return rows
 
     def to_dataframe(self):
-        """:meth:`table` as a pandas DataFrame indexed by parameter name."""
+        """:meth:`table` as a pandas DataFrame indexed by parameter name.
+
+        Returns:
+            pandas.DataFrame: one row per :meth:`table` row, index ``name``.
+
+        Raises:
+            ImportError: pandas is not installed (the ``analysis`` extra).
+        """
         pd = _need("pandas")
         return pd.DataFrame(self.table()).set_index("name")
 
@@ -132,7 +155,28 @@ def load_fit(path: str | Path, flight=None) -> FitRecord:
     """Read a fit.json (DataError naming the file and field when it is not one). ``flight``
     (a Flight or folder): the parameter bounds are checked against its observed bag strip and
     parameters the file lacks take its nominal values; without it, the reference nominals and
-    the bounds of t_inflation_s around the file's own value."""
+    the bounds of t_inflation_s around the file's own value.
+
+    Arguments:
+        path: the fit.json.
+        flight: the fitted flight (a :class:`~cpasjax.io.flight.Flight` or its folder); None:
+            the reference nominals of the 25 kft band for missing parameters, and t_inflation_s
+            bounded around the file's value (around the nominal where the file has none).
+
+    Returns:
+        :class:`FitRecord`: the parameters and effect as read by
+        :func:`cpasjax.io.inputs.params_from_doc`, the sigmas of ``parameters`` and of the
+        effect's fields, and the file's ``flight``, ``configuration``, ``line``,
+        ``converged``, ``message`` and ``provenance``.
+
+    Raises:
+        DataError: the file cannot be read or is not JSON, not an object, lacks a
+            ``parameters`` object, or holds an unknown or out-of-bounds value, a malformed
+            effect or ``line`` (:func:`cpasjax.io.inputs.params_from_doc`).
+        FileNotFoundError: ``flight`` is a folder that does not exist (as
+            :func:`cpasjax.api.as_flight`, which also lets NotADirectoryError and the
+            DataError of a bad flight folder through).
+    """
     from .. import api
     from ..config import nominal_params
     from .inputs import json_type, params_from_doc, read_json_file
@@ -205,7 +249,23 @@ class MonteCarloRun:
 
 
 def load_montecarlo(path: str | Path) -> MonteCarloRun:
-    """Read a ``cpasjax montecarlo`` output folder."""
+    """Read a ``cpasjax montecarlo`` output folder.
+
+    Arguments:
+        path: the folder (the ``--out`` of ``cpasjax montecarlo``): summary.json, run.json,
+            cases.csv and, optionally, ``chunks/chunk_*.npz``.
+
+    Returns:
+        :class:`MonteCarloRun`. ``trajectories`` is None when no chunk holds kept
+        trajectories; its ``time_s`` is the ``grid`` of run.json's ``arguments`` (s t-RC,
+        :func:`cpasjax.api.default_grid`, cut to the stored length), or the frame index
+        where run.json has no grid.
+
+    Raises:
+        ImportError: pandas or xarray is not installed (the ``analysis`` extra).
+        DataError: ``path`` is not a folder, summary.json or run.json cannot be read as JSON
+            (:func:`cpasjax.io.inputs.read_json_file`), or cases.csv is missing.
+    """
     from .. import api
     from .inputs import read_json_file
 

@@ -89,7 +89,16 @@ def rot(theta):
 
 
 def cross_q(q, r):
-    """Velocity of offset r (earth) on a body pitching at q: q x r = q (r_z, -r_x)."""
+    """Velocity of offset r (earth) on a body pitching at q: q x r = q (r_z, -r_x).
+
+    Arguments:
+        q: pitch rate(s), rad/s, shape (...).
+        r: offset(s) from the rotation centre, ft, earth frame [x, z] (x forward, z down),
+            shape (..., 2).
+
+    Returns:
+        The velocity q x r, ft/s, same frame, shape (..., 2).
+    """
     return q[..., None] * jnp.stack([r[..., 1], -r[..., 0]], -1)
 
 
@@ -127,7 +136,23 @@ def _gate(x, width):
 
 
 def aircraft(t, y: State, cond: Conditions, system: System, ctx: Context, rate_on: bool):
-    """Aircraft pitch rate, ramp edge position/velocity (carried frame) and deck directions."""
+    """Aircraft pitch rate, ramp edge position/velocity (carried frame) and deck directions.
+
+    Arguments:
+        t: time, s (flight t-RC axis).
+        y: the :class:`State` (its aircraft pitch ``theta_ac_rad``).
+        cond: the flight's conditions (the aircraft pitch-rate table).
+        system: the reference-file constants (the ramp edge offset from the aircraft CG,
+            aircraft body frame [x, z] ft).
+        ctx: the run's :class:`Context` (not used here).
+        rate_on: False: the aircraft pitch rate is taken as zero (the locked phase).
+
+    Returns:
+        (q_ac_rps, edge_ft, v_edge_fps, e_deck, n_deck): the aircraft pitch rate, rad/s; the
+        ramp edge's (2,) position, ft, and velocity, ft/s, in the carried frame [x, z] (origin
+        the aircraft CG); the (2,) unit vectors along the deck (the aircraft x axis, forward)
+        and normal to it (the aircraft z axis, down: into the deck), earth axes [x, z].
+    """
     q_ac = cond.aircraft_rate_rps(t) if rate_on else jnp.zeros_like(t)
     off = rot(y.theta_ac_rad) @ system.ramp_edge_from_ac_cg_ft
     edge = off
@@ -138,7 +163,16 @@ def aircraft(t, y: State, cond: Conditions, system: System, ctx: Context, rate_o
 
 
 def attach_points(net: Network, effects: Effects | None):
-    """Body-frame attach points (ft); the line-of-action effect moves the extraction attach."""
+    """Body-frame attach points (ft); the line-of-action effect moves the extraction attach.
+
+    Arguments:
+        net: the line network (its attach points and their names).
+        effects: None (the declared model) or the :class:`~cpasjax.model.effects.Effects`
+            whose ``line_offset_in`` moves the "eftc" and "backstop" attach points.
+
+    Returns:
+        (nA, 2) attach points, body-frame [x, z] ft from the CPSS origin.
+    """
     pts = jnp.asarray(net.attach_point_ft)
     if effects is None:
         return pts
@@ -148,7 +182,18 @@ def attach_points(net: Network, effects: Effects | None):
 
 def effective_conditions(cond: Conditions, effects: Effects | None, system: System) -> Conditions:
     """Conditions with the cg_offset effect applied (as the CPSS CG shift that moves the mated CG
-    by the offset; the PTV is fixed)."""
+    by the offset; the PTV is fixed).
+
+    Arguments:
+        cond: the flight's conditions.
+        effects: None (``cond`` is returned as it is) or the
+            :class:`~cpasjax.model.effects.Effects` whose ``cg_offset_in`` shifts the mated CG.
+        system: the reference-file constants (the PTV mass).
+
+    Returns:
+        The :class:`~cpasjax.config.Conditions` with ``cpss_cg_offset_ft`` increased by
+        offset x mated mass / CPSS mass (body frame [x, z] ft).
+    """
     if effects is None:
         return cond
     m = cond.mated_mass_slug()
@@ -181,7 +226,19 @@ def body_props(spec: PhaseSpec, system: System, cond: Conditions):
 
 
 def body_point(y: State, cg_ft, body, point_ft):
-    """Earth position and velocity of body-frame point(s) ``point_ft`` on body index ``body``."""
+    """Earth position and velocity of body-frame point(s) ``point_ft`` on body index ``body``.
+
+    Arguments:
+        y: the :class:`State`.
+        cg_ft: (nb, 2) body CGs, body-frame [x, z] ft from the CPSS origin (:func:`body_props`).
+        body: body index, an int or an int array of shape (...).
+        point_ft: the point(s), body-frame [x, z] ft from the CPSS origin, shape (..., 2).
+
+    Returns:
+        (r_ft, v_fps, rel_ft), each shape (..., 2), earth axes [x, z]: the position in the
+        carried frame, ft; the velocity relative to the carried frame, ft/s; the offset from the
+        body's CG, ft.
+    """
     R = rot(y.body_theta_rad[body])
     rel = jnp.einsum("...ij,...j->...i", R, point_ft - cg_ft[body])
     r = y.body_pos_ft[body] + rel
@@ -258,7 +315,29 @@ def evaluate(
     ctx: Context,
     effects: Effects | None = None,
 ):
-    """Time derivative of ``y`` and auxiliary outputs (forces, tensions, signals)."""
+    """Time derivative of ``y`` and auxiliary outputs (forces, tensions, signals).
+
+    Arguments:
+        spec: the phase (kind, line network, number of bodies nb).
+        t: time, s (flight t-RC axis).
+        y: the :class:`State` (carried frame).
+        params: the reconstruction parameters (:class:`~cpasjax.config.Params`: inflation,
+            pitch damping, wake distance, KCm_ptv).
+        cond: the flight's conditions (:class:`~cpasjax.config.Conditions`: V0, mass
+            properties, density and wind tables, aircraft pitch rate).
+        system: the reference-file constants (:class:`~cpasjax.config.System`).
+        ctx: the run's :class:`Context` (the aircraft CG's earth z for the altitude).
+        effects: None (the declared model) or the candidate
+            :class:`~cpasjax.model.effects.Effects` (its cg_offset is not applied here: pass
+            ``cond`` through :func:`effective_conditions`).
+
+    Returns:
+        (dy, aux): ``dy`` the derivative as a :class:`State`; ``aux`` a dict of
+        ``tension_lbf`` (S,), ``cds_ft2``, ``edge_ft`` (2,), ``v_edge_fps`` (2,), ``e_deck``
+        (2,) and ``q_ac_rps`` (:func:`aircraft`), ``qd`` (the wake blend of the mated body in
+        free flight, else 0), ``alpha_deg`` (nb,) (0 before free flight), ``a_body_fps2``
+        (nb, 2) and ``dq_rps2`` (nb,).
+    """
     net = spec.network
     g = system.g_fps2
     mass, iyy, cg = body_props(spec, system, cond)

@@ -47,7 +47,16 @@ def _bump(t, center, width):
 def cubic_bspline_basis(t, t_lo, t_hi, n):
     """n uniform cubic B-splines with knot spacing h = (t_hi - t_lo)/(n - 3), centred at
     t_lo + h (k - 1), shape (n,); their sum is 1 on [t_lo, t_hi] and falls to 0 at t_lo - 3h and
-    t_lo + h n (the edge functions reach past the span)."""
+    t_lo + h n (the edge functions reach past the span).
+
+    Arguments:
+        t: time, s (a scalar).
+        t_lo, t_hi: the span on which the basis sums to 1, s (t_hi > t_lo).
+        n: number of basis functions (>= 4).
+
+    Returns:
+        (n,) values of the basis functions at ``t``, nondimensional.
+    """
     h = (t_hi - t_lo) / (n - 3)
     centers = t_lo + h * (jnp.arange(n) - 1.0)
     u = jnp.abs((t - centers) / h)
@@ -83,7 +92,17 @@ class Effects(eqx.Module):
     gust_width_s: Any = 0.4
 
     def body_moment(self, t, kind):
-        """Extra pitch moment on body 0 (mated, or PTV after separation), lbf ft."""
+        """Extra pitch moment on body 0 (mated, or PTV after separation), lbf ft.
+
+        Arguments:
+            t: time, s (flight t-RC axis).
+            kind: the phase kind (:data:`cpasjax.model.dynamics.PHASE_KINDS`).
+
+        Returns:
+            The moment, lbf ft (nose-up positive), a scalar: the tip-off pulse in the deck and
+            free mated phases plus the moment spline in the deck, free mated and separated
+            phases; 0 in the locked phase.
+        """
         m = jnp.zeros(())
         if kind in ("deck", "free_mated"):
             m = m + self.tipoff_moment_lbf_ft * _bump(t, self.tipoff_center_s, self.tipoff_width_s)
@@ -94,14 +113,33 @@ class Effects(eqx.Module):
         return m
 
     def body_normal_force(self, t, kind):
-        """Extra normal force on body 0 at its CG, body z (+ down), lbf."""
+        """Extra normal force on body 0 at its CG, body z (+ down), lbf.
+
+        Arguments:
+            t: time, s (flight t-RC axis).
+            kind: the phase kind (:data:`cpasjax.model.dynamics.PHASE_KINDS`).
+
+        Returns:
+            The force spline's value, lbf, a scalar (0 in the locked phase).
+        """
         if kind not in ("deck", "free_mated", "separated"):
             return jnp.zeros(())
         w = jnp.asarray(self.force_spline_lbf)
         return jnp.dot(w, cubic_bspline_basis(t, SPLINE_SPAN_S[0], SPLINE_SPAN_S[1], w.shape[0]))
 
     def chute_force(self, t, kind, drag_dir):
-        """Extra force on the chute node, lbf (earth axes)."""
+        """Extra force on the chute node, lbf (earth axes).
+
+        Arguments:
+            t: time, s (flight t-RC axis).
+            kind: the phase kind (:data:`cpasjax.model.dynamics.PHASE_KINDS`).
+            drag_dir: (2,) unit vector of the chute drag, earth axes [x, z].
+
+        Returns:
+            (2,) force, lbf, earth axes [x, z]: the axial pulse along ``drag_dir`` after ramp
+            clear (free mated, separated), the downdraft along +z (down) before it (locked,
+            deck).
+        """
         f = jnp.zeros(2)
         if kind in ("free_mated", "separated"):
             amp = self.chute_axial_force_lbf * _bump(
@@ -113,21 +151,45 @@ class Effects(eqx.Module):
         return f
 
     def wind_fps(self, t):
-        """Velocity of the air mass, earth axes (x forward, z down), ft/s."""
+        """Velocity of the air mass, earth axes (x forward, z down), ft/s.
+
+        Arguments:
+            t: time, s (flight t-RC axis), a scalar.
+
+        Returns:
+            (2,) the gust velocity [0, w(t)], ft/s.
+        """
         w = self.gust_vz_fps * _bump(t, self.gust_center_s, self.gust_width_s)
         return jnp.stack([jnp.zeros_like(w), w])
 
     def measured_q_dps(self, t_s, q_dps):
-        """Rate-gyro model on the output grid ``t_s`` (sorted): bias plus time lag."""
+        """Rate-gyro model on the output grid ``t_s`` (sorted): bias plus time lag.
+
+        Arguments:
+            t_s: (N,) output times, s (flight t-RC axis), increasing.
+            q_dps: (N,) true pitch rate on ``t_s``, deg/s.
+
+        Returns:
+            (N,) measured pitch rate q(t - tau) + bias, deg/s (q linear on the grid, held at
+            its end values outside it).
+        """
         q_lag = jnp.interp(t_s - self.rate_gyro_lag_s, t_s, q_dps)
         return q_lag + self.rate_gyro_bias_dps
 
     def attach_offset_ft(self):
-        """The line-of-action offset ``line_offset_in`` in ft, (2,) body frame [dx, dz]."""
+        """The line-of-action offset ``line_offset_in`` in ft, (2,) body frame [dx, dz].
+
+        Returns:
+            (2,) offset, ft, body frame [dx, dz].
+        """
         return jnp.asarray(self.line_offset_in) / 12.0
 
     def cg_offset_ft(self):
-        """The mated CG error ``cg_offset_in`` in ft, (2,) body frame [dx, dz]."""
+        """The mated CG error ``cg_offset_in`` in ft, (2,) body frame [dx, dz].
+
+        Returns:
+            (2,) offset, ft, body frame [dx, dz].
+        """
         return jnp.asarray(self.cg_offset_in) / 12.0
 
 
@@ -226,12 +288,26 @@ LIBRARY = tuple(EFFECT_PARAMS)
 
 
 def spline_support_s(n=N_SPLINE):
-    """Interval (t-RC, s) where the spline terms can be non-zero."""
+    """Interval (t-RC, s) where the spline terms can be non-zero.
+
+    Arguments:
+        n: number of basis functions (default :data:`N_SPLINE`).
+
+    Returns:
+        (t_start, t_end), s t-RC (Python floats).
+    """
     h = (SPLINE_SPAN_S[1] - SPLINE_SPAN_S[0]) / (n - 3)
     return SPLINE_SPAN_S[0] - 3.0 * h, SPLINE_SPAN_S[0] + h * n
 
 
 def spline_centers_s(n=N_SPLINE):
-    """Centres (s, t-RC) of the ``n`` cubic B-spline basis functions of the discrepancy terms."""
+    """Centres (s, t-RC) of the ``n`` cubic B-spline basis functions of the discrepancy terms.
+
+    Arguments:
+        n: number of basis functions (default :data:`N_SPLINE`).
+
+    Returns:
+        (n,) numpy array of the centres, s t-RC.
+    """
     h = (SPLINE_SPAN_S[1] - SPLINE_SPAN_S[0]) / (n - 3)
     return SPLINE_SPAN_S[0] + h * (np.arange(n) - 1.0)

@@ -48,20 +48,46 @@ class Network:
 
     @property
     def n_nodes(self) -> int:
-        """Number of free point-mass nodes."""
+        """Number of free point-mass nodes.
+
+        Returns:
+            ``len(node_names)``, an int.
+        """
         return len(self.node_names)
 
     @property
     def n_segments(self) -> int:
-        """Number of line segments (rows of ``incidence``)."""
+        """Number of line segments (rows of ``incidence``).
+
+        Returns:
+            S, an int.
+        """
         return self.incidence.shape[0]
 
     def node(self, name: str) -> int:
-        """Index of the node ``name`` (ValueError where it is not a node)."""
+        """Index of the node ``name`` (ValueError where it is not a node).
+
+        Arguments:
+            name: a node name (e.g. "chute", "epjd", "ext1").
+
+        Returns:
+            Its index in ``node_names`` (a row of the node arrays), an int.
+
+        Raises:
+            ValueError: ``name`` is not a node (an attach point is not one).
+        """
         return self.node_names.index(name)
 
     def segments_of(self, line: str) -> list[int]:
-        """Indices of the segments of ``line`` ("ext", "kev" or "sling"), start to end."""
+        """Indices of the segments of ``line`` ("ext", "kev" or "sling"), start to end.
+
+        Arguments:
+            line: the line name.
+
+        Returns:
+            The segment indices (rows of ``incidence``), in order from the line's start;
+            empty where the network has no such line.
+        """
         return [i for i, n in enumerate(self.seg_line) if n == line]
 
     def __hash__(self):
@@ -158,6 +184,19 @@ def build_network(system: System, stage: str, line_model: str, body: int = 0) ->
     stage: ``"carried"`` (extraction line ends at the EFTC: standard flights, and backstop flights
     before ramp clear), ``"stowed"`` (backstop after ramp clear, confluence fixed on the shelf),
     ``"released"`` (backstop, confluence free). ``body`` is the body the attach points belong to.
+
+    Arguments:
+        system: the reference-file constants (line specs, masses, attach points).
+        stage: "carried", "stowed" or "released" (above).
+        line_model: "lumped" (each line with its ``n_lumped`` point masses) or "massless"
+            (one segment per line, no interior nodes).
+        body: index of the body that carries the attach points (default 0).
+
+    Returns:
+        The :class:`Network`, its ``probes`` naming the segments of the measured loads.
+
+    Raises:
+        ValueError: ``line_model`` is not one of :data:`LINE_MODELS`, or ``stage`` is unknown.
     """
     if line_model not in LINE_MODELS:
         raise ValueError(f"line model {line_model!r}: expected one of {LINE_MODELS}")

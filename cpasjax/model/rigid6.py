@@ -79,13 +79,31 @@ class RigidBody6(eqx.Module):
 
     @staticmethod
     def from_principal(mass_slug, ixx, iyy, izz, ixy=0.0, ixz=0.0, iyz=0.0) -> RigidBody6:
-        """A body from its moments (slug ft^2) and products of inertia (zero unless given)."""
+        """A body from its moments (slug ft^2) and products of inertia (zero unless given).
+
+        Arguments:
+            mass_slug: mass, slug.
+            ixx, iyy, izz: moments of inertia about the body axes through the CG, slug ft^2.
+            ixy, ixz, iyz: products of inertia (e.g. Ixy = int x y dm), slug ft^2, entered in
+                the tensor with a minus sign (class doc); default 0.
+
+        Returns:
+            The :class:`RigidBody6` (float arrays).
+        """
         i_t = jnp.array([[ixx, -ixy, -ixz], [-ixy, iyy, -iyz], [-ixz, -iyz, izz]], dtype=float)
         return RigidBody6(jnp.asarray(mass_slug, dtype=float), i_t)
 
 
 def quat_mul(a, b):
-    """Hamilton product a (x) b of quaternions (w, x, y, z); shapes (..., 4)."""
+    """Hamilton product a (x) b of quaternions (w, x, y, z); shapes (..., 4).
+
+    Arguments:
+        a: left factor(s), (..., 4), scalar first.
+        b: right factor(s), (..., 4), scalar first (broadcast against ``a``).
+
+    Returns:
+        The product(s), (..., 4), scalar first.
+    """
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return jnp.stack(
@@ -101,7 +119,14 @@ def quat_mul(a, b):
 
 def dcm(quat):
     """Body-to-earth rotation matrix R(quat), (..., 3, 3): v_earth = R v_body. The quaternion is
-    normalised first (a drifted norm does not scale vectors)."""
+    normalised first (a drifted norm does not scale vectors).
+
+    Arguments:
+        quat: body-to-earth attitude quaternion(s) (w, x, y, z), (..., 4), any non-zero norm.
+
+    Returns:
+        R, (..., 3, 3): column j is body axis j in the earth frame.
+    """
     q = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return jnp.stack(
@@ -116,7 +141,17 @@ def dcm(quat):
 
 def quat_from_euler(roll_rad, pitch_rad, yaw_rad):
     """The attitude of the aerospace 3-2-1 sequence (yaw about z, then pitch about y, then roll
-    about x), (..., 4). Pitch alone (roll = yaw = 0) is the planar theta."""
+    about x), (..., 4). Pitch alone (roll = yaw = 0) is the planar theta. The angles are
+    scalars or arrays that broadcast against each other.
+
+    Arguments:
+        roll_rad: roll angle(s) about body x, rad.
+        pitch_rad: pitch angle(s) about y, rad (nose up positive).
+        yaw_rad: yaw angle(s) about z, rad (nose right positive).
+
+    Returns:
+        The unit body-to-earth quaternion(s) (w, x, y, z), (..., 4).
+    """
     cr, sr = jnp.cos(roll_rad / 2), jnp.sin(roll_rad / 2)
     cp, sp = jnp.cos(pitch_rad / 2), jnp.sin(pitch_rad / 2)
     cy, sy = jnp.cos(yaw_rad / 2), jnp.sin(yaw_rad / 2)
@@ -138,7 +173,14 @@ def _roll_yaw_rad(R):
 
 def euler_deg(quat):
     """(roll, pitch, yaw) of the 3-2-1 sequence, deg, (..., 3): an output only (singular at
-    pitch +-90 deg, where the attitude itself stays well defined in the quaternion)."""
+    pitch +-90 deg, where the attitude itself stays well defined in the quaternion).
+
+    Arguments:
+        quat: body-to-earth attitude quaternion(s) (w, x, y, z), (..., 4).
+
+    Returns:
+        (..., 3) roll (-180..180), pitch (-90..90) and yaw (-180..180), deg.
+    """
     R = dcm(quat)
     pitch = jnp.arcsin(jnp.clip(-R[..., 2, 0], -1.0, 1.0))
     roll, yaw = _roll_yaw_rad(R)
@@ -176,20 +218,46 @@ def rigid_body_rhs(
 
 
 def kinetic_energy(y: Body6, body: RigidBody6):
-    """Translational + rotational kinetic energy, ft lbf."""
+    """Translational + rotational kinetic energy, ft lbf.
+
+    Arguments:
+        y: the state of one body (no batch axes; velocity in the frame it is given in).
+        body: its mass (slug) and inertia tensor (slug ft^2, body axes).
+
+    Returns:
+        0.5 m |v|^2 + 0.5 omega . I omega, ft lbf, a scalar.
+    """
     w = y.omega_rps
     return 0.5 * body.mass_slug * jnp.sum(y.vel_fps**2) + 0.5 * w @ body.inertia_slug_ft2 @ w
 
 
 def angular_momentum_earth(y: Body6, body: RigidBody6):
     """Angular momentum about the CG in the earth frame, (3,), slug ft^2/s (constant without a
-    moment)."""
+    moment).
+
+    Arguments:
+        y: the state of one body (no batch axes).
+        body: its inertia tensor (slug ft^2, body axes).
+
+    Returns:
+        R(quat) I omega, (3,), slug ft^2/s, earth frame.
+    """
     return dcm(y.quat) @ (body.inertia_slug_ft2 @ y.omega_rps)
 
 
 def from_planar(x_ft, z_ft, theta_rad, vx_fps, vz_fps, q_rps) -> Body6:
     """The 6-DOF state of a planar one (x-z plane, pitch theta about +y, pitch rate q): y = 0,
-    no roll or yaw."""
+    no roll or yaw. The arguments are scalars or arrays of one shape (...).
+
+    Arguments:
+        x_ft, z_ft: CG position, earth frame (x forward, z down), ft.
+        theta_rad: pitch angle, rad (nose up positive).
+        vx_fps, vz_fps: CG velocity, earth frame, ft/s.
+        q_rps: pitch rate, rad/s.
+
+    Returns:
+        The :class:`Body6`, leading shape (...).
+    """
     zero = jnp.zeros_like(jnp.asarray(theta_rad, dtype=float))
     return Body6(
         pos_ft=jnp.stack([x_ft, zero, z_ft], -1),
@@ -201,7 +269,16 @@ def from_planar(x_ft, z_ft, theta_rad, vx_fps, vz_fps, q_rps) -> Body6:
 
 def to_planar(y: Body6) -> dict[str, Any]:
     """The planar projection: x_ft, z_ft, theta_rad, vx_fps, vz_fps, q_rps, and the out-of-plane
-    residue (y_ft, vy_fps, p_rps, r_rps, roll_rad, yaw_rad) that a planar run keeps at zero."""
+    residue (y_ft, vy_fps, p_rps, r_rps, roll_rad, yaw_rad) that a planar run keeps at zero.
+
+    Arguments:
+        y: the state (:class:`Body6`, leading shape (...)).
+
+    Returns:
+        A dict of arrays of shape (...), ft, ft/s, rad and rad/s as the keys say (``theta_rad``
+        the angle of the body x axis' projection on the earth x-z plane, nose up positive;
+        ``roll_rad`` and ``yaw_rad`` those of :func:`euler_deg`).
+    """
     R = dcm(y.quat)
     roll, yaw = _roll_yaw_rad(R)
     return {
@@ -222,7 +299,15 @@ def to_planar(y: Body6) -> dict[str, Any]:
 
 def body_point(y: Body6, r_body_ft):
     """Earth position (ft) and velocity (ft/s) of a body-fixed point ``r_body_ft`` (3,), given
-    relative to the CG in body axes: p = pos + R r, v = vel + R (omega x r)."""
+    relative to the CG in body axes: p = pos + R r, v = vel + R (omega x r).
+
+    Arguments:
+        y: the state of one body (:class:`Body6`, no batch axes).
+        r_body_ft: (3,) the point, body axes, ft from the CG.
+
+    Returns:
+        (p_ft, v_fps), each (3,), earth frame.
+    """
     R = dcm(y.quat)
     return y.pos_ft + R @ r_body_ft, y.vel_fps + R @ jnp.cross(y.omega_rps, r_body_ft)
 
@@ -231,7 +316,18 @@ def segment_force_lbf(p_a, v_a, p_b, v_b, l0_ft, a_lbf_per_ft2, b_lbf_per_ft, c_
     """Force on end ``a`` of a line segment from a to b in 3-D (earth frame, lbf): the planar
     model's tension-only law (paper Eqs. 15, 21; :func:`cpasjax.physics.lines.
     segment_tension_lbf`) of the stretch |b - a| - l0 and its rate, along the unit vector a -> b.
-    End b takes the opposite force."""
+    End b takes the opposite force.
+
+    Arguments:
+        p_a, v_a: (3,) position (ft) and velocity (ft/s) of end a, earth frame.
+        p_b, v_b: (3,) position (ft) and velocity (ft/s) of end b, earth frame.
+        l0_ft: unstretched length, ft.
+        a_lbf_per_ft2, b_lbf_per_ft, c_lbf_s_per_ft: the segment's A (lbf/ft^2), B (lbf/ft)
+            and c (lbf s/ft) of Eqs. 15 and 21.
+
+    Returns:
+        (3,) force on end a, lbf, earth frame (the tension along a -> b).
+    """
     d = p_b - p_a
     length = jnp.sqrt(jnp.sum(d * d) + 1e-12)
     u = d / length

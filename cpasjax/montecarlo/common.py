@@ -101,5 +101,9 @@ class ChunksFailed(CpasError, RuntimeError):
 
 
 def log(msg: str) -> None:
-    """Print a progress message to stderr (flushed): the default ``progress`` of the runs."""
+    """Print a progress message to stderr (flushed): the default ``progress`` of the runs.
+
+    Arguments:
+        msg: the message (``print`` adds the line end).
+    """
     print(msg, file=sys.stderr, flush=True)

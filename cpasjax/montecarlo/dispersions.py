@@ -39,7 +39,20 @@ class Variable:
     sigma: float = math.nan
 
     def drawn(self, u: np.ndarray) -> np.ndarray:
-        """The drawn value d of uniforms ``u`` (inverse CDF: monotone in u)."""
+        """The drawn value d of uniforms ``u`` (inverse CDF: monotone in u).
+
+        uniform: low + (high - low) u; normal: mean + sigma z(u); truncated normal: the normal's
+        inverse CDF over the probability range of [low, high] (clipped to it). For the normal
+        ones ``u`` is first clipped to [:data:`U_MIN`, 1 - :data:`U_MIN`].
+
+        Arguments:
+            u: U(0, 1) draws, any shape.
+
+        Returns:
+            numpy float array of the shape of ``u``: d in the unit of the specification's range /
+            mean / sigma (the variable's unit for the absolute and offset modes, a factor for
+            scale).
+        """
         u = np.asarray(u, dtype=float)
         if self.distribution == "uniform":
             return self.low + (self.high - self.low) * u
@@ -74,6 +87,10 @@ class Variable:
     def to_dict(self) -> dict:
         """The specification as a dict: mode, distribution, range [low, high] (and mean, sigma for a
         normal).
+
+        Returns:
+            dict with ``mode``, ``distribution`` and ``range`` ([low, high]; for an untruncated
+            normal mean -+ :data:`Z_MAX` sigma), plus ``mean`` and ``sigma`` for the normal ones.
         """
         out = {"mode": self.mode, "distribution": self.distribution, "range": [self.low, self.high]}
         if self.distribution != "uniform":
@@ -107,14 +124,32 @@ class Dispersions:
 
 
 def default_dispersions_text() -> str:
-    """Text of the package's default dispersion file (:data:`DEFAULT_DISPERSIONS`)."""
+    """Text of the package's default dispersion file (:data:`DEFAULT_DISPERSIONS`).
+
+    Returns:
+        The file's text (JSON, format :data:`FORMAT`), str.
+    """
     return resources.files("cpasjax").joinpath(DEFAULT_DISPERSIONS).read_text()
 
 
 def load_dispersions(path: str | Path | None, altitude_ft: float) -> Dispersions:
     """Read and validate a dispersion file (default: the package's), ranges for ``altitude_ft``
     (the values' bounds are checked by :func:`check_dispersion_bounds` once the nominals are
-    known)."""
+    known).
+
+    Arguments:
+        path: dispersion JSON file; None: the package's :data:`DEFAULT_DISPERSIONS`.
+        altitude_ft: flight altitude, ft (picks each ``by_altitude`` band).
+
+    Returns:
+        :class:`Dispersions` (:func:`parse_dispersions`), its ``source`` the file name
+        (``"cpasjax/data/dispersions_default.json"`` for the package's).
+
+    Raises:
+        DataError: the file cannot be read or is not JSON
+            (:func:`cpasjax.io.inputs.read_json_file`), or a problem :func:`parse_dispersions`
+            finds.
+    """
     if path is None:
         name = "cpasjax/" + DEFAULT_DISPERSIONS
         doc = loads_json(default_dispersions_text(), name, "a dispersion JSON file")
@@ -306,7 +341,23 @@ def check_dispersion_bounds(disp: Dispersions, nominal: dict, bag_strip_s: float
     """Every dispersed variable's extreme values (``range`` through its ``mode`` and the
     nominal) within its bounds: :data:`cpasjax.fit.BOUNDS` for the nine parameters
     (t_inflation_s around the observed bag strip), :data:`OTHER_BOUNDS` for the others. DataError
-    naming the variable otherwise (before anything is compiled)."""
+    naming the variable otherwise (before anything is compiled).
+
+    The extreme values are :meth:`Variable.value` of u = 0 and u = 1.
+
+    Arguments:
+        disp: the resolved dispersions (:func:`load_dispersions`).
+        nominal: nominal value of every variable, name -> float in its unit
+            (:func:`nominal_values`).
+        bag_strip_s: the flight's observed bag strip, s t-RC (the t_inflation_s bounds are
+            relative to it: :func:`cpasjax.io.inputs.param_bounds`).
+        ref: the reference dict; ``mass_properties.ptv_mass_lbm`` (lbm) is the exclusive lower
+            bound of mated_mass_lbm.
+
+    Raises:
+        DataError: a variable's extreme value is out of its bounds or not finite (names the
+            variable, its mode, range, the values it gives and the bounds).
+    """
 
     pb = param_bounds(bag_strip_s)
     for v in disp.variables:

@@ -40,7 +40,17 @@ def _uniform_fn():
 def uniforms(seed: int, case_index: np.ndarray, names: Iterable[str]) -> np.ndarray:
     """U(0, 1) draws, shape (cases, variables). Case i's draw of variable v uses the key
     ``fold_in(fold_in(PRNGKey(seed), i), crc32(v))``: it depends on (seed, i, v) only (integer
-    threefry arithmetic, so the same bits whatever the batch)."""
+    threefry arithmetic, so the same bits whatever the batch).
+
+    Arguments:
+        seed: seed of the run (an integer; ``jax.random.PRNGKey``).
+        case_index: case indices, (cases,) non-negative integers (folded in as uint32).
+        names: the variables' names, one column each, in this order.
+
+    Returns:
+        numpy float64 array (cases, variables) of draws in [0, 1); zeros of that shape where
+        there are no names or no cases.
+    """
 
     names = tuple(names)
     idx = np.asarray(case_index, dtype=np.int64)
@@ -58,6 +68,10 @@ def nominal_values(params, cond) -> dict[str, float]:
     the CPSS CG shifts ``cpss_cg_dx_in`` / ``cpss_cg_dz_in`` 0 in and the out-of-plane
     :data:`LATERAL_VARS` 0.
 
+    Arguments:
+        params: the flight's nominal :class:`~cpasjax.config.Params`.
+        cond: the flight's :class:`~cpasjax.config.Conditions`.
+
     Returns:
         dict name -> float, in each variable's unit (the unit in its name).
     """
@@ -72,7 +86,16 @@ def correlated_uniforms(u: np.ndarray, corr: np.ndarray | None) -> np.ndarray:
     """Gaussian copula: independent U(0, 1) draws (cases, variables) -> uniforms whose normal
     scores have the correlation matrix ``corr`` (None: unchanged). Row by row, so a case's
     draws still depend on (seed, case, variable) only. For normal marginals the values then
-    have correlation rho exactly; for uniform ones (6 / pi) asin(rho / 2)."""
+    have correlation rho exactly; for uniform ones (6 / pi) asin(rho / 2).
+
+    Arguments:
+        u: independent U(0, 1) draws, (cases, variables).
+        corr: correlation matrix of the normal scores, (variables, variables), positive
+            definite, in the column order of ``u``; None: independent.
+
+    Returns:
+        numpy array (cases, variables) of U(0, 1) draws (``u`` itself where ``corr`` is None).
+    """
     if corr is None:
         return u
 
@@ -82,7 +105,19 @@ def correlated_uniforms(u: np.ndarray, corr: np.ndarray | None) -> np.ndarray:
 
 
 def draw_inputs(disp: Dispersions, seed: int, case_index, nominal: dict) -> dict[str, np.ndarray]:
-    """Per-case input values of the dispersed variables (name -> (cases,) array)."""
+    """Per-case input values of the dispersed variables (name -> (cases,) array).
+
+    Arguments:
+        disp: the dispersions (variables and their correlation).
+        seed: seed of the draws (:func:`uniforms`).
+        case_index: case indices, (cases,).
+        nominal: nominal value of every variable, name -> float in its unit
+            (:func:`nominal_values`).
+
+    Returns:
+        dict name -> (cases,) float array in the variable's unit, for each variable of ``disp``:
+        :meth:`Variable.value` of its (correlated, :func:`correlated_uniforms`) draws.
+    """
     u = correlated_uniforms(uniforms(seed, case_index, disp.names), disp.correlation)
     return {v.name: v.value(u[:, j], nominal[v.name]) for j, v in enumerate(disp.variables)}
 
@@ -90,7 +125,23 @@ def draw_inputs(disp: Dispersions, seed: int, case_index, nominal: dict) -> dict
 def aircraft_rate_table(ref: dict, altitude_ft: float, first_motion_s: float, factor):
     """``config.mean_aircraft_rate`` with a fixed number of knots (so cases batch): the knots at
     or before first motion are moved past the end of the profile with q = 0 (the table is 0
-    outside anyway). Returns ``t (K,)`` and ``q (cases, K)``."""
+    outside anyway). Returns ``t (K,)`` and ``q (cases, K)``.
+
+    The profile is shifted so that its first-motion anchor (the 35 kft one above 30000 ft, else
+    the 25 kft one) falls at ``first_motion_s``; two knots at first motion (q 0 just before it,
+    the profile's value at it) start the table, so K is the profile's number of knots + 2.
+
+    Arguments:
+        ref: the reference dict (``aircraft.mean_pitch_rate_profile``: ``t_rc_s``, ``q_dps``
+            and ``first_motion_anchor_t_rc_s``).
+        altitude_ft: flight altitude, ft (picks the anchor).
+        first_motion_s: first motion the profile is anchored at, s t-RC.
+        factor: aircraft-rate factor (``ac_rate_factor``), scalar or (cases,): scales q.
+
+    Returns:
+        (t, q): knot times (K,), s t-RC, and aircraft pitch rates (cases, K), deg/s (a scalar
+        ``factor`` gives one case).
+    """
     prof = ref["aircraft"]["mean_pitch_rate_profile"]
     anchor = prof["first_motion_anchor_t_rc_s"]["35kft" if altitude_ft > 30000.0 else "25kft"]
     fm = float(first_motion_s)
@@ -106,19 +157,47 @@ def aircraft_rate_table(ref: dict, altitude_ft: float, first_motion_s: float, fa
 
 def condition_fields():
     """Names of the array fields of :class:`~cpasjax.config.Conditions` (all but
-    ``configuration``), in declaration order."""
+    ``configuration``), in declaration order.
+
+    Returns:
+        tuple of str.
+    """
 
     return tuple(f.name for f in dataclasses.fields(Conditions) if f.name != "configuration")
 
 
 def param_fields():
-    """Names of the fitted parameters (:data:`cpasjax.config.PARAM_NAMES`), in order."""
+    """Names of the fitted parameters (:data:`cpasjax.config.PARAM_NAMES`), in order.
+
+    Returns:
+        tuple of str.
+    """
 
     return tuple(PARAM_NAMES)
 
 
 def build_batch(base_params, base_cond, inputs: dict, n: int, rate_anchor_s: float, ref: dict):
-    """numpy leaves (cases, ...) of Params and Conditions for ``n`` cases with ``inputs``."""
+    """numpy leaves (cases, ...) of Params and Conditions for ``n`` cases with ``inputs``.
+
+    Arguments:
+        base_params: the flight's nominal Params (the undispersed parameters).
+        base_cond: the flight's Conditions (the undispersed fields; its ``altitude_ft`` picks
+            the aircraft-rate anchor).
+        inputs: drawn values, name -> (n,) array in the variable's unit (:func:`draw_inputs`);
+            a variable left out keeps its nominal (``ac_rate_factor`` 1, the CG shifts 0 in).
+        n: number of cases.
+        rate_anchor_s: first motion the aircraft-rate profile is anchored at, s t-RC
+            (:func:`aircraft_rate_table`).
+        ref: the reference dict.
+
+    Returns:
+        (p, c): the Params leaves, name -> (n,) float arrays (:func:`param_fields`), and the
+        Conditions leaves, name -> (n, ...) float arrays (:func:`condition_fields`):
+        ``cpss_cg_offset_ft`` (n, 2) shifted by (cpss_cg_dx_in, cpss_cg_dz_in) / 12, the
+        out-of-plane fields of :func:`lateral_fields` where a lateral variable is dispersed,
+        ``ac_rate_t_rc_s`` (n, K) s t-RC and ``ac_rate_dps`` (n, K) deg/s the cases'
+        aircraft-rate tables.
+    """
     p = {}
     for k in param_fields():
         p[k] = np.full(n, float(getattr(base_params, k)))
@@ -151,7 +230,19 @@ def build_batch(base_params, base_cond, inputs: dict, n: int, rate_anchor_s: flo
 def lateral_air_velocity_fps(speed_fps, from_deg, velocity_fps, sideslip_deg):
     """The lateral air velocity from the right, ft/s, of a crosswind of ``speed_fps`` from
     ``from_deg`` (deg from the heading, + from the right) and an aircraft sideslip
-    ``sideslip_deg`` at ``velocity_fps``: S sin(psi) + V0 tan(beta) (arrays broadcast)."""
+    ``sideslip_deg`` at ``velocity_fps``: S sin(psi) + V0 tan(beta) (arrays broadcast).
+
+    Arguments:
+        speed_fps: crosswind speed S, ft/s.
+        from_deg: direction psi the crosswind blows from, deg from the aircraft heading
+            (+ clockwise seen from above: 90 from the right).
+        velocity_fps: aircraft velocity V0, ft/s.
+        sideslip_deg: aircraft sideslip beta, deg (+ the relative wind from the right).
+
+    Returns:
+        numpy array of the broadcast shape, ft/s; the steady wind's y component (+ right) is its
+        negative (:func:`lateral_fields`).
+    """
     psi, beta = np.radians(from_deg), np.radians(sideslip_deg)
     return speed_fps * np.sin(psi) + velocity_fps * np.tan(beta)
 
@@ -165,9 +256,14 @@ def lateral_fields(c: dict, inputs: dict, n: int) -> dict:
     (in / 12); ``aircraft_roll_deg`` (n,) the flight's + the drawn roll at release.
 
     Arguments:
-        c: the batch's condition arrays (name -> (n, ...)), with ``velocity_fps``.
+        c: the batch's condition arrays (name -> (n, ...)), with ``velocity_fps``,
+            ``wind_fps``, ``cpss_cg_y_ft``, ``attach_y_ft`` and ``aircraft_roll_deg``.
         inputs: drawn values (name -> (n,)); a lateral variable left out is 0.
         n: number of cases.
+
+    Returns:
+        A new dict with ``wind_fps`` (n, 3) ft/s, ``cpss_cg_y_ft`` (n,) ft, ``attach_y_ft``
+        (n,) ft and ``aircraft_roll_deg`` (n,) deg (``c`` is not changed).
     """
 
     def get(k):

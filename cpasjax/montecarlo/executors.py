@@ -14,7 +14,11 @@ from .solve import solve_chunk
 
 
 def ray_available() -> bool:
-    """True where ``import ray`` succeeds."""
+    """True where ``import ray`` succeeds.
+
+    Returns:
+        bool (any exception of the import counts as no Ray).
+    """
     try:
         import ray  # noqa: F401
     except Exception:  # noqa: BLE001 - any import failure means "no Ray"
@@ -30,6 +34,10 @@ class Executor:
 
     def run(self, tasks: dict) -> Iterator[tuple[Any, dict | None, BaseException | None]]:
         """Run ``tasks`` (key -> task of :func:`solve_chunk`) one after the other in this process.
+
+        Arguments:
+            tasks: key -> task dict of :func:`solve_chunk` (:meth:`Setup.task`), run in the
+                dict's order.
 
         Yields:
             ``(key, result, None)`` per task, or ``(key, None, exception)`` where it raised (the
@@ -76,7 +84,16 @@ class RayExecutor(Executor):
 
     def run(self, tasks):
         """Submit every task; yield ``(key, result, None)`` or ``(key, None, exception)`` as
-        each completes."""
+        each completes.
+
+        Arguments:
+            tasks: key -> task dict of :func:`solve_chunk` (:meth:`Setup.task`), all submitted
+                at once as Ray tasks.
+
+        Yields:
+            ``(key, result, None)`` per task in completion order, or ``(key, None, exception)``
+            where ``ray.get`` raised for it (the other tasks still run).
+        """
         ray = self._ray
         pending = {self._remote.remote(task): key for key, task in tasks.items()}
         while pending:
@@ -110,7 +127,16 @@ class ProcessExecutor(Executor):
 
     def run(self, tasks):
         """Submit every task; yield ``(key, result, None)`` or ``(key, None, exception)`` as
-        each completes."""
+        each completes.
+
+        Arguments:
+            tasks: key -> task dict of :func:`solve_chunk` (:meth:`Setup.task`), all submitted
+                at once to the pool.
+
+        Yields:
+            ``(key, result, None)`` per task in completion order, or ``(key, None, exception)``
+            where its future's ``result()`` raised (the other tasks still run).
+        """
         from concurrent.futures import as_completed
 
         futs = {self._pool.submit(solve_chunk, task): key for key, task in tasks.items()}
@@ -128,7 +154,23 @@ class ProcessExecutor(Executor):
 
 def make_executor(workers: int = 1, address: str | None = None, backend: str = "auto") -> Executor:
     """``workers == 1`` and no address: in process. Otherwise Ray (local with ``workers`` CPUs,
-    or the cluster at ``address``), or without Ray a spawn process pool."""
+    or the cluster at ``address``), or without Ray a spawn process pool.
+
+    That is ``backend`` "auto"; "inline" is always in process (``workers`` and ``address``
+    ignored), "ray" always Ray, "process" a spawn process pool of ``workers``.
+
+    Arguments:
+        workers: number of worker processes (CPUs of a local Ray, size of the pool).
+        address: Ray cluster to join (e.g. ``"auto"`` or ``"ray://head:10001"``); None: none.
+        backend: "auto", "ray", "process" or "inline".
+
+    Returns:
+        :class:`Executor` (in process), :class:`RayExecutor` or :class:`ProcessExecutor`.
+
+    Raises:
+        DataError: ``backend`` "ray" or an ``address`` given and Ray is not installed, or an
+            ``address`` with ``backend`` "process" (the same "Ray is not installed" message).
+    """
     if backend == "inline" or (backend == "auto" and workers <= 1 and not address):
         return Executor()
     if backend in ("auto", "ray") and ray_available():

@@ -31,7 +31,17 @@ CLASS_COLOR = {
 def class_scatter(ax, res: dict, okm: np.ndarray, cls: np.ndarray, interval: bool) -> None:
     """Window-entry pitch (deg) vs pitch rate (deg/s) of the successful cases ``okm``, one colour
     per hand-over class ``cls``; the legend counts each class (and its 95 % Wilson interval of
-    the fraction when ``interval``)."""
+    the fraction when ``interval``).
+
+    Arguments:
+        ax: the matplotlib Axes drawn on.
+        res: case results with ``out_window_entry_pitch_deg`` and ``out_window_entry_q_dps``
+            (n,).
+        okm: (n,) bool, the successful cases.
+        cls: (n,) hand-over class of each case (:func:`handover_classes`).
+        interval: add each class's Wilson 95 % interval (of its fraction of the successful
+            cases) to its legend label.
+    """
     for c in HANDOVER_CLASSES:
         m = okm & (cls == c)
         label = f"{c.replace('_', ' ')} ({int(m.sum())}"
@@ -176,7 +186,16 @@ def plot_montecarlo(res: dict, s: Setup, plot_dir: Path, max_traj: int = 50) -> 
 
 def lateral_wind_fps(res: dict, s: Setup) -> np.ndarray:
     """Per case, the lateral air velocity from the right, ft/s: the crosswind's component
-    S sin(psi) plus the sideslip's V0 tan(beta) (the drawn inputs; 0 where not dispersed)."""
+    S sin(psi) plus the sideslip's V0 tan(beta) (the drawn inputs; 0 where not dispersed).
+
+    Arguments:
+        res: case results with the drawn inputs as ``in_<name>``.
+        s: the run's :class:`Setup` (the nominal values of the variables not dispersed; V0 the
+            flight's velocity where ``velocity_fps`` is not dispersed).
+
+    Returns:
+        (n,) numpy array, ft/s (:func:`lateral_air_velocity_fps`).
+    """
     n = len(res["case_index"])
 
     def get(k):
@@ -196,7 +215,18 @@ def plot_lateral(res: dict, s: Setup, okm, cls, path: Path) -> Path:
     air velocity from the right (:func:`lateral_wind_fps`), by hand-over class, and histograms
     of the hand-over axis angles (x axis out of the pitch plane, y axis from the horizontal) and
     total angle of attack (deg) of the successful cases ``okm``.
-    Returns ``path``."""
+    Returns ``path``.
+
+    Arguments:
+        res: merged case results of a 6-DOF run (with the lateral outputs and the inputs).
+        s: the run's :class:`Setup`.
+        okm: (n,) bool, the successful cases.
+        cls: (n,) hand-over class of each case (:func:`handover_classes`).
+        path: the PNG file to write.
+
+    Returns:
+        ``path``.
+    """
     import matplotlib.pyplot as plt
 
     fig, axs = plt.subplots(1, 4, figsize=(16, 4))

@@ -60,6 +60,11 @@ class Setup:
             p: Params leaves, name -> (n,) numpy arrays (:func:`build_batch`).
             c: Conditions leaves, name -> (n, ...) numpy arrays.
             keep: (n,) bool, the cases whose pitch / rate histories are kept (default none).
+
+        Returns:
+            dict: ``configuration``, ``options`` (the SimOptions as sorted (name, value)
+            items), ``grid`` (:attr:`grid_spec`), ``lanes``, ``case_index`` ((n,) int64),
+            ``params``, ``conditions`` and ``keep_trajectory``.
         """
         n = len(case_index)
         return {
@@ -98,6 +103,12 @@ class Setup:
     def nominal_task(self, anchor_s) -> dict:
         """The task of the undispersed nominal case (case index -1, history kept), the aircraft-rate
         profile anchored at first motion ``anchor_s`` (s, t-RC).
+
+        Arguments:
+            anchor_s: first motion the aircraft-rate profile is anchored at, s t-RC.
+
+        Returns:
+            The task (:meth:`task`) of one case, the flight's logic window.
         """
         p, c = build_batch(self.base_params, self.base_cond, {}, 1, anchor_s, self.ref)
         return self.task(np.array([-1]), p, c, np.array([True]))
@@ -105,7 +116,14 @@ class Setup:
 
 def run_provenance(s: Setup) -> dict:
     """The provenance block of a Monte Carlo / window-tune output: the flight folder's files and
-    a dispersion file (when one was given) hashed."""
+    a dispersion file (when one was given) hashed.
+
+    Arguments:
+        s: the run's :class:`Setup`.
+
+    Returns:
+        dict (:func:`cpasjax.provenance.provenance`).
+    """
     inputs = flight_inputs(s.flight.path)
     if s.disp.source and Path(s.disp.source).is_file():
         inputs["dispersions"] = s.disp.source
@@ -141,11 +159,17 @@ def setup(
         dof: body model, 3 planar or 6 (:class:`~cpasjax.model.simulate.SimOptions`); ignored
             where ``options`` is given (its own ``dof``).
 
+    Returns:
+        The :class:`Setup`.
+
     Raises:
-        DataError: ``lanes`` < 1, a bad dispersion file, a dispersed value out of bounds, an
-            out-of-plane dispersion (:data:`LATERAL_VARS`) with the planar model, or mass
-            properties the model cannot represent (:func:`cpasjax.io.inputs.check_flight_model`).
+        DataError: ``lanes`` < 1, a bad flight folder or dispersion file, a dispersed value out
+            of bounds, an out-of-plane dispersion (:data:`LATERAL_VARS`) with the planar model,
+            or mass properties the model cannot represent
+            (:func:`cpasjax.io.inputs.check_flight_model`).
         ValueError: an unknown line model.
+        FileNotFoundError, NotADirectoryError: no flight folder at ``flight_dir``
+            (:func:`cpasjax.api.as_flight`).
     """
 
     fl = api.as_flight(flight_dir)
@@ -198,7 +222,18 @@ def _flight_digest(fl) -> str:
 
 def run_arguments(s: Setup, batch: int) -> dict:
     """Everything that fixes a run's results (its fingerprint). Not in it: the number of cases
-    (a run can be extended), workers, address, progress output."""
+    (a run can be extended), workers, address, progress output.
+
+    Arguments:
+        s: the run's :class:`Setup`.
+        batch: cases per chunk.
+
+    Returns:
+        JSON-ready dict: ``flight`` (test id), ``flight_meta_sha256`` (first 16 hex digits of
+        the SHA-256 of the flight's meta.json), ``configuration``, ``dispersions`` (the
+        dispersion document), ``seed``, ``sim_options``, ``grid``, ``lanes``, ``batch``,
+        ``trajectory_cases`` and ``versions`` (cpasjax, jax, diffrax).
+    """
 
     return {
         "flight": s.flight.test_id,
@@ -221,7 +256,20 @@ def run_arguments(s: Setup, batch: int) -> dict:
 
 def read_run_manifest(path: Path) -> dict:
     """run.json of a previous run in ``--out``: a JSON object of format :data:`RUN_FORMAT`
-    (DataError naming the file otherwise: a damaged or foreign file is never overwritten)."""
+    (DataError naming the file otherwise: a damaged or foreign file is never overwritten).
+
+    Arguments:
+        path: the run.json file.
+
+    Returns:
+        The manifest dict as on disk (a run writes ``format``, ``fingerprint``, ``arguments``,
+        ``anchor_first_motion_s``, ``nominal_case``, ``n_cases`` and ``provenance``).
+
+    Raises:
+        DataError: the file cannot be read or is not JSON, is not an object, has another
+            ``format``, or its ``arguments`` / ``nominal_case`` is not an object or its
+            ``anchor_first_motion_s`` not a finite number.
+    """
     doc = read_json_file(path, "a Monte Carlo run manifest (run.json)")
     if not isinstance(doc, dict):
         raise DataError(
@@ -252,6 +300,12 @@ def read_run_manifest(path: Path) -> dict:
 def fingerprint_of(args: dict) -> str:
     """Run fingerprint: the first 16 hex digits of the SHA-256 of ``args`` (:func:`run_arguments`)
     as JSON with sorted keys.
+
+    Arguments:
+        args: the run's arguments (:func:`run_arguments`; JSON-serialisable).
+
+    Returns:
+        str of 16 lowercase hex digits.
     """
     return hashlib.sha256(json.dumps(args, sort_keys=True).encode()).hexdigest()[:16]
 

@@ -54,7 +54,46 @@ def run_montecarlo(
     """Run (or resume) a Monte Carlo; returns the summary. See the module docstring.
     ``progress_bar``: a bar over the chunks on a terminal's stderr (the CLI's), in place of the
     per-chunk lines. ``dof``: the body model, 3 planar or 6 (the out-of-plane dispersions and
-    the lateral hand-over outputs need 6); a given ``options`` carries its own."""
+    the lateral hand-over outputs need 6); a given ``options`` carries its own.
+
+    Writes ``out_dir/run.json`` (the manifest), ``chunks/chunk_NNNNN.npz`` (one per ``batch``
+    cases; those already there for this run are reused), ``cases.csv``, ``summary.json``,
+    ``timing.json`` and, with ``plots``, ``plots/`` (:func:`plot_montecarlo`).
+
+    Arguments:
+        flight_dir: flight folder or :class:`~cpasjax.io.flight.Flight`.
+        out_dir: output folder (created if missing; a previous run of the same arguments there
+            is resumed or extended).
+        n: number of dispersed cases (case indices 0 to n - 1), >= 1.
+        seed: seed of the draws.
+        dispersions: dispersion file path, a :class:`Dispersions`, or None (the package's).
+        line: line model ("auto", "lumped" or "massless").
+        batch: cases per chunk (one task, one chunk file), >= 1.
+        lanes: compiled vmap width (part of the fingerprint: results are bit-identical only
+            for equal lanes).
+        workers, address, backend: the executor (:func:`make_executor`).
+        options: SimOptions (default :func:`mc_options` of ``line`` and ``dof``).
+        plots: write the plots.
+        progress: called with each progress message (default :func:`log`: stderr).
+        progress_bar: a bar over the chunks on a terminal's stderr in place of the per-chunk
+            lines.
+        dof: body model, 3 planar or 6; ignored where ``options`` is given.
+
+    Returns:
+        The summary dict written to summary.json: the run's flight, configuration, n_cases,
+        seed, line, dof, lanes, fingerprint, dispersions, aircraft-rate anchor and logic window,
+        the statistics of :func:`summarize`, the nominal case (:func:`case_record`) and the
+        provenance.
+
+    Raises:
+        DataError: ``n`` or ``batch`` < 1, an unusable ``out_dir``, no Ray where it is needed
+            (:func:`make_executor`), a bad set-up (:func:`setup`), a run.json in ``out_dir``
+            that is damaged, foreign or of other arguments, ``n`` fewer than that run's cases,
+            a chunk file of another run, or a nominal case without first motion.
+        ValueError: an unknown line model.
+        FileNotFoundError, NotADirectoryError: no flight folder at ``flight_dir``.
+        ChunksFailed: some chunks raised (the completed ones are kept; rerunning resumes).
+    """
     if n < 1:
         raise DataError("--n", None, f"{n}", "a positive number of cases")
     if batch < 1:

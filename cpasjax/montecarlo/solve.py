@@ -26,20 +26,50 @@ from .common import GRID_END_S, GRID_RATE_HZ, LATERAL_OUTPUT_NAMES, OUTPUT_NAMES
 
 def mc_options(line: str, **kw):
     """Simulator options of the Monte Carlo: the deck phase at the common tolerance (its tight
-    default only serves forward sensitivities, which the Monte Carlo does not need)."""
+    default only serves forward sensitivities, which the Monte Carlo does not need).
+
+    Arguments:
+        line: line model ("auto", "lumped" or "massless").
+        **kw: further :class:`~cpasjax.model.simulate.SimOptions` fields (e.g. ``dof``,
+            ``max_steps``), forwarded to :func:`cpasjax.api.sim_options`; ``deck_rtol``
+            defaults to 1e-6.
+
+    Returns:
+        The :class:`~cpasjax.model.simulate.SimOptions`.
+
+    Raises:
+        ValueError: an unknown line model (:func:`cpasjax.api.resolve_line`).
+    """
 
     kw.setdefault("deck_rtol", 1e-6)
     return api.sim_options(line, **kw)
 
 
 def options_dict(options) -> dict:
-    """The fields of a :class:`~cpasjax.model.simulate.SimOptions` as a dict (name -> value)."""
+    """The fields of a :class:`~cpasjax.model.simulate.SimOptions` as a dict (name -> value).
+
+    Arguments:
+        options: the :class:`~cpasjax.model.simulate.SimOptions`.
+
+    Returns:
+        dict field name -> value, in declaration order.
+    """
     return {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}
 
 
 def make_grid(t_start_s: float, rate_hz: float = GRID_RATE_HZ, t_end_s: float = GRID_END_S):
     """Output grid of the runs: 100 Hz frames from just before the inflation start to 7 s t-RC
-    (min pitch, max rate and peak loads are taken on it)."""
+    (min pitch, max rate and peak loads are taken on it).
+
+    Arguments:
+        t_start_s: the inflation start, s t-RC.
+        rate_hz: frame rate, Hz (default :data:`GRID_RATE_HZ`, 100).
+        t_end_s: end of the grid, s t-RC (default :data:`GRID_END_S`, 7).
+
+    Returns:
+        numpy array (n,) of times, s t-RC (:func:`cpasjax.api.default_grid`), from the last
+        multiple of 1 / ``rate_hz`` at or before ``t_start_s`` - 0.02 s to ``t_end_s``.
+    """
 
     t0 = math.floor((t_start_s - 0.02) * rate_hz) / rate_hz
     return api.default_grid(t0, t_end_s, rate_hz)
@@ -73,7 +103,21 @@ def _lanes_jit():
 def lane_solver(configuration: str, options_items: tuple, grid_spec: tuple):
     """``jit(vmap(sim))`` of (params, conditions) batches (:func:`_lanes`), one per process and
     (configuration, options, grid); compiled once per lane width, the traced program kept on
-    disk (:mod:`cpasjax.exported`)."""
+    disk (:mod:`cpasjax.exported`).
+
+    Arguments:
+        configuration: the flight configuration (``Conditions.configuration``).
+        options_items: the SimOptions fields as sorted (name, value) pairs (hashable: the
+            task's ``"options"``).
+        grid_spec: output grid (start s t-RC, end s t-RC, rate Hz), the arguments of
+            :func:`cpasjax.api.default_grid`.
+
+    Returns:
+        A function ``(P, C) -> dict`` of Params and Conditions pytrees with a leading lane axis:
+        ``events`` (name -> (lanes,) time, s t-RC), ``outputs`` (name -> (lanes,)),
+        ``status``, ``window_entered``, ``steps`` (lanes,) and the ``pitch_deg`` / ``q_dps``
+        histories (lanes, grid points) on the grid.
+    """
 
     sim = api.make_simulator(configuration, SimOptions(**dict(options_items)))
     ts = jnp.asarray(api.default_grid(*grid_spec), dtype=float)
@@ -90,7 +134,27 @@ def _to_pytrees(configuration, p: dict, c: dict, sel):
 def solve_chunk(task: dict) -> dict:
     """Solve one chunk (a task). ``task``: configuration, options (items), grid (start, end,
     rate), lanes, case_index, params / conditions (name -> numpy array, leading axis = case),
-    keep_trajectory (bool per case). Returns numpy arrays, one row per case."""
+    keep_trajectory (bool per case). Returns numpy arrays, one row per case.
+
+    The cases are solved in groups of ``lanes``, the last group padded with copies of its last
+    case (the padding dropped), so the results do not depend on the chunk size.
+
+    Arguments:
+        task: the task dict (:meth:`Setup.task`): ``configuration``; ``options`` (the sorted
+            SimOptions items); ``grid`` (start s t-RC, end s t-RC, rate Hz); ``lanes`` (the
+            compiled vmap width); ``case_index`` (n,); ``params`` / ``conditions`` (name ->
+            numpy array, leading axis = case); ``keep_trajectory`` ((n,) bool, optional:
+            default none kept).
+
+    Returns:
+        dict of numpy arrays: ``case_index`` (n,) int64; ``ev_<event>`` (n,) s t-RC for each
+        of :data:`cpasjax.io.outputs.EVENT_NAMES`; ``out_<output>`` (n,) for each of
+        :data:`OUTPUT_NAMES` (and :data:`LATERAL_OUTPUT_NAMES` in a 6-DOF run); ``status``
+        (n,) int64 solver status codes; ``window_entered`` (n,) bool; ``steps`` (n,) int64
+        solver steps; ``traj_case`` (k,) int64, ``traj_pitch_deg`` (k, grid points) deg and
+        ``traj_q_dps`` (k, grid points) deg/s, float32, of the k kept cases; ``wall_s`` (the
+        solve's wall time, s) and ``pid`` (the worker's process id), 0-d.
+    """
 
     fn = lane_solver(task["configuration"], task["options"], task["grid"])
     lanes = int(task["lanes"])

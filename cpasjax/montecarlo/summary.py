@@ -28,13 +28,28 @@ from .common import (
 
 def status_text(code: int) -> str:
     """Text of a solver status code (:data:`cpasjax.model.simulate.STATUS`), else
-    "unknown status N"."""
+    "unknown status N".
+
+    Arguments:
+        code: the solver status code (an integer; 0 ok).
+
+    Returns:
+        The text, str.
+    """
 
     return STATUS.get(int(code), f"unknown status {int(code)}")
 
 
 def handover_classes(alpha_deg: np.ndarray) -> np.ndarray:
-    """Vectorised ``model.simulate.handover_class`` ('n/a' where alpha is not finite)."""
+    """Vectorised ``model.simulate.handover_class`` ('n/a' where alpha is not finite).
+
+    Arguments:
+        alpha_deg: hand-over capsule angle of attack, deg, any shape (its magnitude is used).
+
+    Returns:
+        object array of the shape of ``alpha_deg``: "apex_forward" (|alpha| < 90),
+        "heat_shield_forward" (90 to 150), "over_rotating" (> 150) or "n/a".
+    """
     a = np.abs(np.asarray(alpha_deg, dtype=float))
     out = np.where(
         a < 90.0,
@@ -45,7 +60,20 @@ def handover_classes(alpha_deg: np.ndarray) -> np.ndarray:
 
 
 def outcomes(res: dict) -> np.ndarray:
-    """Per case: 'ok', WINDOW_NOT_ENTERED, NON_FINITE_OUTPUT or the solver STATUS text."""
+    """Per case: 'ok', WINDOW_NOT_ENTERED, NON_FINITE_OUTPUT or the solver STATUS text.
+
+    In this order: a solver status other than 0 gives its text; a non-finite ramp clear,
+    physical separation, hand-over alpha, min pitch or max rate :data:`NON_FINITE_OUTPUT`; a
+    window never entered :data:`WINDOW_NOT_ENTERED`; else :data:`OK`.
+
+    Arguments:
+        res: case results (:func:`solve_chunk` or :func:`merge_chunks`), with ``status``,
+            ``window_entered``, ``ev_ramp_clear_s``, ``ev_physical_separation_s``,
+            ``out_handover_alpha_deg``, ``out_min_pitch_deg`` and ``out_max_q_dps`` (n,).
+
+    Returns:
+        (n,) object array of str.
+    """
     status = np.asarray(res["status"])
     key = [
         "ev_ramp_clear_s",
@@ -69,7 +97,19 @@ def outcomes(res: dict) -> np.ndarray:
 
 
 def case_record(res: dict, i: int) -> dict:
-    """One case as a flat dict (events relative to the simulated ramp clear)."""
+    """One case as a flat dict (events relative to the simulated ramp clear).
+
+    Arguments:
+        res: case results (:func:`solve_chunk` or :func:`merge_chunks`).
+        i: the case's row in ``res``.
+
+    Returns:
+        dict (JSON-ready: non-finite floats as None): ``case``, ``outcome`` (:func:`outcomes`),
+        ``status`` (text), the events of :data:`cpasjax.io.outputs.EVENT_NAMES` in s from the
+        simulated ramp clear (the ramp clear itself as ``ramp_clear_flight_t_rc_s``, s t-RC),
+        ``window_entered``, the outputs (:data:`OUTPUT_NAMES` and those of
+        :func:`lateral_outputs`), ``handover_class`` and ``solver_steps``.
+    """
     rc = float(res["ev_ramp_clear_s"][i])
     rec: dict[str, Any] = {"case": int(res["case_index"][i])}
     rec["outcome"] = str(outcomes(res)[i])
@@ -90,7 +130,15 @@ def case_record(res: dict, i: int) -> dict:
 
 def lateral_outputs(res: dict) -> tuple[str, ...]:
     """The 6-DOF hand-over outputs (:data:`LATERAL_OUTPUT_NAMES`) that ``res`` holds (none for a
-    planar run)."""
+    planar run).
+
+    Arguments:
+        res: case results (keys ``out_<name>``).
+
+    Returns:
+        tuple of the output names (without the ``out_`` prefix), in
+        :data:`LATERAL_OUTPUT_NAMES` order.
+    """
     return tuple(k for k in LATERAL_OUTPUT_NAMES if "out_" + k in res)
 
 
@@ -98,6 +146,12 @@ def merge_chunks(chunks: list[dict]) -> dict:
     """Concatenate chunk results (:func:`solve_chunk` dicts) along the case axis, in order.
 
     The keys are the first chunk's, less the per-chunk ``fingerprint``, ``wall_s`` and ``pid``.
+
+    Arguments:
+        chunks: the chunk results (dicts name -> numpy array, at least one), in case order.
+
+    Returns:
+        dict name -> the chunks' arrays concatenated along axis 0.
     """
     keys = [k for k in chunks[0] if k not in ("fingerprint", "wall_s", "pid")]
     return {k: np.concatenate([np.atleast_1d(c[k]) for c in chunks]) for k in keys}
@@ -105,7 +159,17 @@ def merge_chunks(chunks: list[dict]) -> dict:
 
 def case_columns(res: dict, input_names: Iterable[str]) -> dict[str, np.ndarray]:
     """Columns of cases.csv: inputs, events (s from the simulated ramp clear), outputs (a 6-DOF
-    run's with the hand-over roll, yaw, total angle of attack and lateral miss)."""
+    run's with the hand-over roll, yaw, total angle of attack and lateral miss).
+
+    Arguments:
+        res: merged case results (:func:`merge_chunks`) with the drawn inputs as ``in_<name>``.
+        input_names: the dispersed variables (their ``in_`` columns), in column order.
+
+    Returns:
+        dict column -> (n,) array, in the file's order: ``case``, ``outcome``, ``status``
+        (text), the inputs, ``ramp_clear_flight_t_rc_s`` (s t-RC), the other events (s from the
+        ramp clear), ``window_entered``, the outputs, ``handover_class`` and ``solver_steps``.
+    """
     rc = res["ev_ramp_clear_s"]
     cols: dict[str, np.ndarray] = {"case": res["case_index"]}
     cols["outcome"] = outcomes(res)
@@ -139,6 +203,12 @@ def columns_csv(cols: dict[str, np.ndarray]) -> str:
 
     Bools as 1 / 0, floats to 10 significant digits (empty where not finite), strings quoted
     where they hold a comma, a quote or a line break (:func:`cpasjax.io.tables.csv_text`).
+
+    Arguments:
+        cols: column name -> (n,) array (at least one column), in column order.
+
+    Returns:
+        The text: a header line, then n rows, ``\\n`` line ends.
     """
     names = list(cols)
     n = len(next(iter(cols.values())))
@@ -147,6 +217,9 @@ def columns_csv(cols: dict[str, np.ndarray]) -> str:
 
 def percentiles(x) -> dict | None:
     """Statistics of the finite values of ``x``, in its unit.
+
+    Arguments:
+        x: the values, array-like of any shape (non-finite ones left out).
 
     Returns:
         dict with n, mean, std, min, p1, p5, p50, p95, p99 and max; None where no value is finite.
@@ -175,7 +248,23 @@ def summarize(res: dict) -> dict:
     whose window was never entered is an outcome (the solver completed; the command came at
     window close): counted in ``counts.window_not_entered`` and ``outcomes``, not a failure.
     Failures (solver status, non-finite output) are counted by reason; neither is averaged in.
-    A 6-DOF run adds ``lateral_handover``: the distributions of :data:`LATERAL_OUTPUT_NAMES`."""
+    A 6-DOF run adds ``lateral_handover``: the distributions of :data:`LATERAL_OUTPUT_NAMES`.
+
+    Arguments:
+        res: merged case results (:func:`merge_chunks`).
+
+    Returns:
+        dict (JSON-ready): ``statistics_over``; ``counts`` (cases, successful,
+        window_not_entered, completed: solver ok and finite outputs, failed);
+        ``outcomes`` and ``failures_by_reason`` (counts by text); ``window_entry_fraction``
+        (of the completed cases, of all); ``handover_class_fractions`` (of the successful
+        cases) and ``handover_class_fractions_all_cases`` (completed cases of that class over
+        all); their Wilson 95 % intervals under ``confidence_intervals_95``; :func:`percentiles`
+        of the successful cases' separation command and physical separation (s from ramp
+        clear), window-entry pitch (deg) and rate (deg/s), min pitch, max rate, hand-over alpha
+        and ``peak_loads_lbf``; ``solver_steps`` (:func:`percentiles` of all cases); and
+        ``lateral_handover`` in a 6-DOF run. A fraction or interval over no cases is None.
+    """
 
     n = len(res["case_index"])
     oc = outcomes(res)

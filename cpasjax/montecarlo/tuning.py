@@ -36,11 +36,19 @@ class Window:
     window_s: tuple[float, float]
 
     def as_tuple(self):
-        """(pitch_box_deg, rate_box_dps, window_s): the arguments of :func:`with_window`."""
+        """(pitch_box_deg, rate_box_dps, window_s): the arguments of :func:`with_window`.
+
+        Returns:
+            tuple of the three (lo, hi) / (open, close) pairs: deg, deg/s, s after ramp clear.
+        """
         return (self.pitch_box_deg, self.rate_box_dps, self.window_s)
 
     def to_dict(self):
-        """The window as a JSON-ready dict of lists."""
+        """The window as a JSON-ready dict of lists.
+
+        Returns:
+            dict ``pitch_box_deg``, ``rate_box_dps`` and ``window_s`` -> two-element lists.
+        """
         return {
             "pitch_box_deg": list(self.pitch_box_deg),
             "rate_box_dps": list(self.rate_box_dps),
@@ -88,7 +96,47 @@ def tune_window(
     count as not heat-shield-forward). Each coordinate tries ``offsets`` x its step around the
     current best; the steps halve after each round. Ties: higher window-entry fraction, then the
     smaller move from the reference window. ``dof``: the body model (3 planar, 6 the 6-DOF one,
-    which the out-of-plane dispersions need)."""
+    which the out-of-plane dispersions need).
+
+    A candidate's window-open time is kept within [0, close - 0.25 s]; the close time is the
+    reference's. Writes ``out_dir/window_tune.json`` (the result), ``candidates.csv`` (every
+    window evaluated), ``cases_before.csv`` / ``cases_after.csv`` (the cases with the reference
+    and the chosen windows) and, with ``plots``, ``plots/`` (:func:`plot_window_tune`).
+    Nothing is resumable: an exception of any task is raised as it is.
+
+    Arguments:
+        flight_dir: flight folder or :class:`~cpasjax.io.flight.Flight`.
+        out_dir: output folder (created if missing).
+        n: number of dispersed cases (indices 0 to n - 1, the same for every candidate), >= 1.
+        seed: seed of the draws.
+        dispersions: dispersion file path, a :class:`Dispersions`, or None (the package's).
+        line: line model ("auto", "lumped" or "massless").
+        batch: cases per task.
+        lanes: compiled vmap width.
+        workers, address, backend: the executor (:func:`make_executor`).
+        rounds: coordinate-search rounds (<= 0: only the reference window is evaluated).
+        steps: the first round's steps: pitch-box shift (deg), rate-box shift (deg/s) and
+            window-open time (s); also the scales of the move in the tie-break.
+        offsets: the multiples of a coordinate's step tried around the current best.
+        plots: write the plots.
+        progress: called with each progress message (default :func:`log`: stderr).
+        dof: body model, 3 planar or 6.
+
+    Returns:
+        The result dict written to window_tune.json: ``reference_window`` and ``best_window``
+        (:meth:`Window.to_dict`), ``heat_shield_forward_fraction`` and
+        ``window_entry_fraction`` (``before`` / ``after``, fractions of all ``n`` cases, with
+        Wilson 95 % intervals), ``handover_class_fractions`` (before / after), ``search``,
+        ``aircraft_rate_anchor``, the run's flight, n_cases, seed, line, dof, lanes, wall
+        time and provenance.
+
+    Raises:
+        DataError: ``n`` < 1, an unusable ``out_dir``, no Ray where it is needed
+            (:func:`make_executor`), a bad set-up (:func:`setup`) or a nominal case without
+            first motion.
+        ValueError: an unknown line model.
+        FileNotFoundError, NotADirectoryError: no flight folder at ``flight_dir``.
+    """
 
     if n < 1:
         raise DataError("--n", None, f"{n}", "a positive number of cases")

@@ -11,7 +11,14 @@ import jax.numpy as jnp
 
 
 def wrap_deg(angle_deg):
-    """Wrap to [-180, 180)."""
+    """Wrap to [-180, 180).
+
+    Arguments:
+        angle_deg: angle(s), deg, scalar or array.
+
+    Returns:
+        The same angle(s) wrapped into [-180, 180), deg, of the shape of ``angle_deg``.
+    """
     return jnp.mod(angle_deg + 180.0, 360.0) - 180.0
 
 
@@ -29,6 +36,9 @@ class AeroTable(eqx.Module):
         Linear interpolation in the table; Cm is the table's (``cm_scale`` is applied by the caller,
         :func:`body_aero`).
 
+        Arguments:
+            alpha_deg: angle of attack, deg, scalar or array (wrapped to [-180, 180) first).
+
         Returns:
             (CA, CN, Cm), nondimensional, each of the shape of ``alpha_deg``.
         """
@@ -41,7 +51,16 @@ class AeroTable(eqx.Module):
 
 
 def wake_blend(d_ft, wake_distance_ft):
-    """QD: smooth cubic 0 -> 1 over 0.8 D .. 1.2 D of distance behind the ramp edge (MODEL.md 5)."""
+    """QD: smooth cubic 0 -> 1 over 0.8 D .. 1.2 D of distance behind the ramp edge (MODEL.md 5).
+
+    Arguments:
+        d_ft: distance of the point (the MRC) aft of the ramp edge, ft, scalar or array.
+        wake_distance_ft: wake distance D, ft (the parameter ``wake_distance_in`` / 12).
+
+    Returns:
+        QD, nondimensional, 0 up to 0.8 D, 1 from 1.2 D on (C1 smoothstep between), of the
+        broadcast shape of the arguments.
+    """
     u = jnp.clip((d_ft / wake_distance_ft - 0.8) / 0.4, 0.0, 1.0)
     return u * u * (3.0 - 2.0 * u)
 
@@ -76,6 +95,22 @@ def body_aero(
     """Body-axis aero force (Fx, Fz) [lbf] at the MRC and pitch moment [lbf ft] about the MRC.
 
     ``v_air_body_fps`` = (u, w) air-relative velocity of the MRC in body axes.
+
+    Arguments:
+        table: the body's :class:`AeroTable`.
+        v_air_body_fps: (2,) air-relative velocity (u, w) of the MRC, body axes (x forward,
+            z down), ft/s.
+        rho_slug_per_ft3: air density, slug/ft^3.
+        sref_ft2: reference area S, ft^2.
+        lref_ft: reference length L, ft.
+        q_rps: body pitch rate q, rad/s (default 0).
+        cmq: pitch-damping derivative Cmq, nondimensional (Eq. 8; default 0: no damping).
+        cm_scale: multiplies the table's Cm (KCm_ptv for the PTV alone; default 1).
+
+    Returns:
+        (force_body_lbf, moment_lbf_ft, alpha_deg, qbar_lbf_per_ft2): the (2,) force [Fx, Fz]
+        in body axes, lbf; the pitch moment about the MRC, lbf ft (nose-up positive); the angle
+        of attack atan2(w, u), deg (-180..180); the dynamic pressure, lbf/ft^2.
     """
     u, w = v_air_body_fps[0], v_air_body_fps[1]
     v2 = u * u + w * w

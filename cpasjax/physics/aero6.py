@@ -48,6 +48,10 @@ __all__ = ["body_aero6", "split_coefficients"]
 def split_coefficients(table: AeroTable, alpha_t_deg):
     """The parts of CA, CN and Cm odd and even in alpha, at ``alpha_t_deg`` (deg, 0..180).
 
+    Arguments:
+        table: the pitch-plane :class:`~cpasjax.physics.aero.AeroTable`.
+        alpha_t_deg: total angle of attack, deg (0..180), scalar or array.
+
     Returns:
         ((CA_odd, CA_even), (CN_odd, CN_even), (Cm_odd, Cm_even)), nondimensional, each of the
         shape of ``alpha_t_deg``.

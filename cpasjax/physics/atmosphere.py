@@ -49,23 +49,55 @@ def _layer_state(alt_ft):
 
 
 def temperature_r(alt_ft):
-    """Static temperature, degrees Rankine."""
+    """Static temperature, degrees Rankine.
+
+    Arguments:
+        alt_ft: geometric altitude, ft, scalar or array (outside the layer table the end
+            layers' laws are extrapolated).
+
+    Returns:
+        T, deg R, of the shape of ``alt_ft``.
+    """
     return _layer_state(alt_ft)[0] * 1.8
 
 
 def pressure_lbf_per_ft2(alt_ft):
-    """Static pressure, lbf/ft^2."""
+    """Static pressure, lbf/ft^2.
+
+    Arguments:
+        alt_ft: geometric altitude, ft, scalar or array (outside the layer table the end
+            layers' laws are extrapolated).
+
+    Returns:
+        p, lbf/ft^2, of the shape of ``alt_ft``.
+    """
     return _layer_state(alt_ft)[1] * PA_TO_LBF_PER_FT2
 
 
 def density_slug_per_ft3(alt_ft):
-    """US 1976 density, slug/ft^3."""
+    """US 1976 density, slug/ft^3.
+
+    Arguments:
+        alt_ft: geometric altitude, ft, scalar or array (outside the layer table the end
+            layers' laws are extrapolated).
+
+    Returns:
+        rho = p / (R T), slug/ft^3, of the shape of ``alt_ft``.
+    """
     t_k, p_pa = _layer_state(alt_ft)
     return p_pa / (R_AIR_J_PER_KG_K * t_k) * KG_PER_M3_TO_SLUG_PER_FT3
 
 
 def speed_of_sound_fps(alt_ft):
-    """Speed of sound, ft/s."""
+    """Speed of sound, ft/s.
+
+    Arguments:
+        alt_ft: geometric altitude, ft, scalar or array (outside the layer table the end
+            layers' laws are extrapolated).
+
+    Returns:
+        a = sqrt(gamma R T), ft/s, of the shape of ``alt_ft``.
+    """
     t_k, _ = _layer_state(alt_ft)
     return jnp.sqrt(GAMMA_AIR * R_AIR_J_PER_KG_K * t_k) * MPS_TO_FPS
 

@@ -42,7 +42,27 @@ def cp_aft_of_skirt_ft(dp_ft):
 
 
 def chute_geometry(d0_ft, suspension_line_length_ft, canopy_mass_lbm, suspension_line_mass_lbm):
-    """Distances from the suspension-line confluence along the chute centreline (Fig. 16)."""
+    """Distances from the suspension-line confluence along the chute centreline (Fig. 16).
+
+    Arguments:
+        d0_ft: nominal diameter D0, ft.
+        suspension_line_length_ft: suspension line length c, confluence to skirt, ft (at least
+            Dp / 2).
+        canopy_mass_lbm: canopy mass, lbm.
+        suspension_line_mass_lbm: suspension line mass, lbm (only the ratio of the two masses
+            enters).
+
+    Returns:
+        A dict of Python floats, ft: ``projected_diameter_ft`` (Dp, Eq. 23),
+        ``a_half_projected_ft`` (a = Dp / 2), ``b_confluence_to_skirt_ft``
+        (b = sqrt(c^2 - a^2)), ``cp_aft_of_skirt_ft`` (Eq. 25), ``cp_from_confluence_ft``
+        (b + that), ``cg_sl_from_confluence_ft`` (c cos(theta) / 2, cos(theta) = b / c),
+        ``cg_canopy_from_confluence_ft`` (b + Dp / 4) and ``cg_ext_from_confluence_ft`` (the
+        mass-weighted CG of lines and canopy, Eq. 26).
+
+    Raises:
+        ValueError: ``suspension_line_length_ft`` < Dp / 2 (``math.sqrt`` of a negative).
+    """
     dp = projected_diameter_ft(d0_ft)
     a = 0.5 * dp
     c = suspension_line_length_ft

@@ -53,7 +53,23 @@ def drag_area_ft2(
     t_k_s=0.25,
     cds_prev_ft2=0.0,
 ):
-    """CdS(t) in ft^2, t_s = time since inflation start (s)."""
+    """CdS(t) in ft^2, t_s = time since inflation start (s).
+
+    Arguments:
+        t_s: time since the inflation start t_i, s, scalar or array.
+        cds_ft2: fully open drag area CdS, ft^2.
+        n_fill: fill constant n, nondimensional (:func:`fill_time_s`).
+        expopen: exponent of the drag-area growth, nondimensional.
+        ck: opening-load (overshoot) factor Ck, nondimensional.
+        d0_ft: nominal diameter D0, ft.
+        v_i_fps: inflation velocity V_i, ft/s.
+        t_k_s: duration t_k of the decay from the peak Ck CdS to CdS, s (Eq. 30; default 0.25).
+        cds_prev_ft2: drag area at (and before) the inflation start, ft^2 (default 0).
+
+    Returns:
+        CdS(t), ft^2, of the shape of ``t_s``: ``cds_prev_ft2`` for t < 0, the growth of Eq. 27
+        up to t_fp (:func:`time_to_peak_s`), the decay of Eq. 30 to t_fp + t_k, then CdS.
+    """
     t_f = fill_time_s(n_fill, d0_ft, v_i_fps)
     t_fp = time_to_peak_s(t_f, ck, expopen, cds_ft2, cds_prev_ft2)
     tau_pos = jnp.where(t_s > 0.0, t_s, 1.0)  # keeps d/d(expopen) of 0**e finite

@@ -41,7 +41,18 @@ def linear_force_lbf(k_linear_lbf_per_in, deflection_in):
 
 
 def nonlinear_coefficients(rated_load_lbf, max_deflection_in, n):
-    """A(n) [lbf/in^2], B(n) [lbf/in] from P(dmax) = rated and (1/n) P dmax = int P (Eqs. 13-14)."""
+    """A(n) [lbf/in^2], B(n) [lbf/in] from P(dmax) = rated and (1/n) P dmax = int P (Eqs. 13-14).
+
+    Arguments:
+        rated_load_lbf: rated load of the line, lbf (the force at ``max_deflection_in``).
+        max_deflection_in: deflection dmax at the rated load, in.
+        n: shape constant n of the law, nondimensional: the work to dmax is 1/n of
+            rated load x dmax (n = 2: linear, B alone).
+
+    Returns:
+        (A, B): A = rated (3 - 6/n) / dmax^2, lbf/in^2, and B = rated (6/n - 2) / dmax, lbf/in
+        (:func:`nonlinear_force_lbf`).
+    """
     a = rated_load_lbf * (3.0 - 6.0 / n) / max_deflection_in**2
     b = rated_load_lbf * (6.0 / n - 2.0) / max_deflection_in
     return a, b
@@ -148,7 +159,19 @@ def damping_coefficient_lbf_s_per_in(zeta, k_lbf_per_in, mass_lbm, g_fps2=G_PAPE
 
 
 def damping_table_row(alpha_per_s, k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
-    """One row of paper Table 4 from its inputs."""
+    """One row of paper Table 4 from its inputs.
+
+    Arguments:
+        alpha_per_s: the paper's damping constant alpha of the line, 1/s (:func:`log_decrement`).
+        k_lbf_per_in: line stiffness k, lbf/in.
+        mass_lbm: attached mass, lbm.
+        g_fps2: gravity of the lbm conversion, ft/s^2 (default the paper's 32.174).
+
+    Returns:
+        A dict of Python floats: ``natural_frequency_hz`` (Hz), ``period_s`` (s),
+        ``log_decrement_nd``, ``damping_ratio_nd`` (nondimensional),
+        ``critical_damping_lbf_s_per_in`` and ``c_lbf_s_per_in`` (lbf s/in).
+    """
     f_n = natural_frequency_hz(k_lbf_per_in, mass_lbm, g_fps2)
     dlog = log_decrement(alpha_per_s)
     zeta = damping_ratio(dlog)
@@ -165,7 +188,15 @@ def damping_table_row(alpha_per_s, k_lbf_per_in, mass_lbm, g_fps2=G_PAPER_FPS2):
 
 
 def smooth_relu(x, width):
-    """0.5 (x + sqrt(x^2 + w^2)): C-infinity, -> max(x, 0) as w -> 0 (error <= w/2)."""
+    """0.5 (x + sqrt(x^2 + w^2)): C-infinity, -> max(x, 0) as w -> 0 (error <= w/2).
+
+    Arguments:
+        x: value(s), any unit, scalar or array.
+        width: smoothing width w, the unit of ``x`` (> 0).
+
+    Returns:
+        The smoothed max(x, 0), positive, of the broadcast shape of the arguments (w/2 at x = 0).
+    """
     return 0.5 * (x + jnp.sqrt(x * x + width * width))
 
 
@@ -184,6 +215,19 @@ def segment_tension_lbf(
     term is gated by a tanh step of the same width, and the total is floored smoothly at 0 with
     ``tension_width_lbf``. Both widths are far below anything the dynamics resolve (1e-4 ft of
     stretch is ~1 lbf on the extraction line).
+
+    Arguments:
+        delta_ft: stretch d = length - unstretched length, ft (negative: slack).
+        delta_rate_fps: stretch rate d', ft/s.
+        a_lbf_per_ft2: quadratic coefficient A of Eq. 15, lbf/ft^2.
+        b_lbf_per_ft: linear coefficient B of Eq. 15, lbf/ft.
+        c_lbf_s_per_ft: damping coefficient c of Eq. 21, lbf s/ft.
+        slack_width_ft: smoothing width of the slack switch, ft (default 1e-4).
+        tension_width_lbf: smoothing width of the floor at 0, lbf (default 1).
+
+    Returns:
+        T, lbf, of the broadcast shape of the arguments (e.g. (n_segments,)); positive: a slack
+        segment keeps about ``tension_width_lbf`` / 2.
     """
     d_pos = smooth_relu(delta_ft, slack_width_ft)
     gate = 0.5 * (1.0 + jnp.tanh(delta_ft / slack_width_ft))
