@@ -17,6 +17,7 @@ from .config import (
     load_reference,
     make_conditions,
     nominal_params,
+    with_aircraft_rates,
     with_wind,
 )
 from .io.flight import Flight, load_flight
@@ -46,11 +47,26 @@ def as_flight(flight: Flight | str | Path) -> Flight:
     return flight if isinstance(flight, Flight) else load_flight(flight)
 
 
-def conditions_from_flight(flight: Flight | str | Path) -> Conditions:
-    """Table 1 conditions, day-of-flight density and measured aircraft pitch rate of a flight."""
+def conditions_from_flight(flight: Flight | str | Path, dof: int = 3) -> Conditions:
+    """Table 1 conditions, day-of-flight density and measured aircraft pitch rate of a flight
+    (and, for the 6-DOF model, its measured aircraft roll and yaw rates where meta.json gives
+    them).
+
+    Arguments:
+        flight: a :class:`Flight` or its folder.
+        dof: 3 (the planar model: the aircraft's roll and yaw rates, out of its plane, are left
+            out) or 6 (:func:`cpasjax.config.with_aircraft_rates` with meta.json's
+            ``aircraft_roll_rate`` / ``aircraft_yaw_rate``).
+
+    Returns:
+        The flight's :class:`Conditions`.
+
+    Raises:
+        FileNotFoundError, NotADirectoryError, DataError: as :func:`as_flight`.
+    """
     fl = as_flight(flight)
     t1 = fl.table1
-    return make_conditions(
+    cond = make_conditions(
         reference(),
         altitude_ft=t1.altitude_ft,
         velocity_fps=t1.velocity_fps,
@@ -62,6 +78,12 @@ def conditions_from_flight(flight: Flight | str | Path) -> Conditions:
         aircraft_rate=tuple(fl.aircraft_pitch_rate),
         bag_strip_s=fl.events["bag_strip_s"],
     )
+    if dof == 6:
+        roll, yaw = fl.aircraft_roll_rate, fl.aircraft_yaw_rate
+        cond = with_aircraft_rates(
+            cond, None if roll is None else tuple(roll), None if yaw is None else tuple(yaw)
+        )
+    return cond
 
 
 def nominal_params_for(flight: Flight | str | Path) -> Params:
@@ -177,6 +199,8 @@ def simulate(
     gust_start_s=None,
     gust_length_s=None,
     aircraft_roll_deg: float = 0.0,
+    aircraft_roll_rate=None,
+    aircraft_yaw_rate=None,
 ) -> Solution:
     """Simulate a flight's conditions on its BET time base (and loads.csv base if ``loads``);
     ``line``: "auto" (:func:`default_line`), "lumped" or "massless"; ``effects``: model effects
@@ -189,18 +213,26 @@ def simulate(
     ``gust_fps`` (3,) peak of a 1-cosine gust from ``gust_start_s`` (s t-RC) lasting
     ``gust_length_s`` (s). The planar model takes x and z only. ``aircraft_roll_deg``: the
     aircraft's roll at release, deg, + right wing down (6-DOF only;
-    :attr:`~cpasjax.config.Conditions.aircraft_roll_deg`).
+    :attr:`~cpasjax.config.Conditions.aircraft_roll_deg`). ``aircraft_roll_rate`` /
+    ``aircraft_yaw_rate``: (times s t-RC, rates deg/s) tables of the aircraft's body roll rate
+    (+ right wing going down) and yaw rate (+ nose right), which turn the deck (6-DOF only;
+    default: meta.json's ``aircraft_roll_rate`` / ``aircraft_yaw_rate`` in 6-DOF, where given;
+    :func:`cpasjax.config.with_aircraft_rates`).
 
     Raises:
-        ValueError: a lateral (y) wind or gust or an aircraft roll with the planar model, or a
-            malformed wind value (:func:`cpasjax.config.with_wind`), naming the field.
+        ValueError: a lateral (y) wind or gust, an aircraft roll or roll / yaw rate with the
+            planar model, or a malformed wind value or rate table
+            (:func:`cpasjax.config.with_wind`, :func:`~cpasjax.config.with_aircraft_rates`),
+            naming the field.
     """
     fl = as_flight(flight)
-    cond = with_wind(conditions_from_flight(fl), wind_fps, gust_fps, gust_start_s, gust_length_s)
+    opt = options or sim_options(resolve_line(line, fl.configuration), dof=dof)
+    cond = conditions_from_flight(fl, dof=opt.dof)
+    cond = with_wind(cond, wind_fps, gust_fps, gust_start_s, gust_length_s)
+    cond = with_aircraft_rates(cond, aircraft_roll_rate, aircraft_yaw_rate)
     if aircraft_roll_deg:
         roll = jnp.asarray(float(aircraft_roll_deg))
         cond = eqx.tree_at(lambda c: c.aircraft_roll_deg, cond, roll)
-    opt = options or sim_options(resolve_line(line, fl.configuration), dof=dof)
     if opt.dof == 3:
         check_planar(cond)
     params = nominal_params_for(fl) if params is None else params

@@ -371,6 +371,16 @@ class Conditions(eqx.Module):
     gravity g (0, sin phi, cos phi), the wind rotated into it, altitudes from the level z) and
     reports attitudes, positions and velocities in the level carried frame
     (:func:`cpasjax.model.dynamics6.roll_dcm`)."""
+    ac_roll_rate_t_rc_s: Any = eqx.field(default_factory=lambda: _zero_rate_table()[0])
+    """(RATE_ROWS,) knot times of the aircraft roll-rate table, s t-RC (6-DOF only)."""
+    ac_roll_rate_dps: Any = eqx.field(default_factory=lambda: _zero_rate_table()[1])
+    """(RATE_ROWS,) aircraft body roll rate p at the knots, deg/s, + right wing going down
+    (linear between the knots, 0 outside the table; 6-DOF only: :meth:`aircraft_rates_rps`)."""
+    ac_yaw_rate_t_rc_s: Any = eqx.field(default_factory=lambda: _zero_rate_table()[0])
+    """(RATE_ROWS,) knot times of the aircraft yaw-rate table, s t-RC (6-DOF only)."""
+    ac_yaw_rate_dps: Any = eqx.field(default_factory=lambda: _zero_rate_table()[1])
+    """(RATE_ROWS,) aircraft body yaw rate r at the knots, deg/s, + nose going right (6-DOF
+    only)."""
     configuration: str = eqx.field(static=True, default="standard")
 
     def mated_mass_slug(self):
@@ -406,6 +416,22 @@ class Conditions(eqx.Module):
         table (deg/s), 0 outside it."""
         q = jnp.interp(t_s, self.ac_rate_t_rc_s, self.ac_rate_dps, left=0.0, right=0.0)
         return jnp.radians(q)
+
+    def aircraft_rates_rps(self, t_s):
+        """Aircraft body rates (p, q, r) at ``t_s``, rad/s, aircraft body axes (x forward along
+        the deck, y right, z down): the pitch rate of :meth:`aircraft_rate_rps` and the roll
+        and yaw rates of the ``ac_roll_rate_*`` / ``ac_yaw_rate_*`` tables (0 outside them).
+        The 6-DOF model turns the deck with them; the planar one reads q only.
+
+        Arguments:
+            t_s: time, s (t-RC axis), shape ().
+
+        Returns:
+            (3,) array (p, q, r), rad/s.
+        """
+        p = jnp.interp(t_s, self.ac_roll_rate_t_rc_s, self.ac_roll_rate_dps, left=0.0, right=0.0)
+        r = jnp.interp(t_s, self.ac_yaw_rate_t_rc_s, self.ac_yaw_rate_dps, left=0.0, right=0.0)
+        return jnp.stack([jnp.radians(p), self.aircraft_rate_rps(t_s), jnp.radians(r)])
 
 
 def standard_density_table(alt_lo_ft=0.0, alt_hi_ft=60000.0, step_ft=250.0):
@@ -474,6 +500,66 @@ def mean_aircraft_rate(ref: dict, altitude_ft: float, first_motion_s: float, fac
 #: configuration (tables of the shipped flights: 10 density rows, 61-74 rate knots).
 DENSITY_ROWS = 256
 RATE_ROWS = 128
+
+
+def _zero_rate_table():
+    """A rate table of :data:`RATE_ROWS` knots that is zero everywhere: (times s, rates deg/s)."""
+    return jnp.arange(RATE_ROWS, dtype=float) * 1e-6, jnp.zeros(RATE_ROWS)
+
+
+#: The aircraft's lateral rate tables of :class:`Conditions` (:func:`with_aircraft_rates`).
+AIRCRAFT_LATERAL_RATE_FIELDS = (
+    "ac_roll_rate_t_rc_s",
+    "ac_roll_rate_dps",
+    "ac_yaw_rate_t_rc_s",
+    "ac_yaw_rate_dps",
+)
+
+
+def with_aircraft_rates(cond: Conditions, roll_rate=None, yaw_rate=None) -> Conditions:
+    """``cond`` with the aircraft's roll and / or yaw rate tables replaced (6-DOF only; the
+    planar model refuses a non-zero one: :func:`check_planar`).
+
+    Arguments:
+        cond: the conditions.
+        roll_rate: (times s t-RC, roll rates p deg/s) arrays of equal length (at least one
+            knot, times strictly increasing), + right wing going down; None keeps the table.
+        yaw_rate: (times s t-RC, yaw rates r deg/s), + nose going right; None keeps it.
+
+    Returns:
+        The new :class:`Conditions` (shorter tables padded to :data:`RATE_ROWS` knots, so that
+        one compiled simulator serves them all; 0 outside the table).
+
+    Raises:
+        ValueError: a table that is not two equal-length 1-D arrays, is empty, has non-finite
+            values or times not strictly increasing, naming it.
+    """
+    out = cond
+    for name, table in (("roll", roll_rate), ("yaw", yaw_rate)):
+        if table is None:
+            continue
+        try:
+            t, v = (np.asarray(x, dtype=float) for x in table)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"aircraft {name} rate: expected (times s, rates deg/s), {exc}"
+            ) from exc
+        if t.ndim != 1 or t.shape != v.shape or t.size < 1:
+            raise ValueError(
+                f"aircraft {name} rate: times and rates must be 1-D of equal length >= 1, got "
+                f"shapes {t.shape} and {v.shape}"
+            )
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+            raise ValueError(f"aircraft {name} rate: the table must be finite")
+        if np.any(np.diff(t) <= 0.0):
+            raise ValueError(f"aircraft {name} rate: times must be strictly increasing")
+        t, v = _pad_table(t, v, RATE_ROWS, 1e-6, 0.0)
+        out = eqx.tree_at(
+            lambda c, n=name: (getattr(c, f"ac_{n}_rate_t_rc_s"), getattr(c, f"ac_{n}_rate_dps")),
+            out,
+            (jnp.asarray(t, dtype=float), jnp.asarray(v, dtype=float)),
+        )
+    return out
 
 
 def _pad_table(x, y, rows: int, dx: float, fill):
@@ -614,8 +700,9 @@ def with_wind(
 def check_planar(cond: Conditions) -> None:
     """What the planar model cannot represent, refused: ValueError naming the field if ``cond``
     (concrete values) has a lateral (y) steady wind or gust, a lateral CPSS CG shift, a lateral
-    line-attach offset or an aircraft roll (the planar model takes the wind's x and z components
-    and ignores the lateral fields; the 6-DOF model takes them all)."""
+    line-attach offset, an aircraft roll or a non-zero aircraft roll or yaw rate table (the
+    planar model takes the wind's x and z components and the aircraft's pitch rate, and ignores
+    the lateral fields; the 6-DOF model takes them all)."""
     for name in ("wind_fps", "gust_fps"):
         v = np.asarray(getattr(cond, name), dtype=float)
         if np.any(v[..., 1] != 0.0):
@@ -627,6 +714,8 @@ def check_planar(cond: Conditions) -> None:
         ("cpss_cg_y_ft", "lateral offset, ft"),
         ("attach_y_ft", "lateral offset, ft"),
         ("aircraft_roll_deg", "aircraft roll at release, deg"),
+        ("ac_roll_rate_dps", "aircraft roll rate table, deg/s"),
+        ("ac_yaw_rate_dps", "aircraft yaw rate table, deg/s"),
     ):
         v = np.asarray(getattr(cond, name), dtype=float)
         if np.any(v != 0.0):

@@ -6,6 +6,7 @@ derivatives match central differences."""
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 
 import cpasjax as cj
 from cpasjax.model import dynamics as dyn
+from cpasjax.model import dynamics6 as d6
 from cpasjax.model import rigid6 as r6
 from cpasjax.physics.contact6 import RampContact6, ramp_contacts6
 
@@ -77,11 +79,16 @@ def _planar(pos, theta, vel, q):
     return np.asarray(f)[0], float(np.asarray(m)[0])
 
 
+#: the deck at THETA_AC, turning at Q_AC about y (deck axes -> earth, earth angular velocity)
+R_DECK = np.asarray(d6.deck_dcm(0.0, THETA_AC, 0.0))
+W_DECK = np.array([0.0, Q_AC, 0.0])
+
+
 @jax.jit
 def _c6(pos3, quat, vel3, omega_earth, edge3, v_edge3):
     R = r6.dcm(quat)
     return ramp_contacts6(
-        CONTACT, pos3, R, vel3, omega_earth, jnp.asarray(CG3), edge3, v_edge3, THETA_AC, Q_AC
+        CONTACT, pos3, R, vel3, omega_earth, jnp.asarray(CG3), edge3, v_edge3, R_DECK, W_DECK
     )
 
 
@@ -167,3 +174,46 @@ def test_derivatives_match_central_differences():
         d[k] = h
         fd = (np.asarray(f(jnp.asarray(x0 + d))) - np.asarray(f(jnp.asarray(x0 - d)))) / (2 * h)
         np.testing.assert_allclose(J[:, k], fd, rtol=1e-4, atol=1e-5 * np.abs(J[:, k]).max())
+
+
+def test_a_platform_turning_with_the_deck_feels_no_damping():
+    """The declared law's c dp/dt uses the penetration rate: a platform resting on the deck and
+    turning with it (the aircraft pitching, rolling and yawing) has dp/dt = 0, so its contact
+    force is the one without damping, in the planar model and in 3-D."""
+    pen = 2e-3  # ft, both corners
+    # planar: the body at the deck angle, moving with the deck (rotation about the origin)
+    pos, theta, _, _ = _state(8.0, pen, 0.0, [0.0, 0.0], 0.0)
+    vel = Q_AC * np.array([pos[1], -pos[0]])  # omega x r in the x-z plane
+    y = dyn.State(
+        body_pos_ft=jnp.asarray(pos)[None],
+        body_theta_rad=jnp.asarray([theta]),
+        body_vel_fps=jnp.asarray(vel)[None],
+        body_q_rps=jnp.asarray([Q_AC]),
+        node_pos_ft=jnp.zeros((0, 2)),
+        node_vel_fps=jnp.zeros((0, 2)),
+        theta_ac_rad=jnp.asarray(THETA_AC),
+    )
+    e, n = _deck()
+    sys0 = eqx.tree_at(lambda s: s.contact_c_lbf_s_per_ft, SYS, 0.0)
+    args = (jnp.asarray(CG2)[None], jnp.zeros(2), jnp.zeros(2), jnp.asarray(e), jnp.asarray(n))
+    f_c, m_c = dyn._ramp_contacts(y, SYS, *args, jnp.asarray(Q_AC))
+    f_0, m_0 = dyn._ramp_contacts(y, sys0, *args, jnp.asarray(Q_AC))
+    assert float(np.linalg.norm(f_0)) > 1e3
+    np.testing.assert_allclose(f_c, f_0, rtol=1e-12)
+    np.testing.assert_allclose(m_c, m_0, rtol=1e-12)
+    # 3-D: a rolled, yawed, pitched deck turning about all three axes
+    R_deck = np.asarray(d6.deck_dcm(0.05, THETA_AC, -0.03))
+    w = np.array([0.02, Q_AC, -0.01])  # earth frame, rad/s
+    aft = np.asarray(CONTACT.aft_corner_ft)
+    r_aft = R_deck @ np.array([8.0, 0.0, pen])  # edge at the origin
+    pos3 = r_aft - R_deck @ (aft - CG3)
+    vel3 = np.cross(w, pos3)
+    R_body = jnp.asarray(R_deck)  # the platform aligned with the deck
+    out = {}
+    for name, con in (("c", CONTACT), ("0", eqx.tree_at(lambda c: c.c_lbf_s_per_ft, CONTACT, 0.0))):
+        out[name] = ramp_contacts6(
+            con, pos3, R_body, vel3, w, jnp.asarray(CG3), jnp.zeros(3), jnp.zeros(3), R_deck, w
+        )
+    assert float(np.linalg.norm(out["0"][0])) > 1e3
+    np.testing.assert_allclose(out["c"][0], out["0"][0], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(out["c"][1], out["0"][1], rtol=1e-12, atol=1e-8)

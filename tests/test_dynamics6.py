@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -145,6 +146,8 @@ def _lateral(y6, dy=0.0, vy=0.0, yaw=0.0, p=0.0):
         node_pos_ft=y6.node_pos_ft,
         node_vel_fps=y6.node_vel_fps,
         theta_ac_rad=y6.theta_ac_rad,
+        phi_ac_rad=y6.phi_ac_rad,
+        psi_ac_rad=y6.psi_ac_rad,
     )
 
 
@@ -275,3 +278,54 @@ def test_yaw_plane_table_reaches_the_bodies():
     ay_a, ay_b = float(a[0][0, 1]), float(b[0][0, 1])
     assert ay_a < -0.1 and ay_b < 1.5 * ay_a, (ay_a, ay_b)  # the side force opposes v
     np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))
+
+
+def test_aircraft_deck_kinematics():
+    """The deck's attitude follows the aircraft's body rates: d/dt deck_dcm(phi, theta, psi)
+    along the Euler-angle rates of :func:`aircraft6` is R [omega]x (omega the body rates), the
+    ramp edge moves at omega_earth x edge, and zero roll and yaw rates are the planar aircraft
+    exactly (deck directions, edge, pitch rate)."""
+    fl = cj.load_flight(Path(__file__).resolve().parents[1] / "flights" / "CDT39")
+    cond = cj.conditions_from_flight(fl)
+    t = jnp.asarray(-1.2)
+    y2 = dyn.State(
+        body_pos_ft=jnp.zeros((1, 2)),
+        body_theta_rad=jnp.zeros(1),
+        body_vel_fps=jnp.zeros((1, 2)),
+        body_q_rps=jnp.zeros(1),
+        node_pos_ft=jnp.zeros((1, 2)),
+        node_vel_fps=jnp.zeros((1, 2)),
+        theta_ac_rad=jnp.asarray(0.09),
+    )
+    q_ac, edge2, v_edge2, e_deck2, n_deck2 = dyn.aircraft(t, y2, cond, SYS, None, True)
+    R0, w0, edge0, v_edge0, rates0 = d6.aircraft6(t, d6.lift(y2), cond, SYS, True)
+    np.testing.assert_array_equal(np.asarray(R0)[[0, 2]][:, [0, 2]].T, [e_deck2, n_deck2])
+    np.testing.assert_array_equal(np.asarray(edge0)[[0, 2]], edge2)
+    np.testing.assert_allclose(np.asarray(v_edge0)[[0, 2]], v_edge2, rtol=1e-15, atol=1e-15)
+    assert float(rates0[1]) == float(q_ac) and float(rates0[0]) == float(rates0[2]) == 0.0
+
+    turning = cj.config.with_aircraft_rates(
+        cond, roll_rate=([-5.0, 5.0], [2.0, -1.0]), yaw_rate=([-5.0, 5.0], [-1.5, 3.0])
+    )
+    y6 = _with_angles(d6.lift(y2), 0.07, -0.04)
+    R, w_e, edge, v_edge, rates = d6.aircraft6(t, y6, turning, SYS, True)
+    pqr = np.asarray(turning.aircraft_rates_rps(t))
+    assert np.all(np.abs(pqr) > 1e-3)
+    _, dR = jax.jvp(
+        d6.deck_dcm,
+        (y6.phi_ac_rad, y6.theta_ac_rad, y6.psi_ac_rad),
+        tuple(jnp.asarray(r) for r in rates),
+    )
+    p, q, r = pqr
+    skew = np.array([[0.0, -r, q], [r, 0.0, -p], [-q, p, 0.0]])
+    np.testing.assert_allclose(np.asarray(dR), np.asarray(R) @ skew, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(w_e), np.asarray(R) @ pqr, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(v_edge, np.cross(w_e, edge), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(R).T @ np.asarray(R), np.eye(3), atol=1e-15)
+
+
+def _with_angles(y6, phi, psi):
+    """``y6`` with the aircraft rolled by ``phi`` and yawed by ``psi`` (rad) since release."""
+    return eqx.tree_at(
+        lambda s: (s.phi_ac_rad, s.psi_ac_rad), y6, (jnp.asarray(phi), jnp.asarray(psi))
+    )

@@ -16,9 +16,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import cpasjax as cj
 from cpasjax.errors import DataError
 from cpasjax.io.flight import (
     BET_COLUMNS,
@@ -351,6 +353,27 @@ def test_lateral_columns_read_checked_and_optional(tmp_path: Path) -> None:
 
     edit_csv(folder, wrong_unit)
     assert_message(error_of(folder), "bet.csv: roll_rad", "wrong unit 'rad' for roll", row=1)
+
+
+def test_aircraft_roll_and_yaw_rates_optional_and_checked(tmp_path: Path) -> None:
+    """meta.json's optional aircraft_roll_rate / aircraft_yaw_rate ({t_rc_s, p_dps | r_dps}) are
+    read where given (null or absent: None) and checked like the pitch rate; the 6-DOF
+    conditions carry them, the planar ones do not."""
+    folder = copy_flight(tmp_path)
+    assert load_flight(folder).aircraft_roll_rate is None
+    yaw = {"t_rc_s": [-2.0, -1.0, 0.5], "r_dps": [0.0, 0.4, -0.2], "source": "INS"}
+    edit_meta(folder, lambda m: m.update(aircraft_yaw_rate=yaw, aircraft_roll_rate=None))
+    fl = load_flight(folder)
+    assert fl.aircraft_roll_rate is None and fl.aircraft_yaw_rate.source == "INS"
+    t, r = fl.aircraft_yaw_rate
+    assert t.tolist() == yaw["t_rc_s"] and r.tolist() == yaw["r_dps"]
+    c6, c3 = cj.conditions_from_flight(fl, dof=6), cj.conditions_from_flight(fl)
+    assert float(np.degrees(c6.aircraft_rates_rps(jnp.asarray(-1.0))[2])) == pytest.approx(0.4)
+    assert not np.any(np.asarray(c3.ac_yaw_rate_dps)) and not np.any(c6.ac_roll_rate_dps)
+    edit_meta(folder, lambda m: m["aircraft_yaw_rate"]["r_dps"].append(0.1))
+    assert_message(error_of(folder), "aircraft_yaw_rate.r_dps", "has 4 entries but t_rc_s has 3")
+    edit_meta(folder, lambda m: m["aircraft_yaw_rate"].update(t_rc_s=[-2.0, -2.0, 0.5, 1.0]))
+    assert_message(error_of(folder), "aircraft_yaw_rate.t_rc_s[1]", "strictly increasing")
 
 
 def test_header_any_column_order(tmp_path: Path) -> None:

@@ -22,7 +22,7 @@ import pytest
 from helpers import grids
 
 import cpasjax as cj
-from cpasjax import exported, sim_cli
+from cpasjax import config, exported, sim_cli
 from cpasjax.errors import DataError
 from cpasjax.io.outputs import HANDOVER_LATERAL, LATERAL, events_dict, trajectory_csv
 
@@ -250,6 +250,63 @@ def test_aircraft_roll_at_release(cdt39):
     assert float(out_r["handover_roll_deg"]) > 1.0
 
 
+def test_aircraft_roll_and_yaw_rates(cdt39):
+    """The aircraft rolling and yawing during the deck roll (6-DOF, Conditions' roll and yaw
+    rate tables): the rails turn the platform with the deck, so at the last deck frame the
+    vehicle's roll and yaw are the aircraft's (the integrated rates); a roll and yaw to the left
+    mirrors one to the right; zero tables are the run without them (the same program)."""
+    fl, cond, p0, ts, lts = cdt39
+    sim = cj.make_simulator("standard", OPT6)
+    p_dps, r_dps = 1.5, 1.0  # constant over the run (the locked phase does not turn the state)
+
+    def turning(sign):
+        table = lambda v: (np.array([-10.0, 10.0]), np.array([v, v]))  # noqa: E731
+        return config.with_aircraft_rates(
+            cond, roll_rate=table(sign * p_dps), yaw_rate=table(sign * r_dps)
+        )
+
+    still = sim(p0, cond, ts, lts)
+    before = dict(exported.STATS)
+    right, left = sim(p0, turning(1.0), ts, lts), sim(p0, turning(-1.0), ts, lts)
+    zero = sim(p0, config.with_aircraft_rates(cond, roll_rate=([0.0], [0.0])), ts, lts)
+    if exported.enabled():
+        assert exported.STATS["built"] == before["built"], exported.STATS
+    assert all(int(s.status) == 0 for s in (right, left, zero))
+    for k in ("pitch_deg", "q_dps", "az_g", "yaw_deg"):
+        np.testing.assert_array_equal(np.asarray(zero.channels[k]), np.asarray(still.channels[k]))
+    _assert_mirrored(right, left)
+    # the last frame on the deck: the platform turned with the aircraft since the lock release;
+    # the deck's 3-2-1 angles from the body rates (Euler's kinematics, integrated here with the
+    # pitch-rate table; theta starts at the ramp angle)
+    t = np.asarray(right.t_s)
+    k = np.flatnonzero((t < float(right.events["aft_edge_off_s"])) & np.asarray(right.valid))[-1]
+    t_fm = float(right.events["first_motion_s"])
+    assert t[k] - t_fm > 1.0
+    phi, theta, psi = 0.0, np.radians(float(cond.ramp_angle_deg)), 0.0
+    p, r = np.radians(p_dps), np.radians(r_dps)
+    h = (t[k] - t_fm) / 20000
+    for tau in t_fm + h * (np.arange(20000) + 0.5):  # midpoint rule
+        q = np.radians(np.interp(tau, cond.ac_rate_t_rc_s, cond.ac_rate_dps, left=0, right=0))
+        qr = q * np.sin(phi) + r * np.cos(phi)
+        phi, theta, psi = (
+            phi + h * (p + np.tan(theta) * qr),
+            theta + h * (q * np.cos(phi) - r * np.sin(phi)),
+            psi + h * qr / np.cos(theta),
+        )
+    roll, yaw = (float(np.asarray(right.channels[c])[k]) for c in ("roll_deg", "yaw_deg"))
+    # measured 2026-12-22: roll 2.8675 deg against the deck's 2.8664, yaw 1.8562 against 1.8564
+    # (the rails' and contacts' compliance); p t alone would be 2.700
+    assert abs(roll - np.degrees(phi)) < 0.05, (roll, np.degrees(phi))
+    assert abs(yaw - np.degrees(psi)) < 0.05, (yaw, np.degrees(psi))
+    assert abs(np.degrees(phi) - p_dps * (t[k] - t_fm)) > 0.1  # the tan(theta) r term counts
+    # and it leaves with the deck's rates
+    r_rate = float(np.asarray(right.channels["r_dps"])[k])
+    assert abs(r_rate - r_dps) < 0.3 * r_dps, r_rate
+    assert float(right.outputs["handover_y_ft"]) != 0.0
+    with pytest.raises(ValueError, match="strictly increasing"):
+        config.with_aircraft_rates(cond, yaw_rate=([0.0, 0.0], [1.0, 1.0]))
+
+
 def test_handover_axis_angles_are_defined_through_vertical_pitch():
     """The hand-over's axis angles (body x out of the pitch plane, body y from the horizontal)
     are smooth through 90 deg pitch, where the 3-2-1 roll and yaw are ill-defined (a body
@@ -273,6 +330,8 @@ def test_handover_axis_angles_are_defined_through_vertical_pitch():
             node_pos_ft=jnp.zeros((1, 3)),
             node_vel_fps=jnp.zeros((1, 3)),
             theta_ac_rad=jnp.zeros(()),
+            phi_ac_rad=jnp.zeros(()),
+            psi_ac_rad=jnp.zeros(()),
         )
         o = MODEL6.handover_outputs(y, {"alpha_total_deg": jnp.zeros(1)}, cond)
         return {k: float(v) for k, v in o.items()}

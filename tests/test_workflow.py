@@ -69,6 +69,14 @@ MUTATIONS = [
         lambda m: m["aircraft_pitch_rate"]["q_dps"].__setitem__(0, 45.0),
     ),
     (
+        "aircraft_yaw_rate.r_dps",
+        lambda m: m.__setitem__("aircraft_yaw_rate", {"t_rc_s": [0.0, 1.0], "r_dps": [0.0, 45.0]}),
+    ),
+    (
+        "aircraft_roll_rate.p_dps",
+        lambda m: m.__setitem__("aircraft_roll_rate", {"t_rc_s": [0.0, 1.0], "q_dps": [0.0, 1.0]}),
+    ),
+    (
         "day_of_flight_density.density_slug_per_ft3",
         lambda m: m["day_of_flight_density"]["density_slug_per_ft3"].__setitem__(0, 1.2),
     ),

@@ -42,6 +42,7 @@ __all__ = [
     "LOADS_RATE_HZ",
     "OPTIONAL_EVENTS",
     "REQUIRED_EVENTS",
+    "AircraftLateralRate",
     "AircraftPitchRate",
     "Channels",
     "DensityTable",
@@ -264,6 +265,23 @@ class AircraftPitchRate:
 
 
 @dataclass(frozen=True, eq=False)
+class AircraftLateralRate:
+    """Measured C-17 roll or yaw rate (optional in meta.json; the 6-DOF model turns the deck
+    with it, the planar model does not read it)."""
+
+    t_rc_s: np.ndarray
+    """Sample times, s t-RC, strictly increasing."""
+    rate_dps: np.ndarray
+    """Body rate, deg/s: roll p (+ right wing going down) or yaw r (+ nose going right)."""
+    source: str | None = None
+    """Free-text description of the source, if given."""
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        """``t_rc_s, rate_dps = rate`` (the ``(time, rate)`` pair config.py takes)."""
+        return iter((self.t_rc_s, self.rate_dps))
+
+
+@dataclass(frozen=True, eq=False)
 class Channels:
     """Sampled channels of one CSV file (read-only float64 arrays).
 
@@ -327,6 +345,10 @@ class Flight:
     """loads.csv channels (1000 Hz) on backstop_reposition flights, else None."""
     time_reference: str = ""
     """Free-text definition of t = 0 from meta.json."""
+    aircraft_roll_rate: AircraftLateralRate | None = None
+    """meta.json ``aircraft_roll_rate`` ({t_rc_s, p_dps}), or None where it is absent or null."""
+    aircraft_yaw_rate: AircraftLateralRate | None = None
+    """meta.json ``aircraft_yaw_rate`` ({t_rc_s, r_dps}), or None where it is absent or null."""
 
     def channel(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(time_s, values, mask)`` of a bet.csv or loads.csv column (bet.csv first).
@@ -405,6 +427,8 @@ def load_flight(path: str | Path) -> Flight:
         bet=bet,
         loads=loads,
         time_reference=meta["time_reference"],
+        aircraft_roll_rate=meta["aircraft_roll_rate"],
+        aircraft_yaw_rate=meta["aircraft_yaw_rate"],
     )
 
 
@@ -507,6 +531,10 @@ def _parse_meta(file: Path) -> dict[str, Any]:
         None if density is None else _parse_density(meta.obj("day_of_flight_density"))
     )
     out["aircraft_pitch_rate"] = _parse_pitch_rate(meta.obj("aircraft_pitch_rate"))
+    for axis, column in (("roll", "p_dps"), ("yaw", "r_dps")):
+        key = f"aircraft_{axis}_rate"
+        present = meta.raw.get(key) is not None
+        out[key] = _parse_lateral_rate(meta.obj(key), column) if present else None
     out["line_load_instrumented"] = meta.boolean("line_load_instrumented")
     out["sensors"] = _parse_sensors(
         meta.obj("sensors"), out["line_load_instrumented"], loads_file is not None
@@ -761,21 +789,40 @@ def _parse_density(d: _Obj) -> DensityTable:
 
 def _parse_pitch_rate(p: _Obj) -> AircraftPitchRate:
     """Aircraft pitch-rate samples: equal lengths, times strictly increasing."""
+    t, q = _parse_rate_table(p, "q_dps", "pitch rate")
+    source = p.raw.get("source")
+    return AircraftPitchRate(
+        t_rc_s=_ro(t), q_dps=_ro(q), source=source if isinstance(source, str) else None
+    )
+
+
+def _parse_lateral_rate(p: _Obj, column: str) -> AircraftLateralRate:
+    """Aircraft roll- (``p_dps``) or yaw-rate (``r_dps``) samples, checked as the pitch rate."""
+    t, v = _parse_rate_table(p, column, "roll rate" if column == "p_dps" else "yaw rate")
+    source = p.raw.get("source")
+    return AircraftLateralRate(
+        t_rc_s=_ro(t), rate_dps=_ro(v), source=source if isinstance(source, str) else None
+    )
+
+
+def _parse_rate_table(p: _Obj, column: str, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """``t_rc_s`` and ``column`` of a rate object: equal lengths, in range, times strictly
+    increasing (DataError naming the file, the key and the entry)."""
     f = p.file
     t = p.numbers("t_rc_s", "s")
-    q = p.numbers("q_dps", "deg/s")
+    q = p.numbers(column, "deg/s")
     if t.shape != q.shape:
         raise DataError(
             f,
-            p.key("q_dps"),
+            p.key(column),
             f"has {q.size} entries but t_rc_s has {t.size}",
-            "one pitch rate per time (lists of equal length)",
+            f"one {what} per time (lists of equal length)",
         )
     for i in range(t.size):
         _in_range(f, p.key(f"t_rc_s[{i}]"), float(t[i]), *EVENT_RANGE_S, "s")
         _in_range(
             f,
-            p.key(f"q_dps[{i}]"),
+            p.key(f"{column}[{i}]"),
             float(q[i]),
             -AIRCRAFT_RATE_MAX_DPS,
             AIRCRAFT_RATE_MAX_DPS,
@@ -789,10 +836,7 @@ def _parse_pitch_rate(p: _Obj) -> AircraftPitchRate:
                 f"{t[i]:g} s is not after the previous time {t[i - 1]:g} s",
                 "strictly increasing times",
             )
-    source = p.raw.get("source")
-    return AircraftPitchRate(
-        t_rc_s=_ro(t), q_dps=_ro(q), source=source if isinstance(source, str) else None
-    )
+    return t, q
 
 
 def _parse_sensors(s: _Obj, line_load: bool, has_loads: bool) -> dict[str, float]:

@@ -110,6 +110,27 @@ def meta_json_schema() -> dict[str, Any]:
         },
         "required": ["t_rc_s", "q_dps"],
     }
+
+    def lateral_rate(what, column):
+        return {
+            "oneOf": [
+                {
+                    "type": "object",
+                    "description": f"optional measured C-17 {what} (6-DOF only). Also enforced: "
+                    "lists of equal length, times strictly increasing",
+                    "properties": {
+                        "source": {"type": "string"},
+                        "t_rc_s": _numbers(_num(ev_lo, ev_hi, unit="s t-RC")),
+                        column: _numbers(
+                            _num(-F.AIRCRAFT_RATE_MAX_DPS, F.AIRCRAFT_RATE_MAX_DPS, unit="deg/s")
+                        ),
+                    },
+                    "required": ["t_rc_s", column],
+                },
+                {"type": "null"},
+            ]
+        }
+
     frac = _num(0.0, F.SIGMA_FRACTION_MAX, lo_open=True, unit="fraction of reading")
     sensors = {
         "type": "object",
@@ -169,6 +190,8 @@ def meta_json_schema() -> dict[str, Any]:
             "events_t_rc": events,
             "day_of_flight_density": {"oneOf": [density, {"type": "null"}]},
             "aircraft_pitch_rate": rate,
+            "aircraft_roll_rate": lateral_rate("roll rate (+ right wing going down)", "p_dps"),
+            "aircraft_yaw_rate": lateral_rate("yaw rate (+ nose going right)", "r_dps"),
             "line_load_instrumented": {"type": "boolean"},
             "loads_file": {"enum": [F.LOADS_FILE, None]},
             "sensors": sensors,

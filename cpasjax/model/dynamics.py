@@ -467,10 +467,9 @@ def _ramp_contacts(y, system, cg, edge, v_edge, e_deck, n_deck, q_ac):
     rel_e = r_c - edge
     along = rel_e @ e_deck
     p = rel_e @ n_deck
-    dn = q_ac * jnp.stack([jnp.cos(y.theta_ac_rad), -jnp.sin(y.theta_ac_rad)])
     v_deck = v_edge + cross_q(q_ac, rel_e)
     v_rel = v_c - v_deck
-    p_dot = v_rel @ n_deck + rel_e @ dn
+    p_dot = v_rel @ n_deck  # d p / dt: the corner's velocity relative to the deck point under it
     n_raw = k * smooth_relu(p, w_p) + c * p_dot * _gate(p, w_p)
     n_force = smooth_relu(n_raw, w_n) * _gate(along, w_s)
     slide = v_rel @ e_deck

@@ -6,7 +6,9 @@ in 3-D, the aerodynamics in the plane of total incidence (:mod:`cpasjax.physics.
 ramp contact at the platform's two sides with lateral guide rails
 (:mod:`cpasjax.physics.contact6`). Frames: the aircraft-carried inertial frame of the planar
 model (x forward, z down) with y to the right; body x forward, y right, z down; the aircraft
-pitches about y (deck angle, pitch rate as in the planar model).
+pitches about y (deck angle, pitch rate as in the planar model) and, where the flight gives them,
+rolls and yaws with its roll and yaw rates (:func:`aircraft6`: the deck, its rails and the ramp
+edge turn with it; zero rates are the planar aircraft exactly).
 
 Exact reduction: with every out-of-plane quantity zero (lateral positions and velocities, roll,
 yaw, p, r) the derivative of a lifted planar state is the lifted planar derivative
@@ -42,7 +44,6 @@ from .dynamics import (
     Context,
     PhaseSpec,
     State,
-    aircraft,
     attach_points,
     body_props,
     chute_drag_lbf,
@@ -52,8 +53,10 @@ from .dynamics import (
 __all__ = [
     "State6",
     "System6",
+    "aircraft6",
     "attach_points6",
     "body_cgs6",
+    "deck_dcm",
     "evaluate6",
     "gravity_fps2",
     "level_z_ft",
@@ -75,7 +78,9 @@ class State6(eqx.Module):
     body_omega_rps: Any  # (nb, 3) body rates (p, q, r), body axes
     node_pos_ft: Any  # (nn, 3), aircraft-carried frame
     node_vel_fps: Any  # (nn, 3), relative to the aircraft-carried frame
-    theta_ac_rad: Any  # ()
+    theta_ac_rad: Any  # () deck angle (aircraft pitch), rad, nose-up +
+    phi_ac_rad: Any  # () aircraft roll since release, rad, + right wing down (deck axes)
+    psi_ac_rad: Any  # () aircraft yaw since release, rad, + nose right (deck axes)
 
 
 class System6(eqx.Module):
@@ -165,7 +170,67 @@ def lift(y: State) -> State6:
         node_pos_ft=_xz(y.node_pos_ft),
         node_vel_fps=_xz(y.node_vel_fps),
         theta_ac_rad=y.theta_ac_rad,
+        phi_ac_rad=jnp.zeros_like(y.theta_ac_rad),
+        psi_ac_rad=jnp.zeros_like(y.theta_ac_rad),
     )
+
+
+def deck_dcm(phi_rad, theta_rad, psi_rad):
+    """(3, 3) rotation from the deck's axes (x forward along the deck, y right, z into the deck)
+    to the rolled carried frame: 3-2-1 Euler angles, R = Rz(psi) Ry(theta) Rx(phi).
+
+    Arguments:
+        phi_rad: aircraft roll since release, rad (+ right wing down).
+        theta_rad: deck angle, rad (nose-up +; the planar model's ``theta_ac_rad``).
+        psi_rad: aircraft yaw since release, rad (+ nose right).
+
+    Returns:
+        (3, 3) array; at zero roll and yaw the planar deck: columns e_deck = (cos, 0, -sin),
+        e_y, n_deck = (sin, 0, cos).
+    """
+    cf, sf = jnp.cos(phi_rad), jnp.sin(phi_rad)
+    ct, st = jnp.cos(theta_rad), jnp.sin(theta_rad)
+    cp, sp = jnp.cos(psi_rad), jnp.sin(psi_rad)
+    return jnp.stack(
+        [
+            jnp.stack([ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp]),
+            jnp.stack([ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp]),
+            jnp.stack([-st, sf * ct, cf * ct]),
+        ]
+    )
+
+
+def aircraft6(t, y: State6, cond: Conditions, system: System, rate_on: bool):
+    """The aircraft's deck in 3-D: its attitude, angular velocity, ramp edge and the Euler-angle
+    rates that the state integrates.
+
+    The aircraft turns about its CG (the carried frame's origin) with the body rates (p, q, r)
+    of :meth:`~cpasjax.config.Conditions.aircraft_rates_rps`, taken about the deck's axes (the
+    ramp's incline relative to the fuselage is not separated: docs/model.md). With p = r = 0
+    this is the planar model's aircraft (:func:`cpasjax.model.dynamics.aircraft`) exactly.
+
+    Arguments:
+        t: time, s t-RC.
+        y: the 3-D state (its ``theta_ac_rad``, ``phi_ac_rad``, ``psi_ac_rad`` are read).
+        cond: the flight's conditions (the aircraft rate tables).
+        system: the reference-file constants (``ramp_edge_from_ac_cg_ft``).
+        rate_on: False in the locked phase (the aircraft does not turn the state then).
+
+    Returns:
+        (R_deck (3, 3) deck axes -> rolled carried frame, omega_deck_rps (3,) the aircraft's
+        angular velocity in the carried frame, edge_ft (3,) the ramp-edge point on the centreline,
+        v_edge_fps (3,) its velocity, (dphi, dtheta, dpsi) the Euler-angle rates, rad/s).
+    """
+    pqr = cond.aircraft_rates_rps(t) if rate_on else jnp.zeros(3) * t
+    R = deck_dcm(y.phi_ac_rad, y.theta_ac_rad, y.psi_ac_rad)
+    w_e = R @ pqr
+    edge = R @ _xz(system.ramp_edge_from_ac_cg_ft)
+    v_edge = jnp.cross(w_e, edge)
+    p, q, r = pqr[0], pqr[1], pqr[2]
+    cf, sf = jnp.cos(y.phi_ac_rad), jnp.sin(y.phi_ac_rad)
+    qr = q * sf + r * cf
+    rates = (p + jnp.tan(y.theta_ac_rad) * qr, q * cf - r * sf, qr / jnp.cos(y.theta_ac_rad))
+    return R, w_e, edge, v_edge, rates
 
 
 def roll_dcm(cond: Conditions):
@@ -222,6 +287,8 @@ def project(y6: State6) -> tuple[State, dict[str, Any]]:
         theta_ac_rad=y6.theta_ac_rad,
     )
     residue = {k: b[k] for k in ("y_ft", "vy_fps", "p_rps", "r_rps", "roll_rad", "yaw_rad")}
+    residue["phi_ac_rad"] = y6.phi_ac_rad
+    residue["psi_ac_rad"] = y6.psi_ac_rad
     residue["node_y_ft"] = y6.node_pos_ft[:, 1]
     residue["node_vy_fps"] = y6.node_vel_fps[:, 1]
     return planar, residue
@@ -275,10 +342,9 @@ def evaluate6(
     cg = body_cgs6(nb, system, cond)
     R = r6.dcm(y.body_quat)  # (nb, 3, 3)
     omega_e = jnp.einsum("bij,bj->bi", R, y.body_omega_rps)
-    q_ac, edge2, v_edge2, _, _ = aircraft(
-        t, planar_view(y), cond, system, ctx, rate_on=spec.kind != "locked"
+    R_deck, w_deck, edge, v_edge, ac_rates = aircraft6(
+        t, y, cond, system, rate_on=spec.kind != "locked"
     )
-    edge, v_edge = _xz(edge2), _xz(v_edge2)
 
     def body_point(body, point_body_ft):
         rel = jnp.einsum("...ij,...j->...i", R[body], point_body_ft - cg[body])
@@ -316,8 +382,8 @@ def evaluate6(
             cg[0],
             edge,
             v_edge,
-            y.theta_ac_rad,
-            q_ac,
+            R_deck,
+            w_deck,
         )
         f_body = f_body.at[0].add(fc)
         m_body_e = m_body_e.at[0].add(mc)
@@ -403,6 +469,8 @@ def evaluate6(
         body_omega_rps=d_omega,
         node_pos_ft=y.node_vel_fps,
         node_vel_fps=a_nodes,
-        theta_ac_rad=q_ac,
+        theta_ac_rad=ac_rates[1],
+        phi_ac_rad=ac_rates[0],
+        psi_ac_rad=ac_rates[2],
     )
     return dy, aux

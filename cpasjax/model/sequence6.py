@@ -23,18 +23,17 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from . import rigid6 as r6
-from .dynamics import aircraft
 from .dynamics6 import (
     State6,
     System6,
     _xz,
+    aircraft6,
     attach_points6,
     body_cgs6,
     evaluate6,
     gravity_fps2,
     level_z_ft,
     lift,
-    planar_view,
     to_level,
 )
 from .simulate import (
@@ -71,9 +70,9 @@ def _point(y: State6, cg, body, point_body_ft):
 
 
 def _edge(t, y, cond, system, ctx):
-    """Ramp edge (3,) and deck direction e_deck (3,), carried frame."""
-    _, edge, _, e_deck, _ = aircraft(t, planar_view(y), cond, system, ctx, True)
-    return _xz(edge), _xz(e_deck)
+    """Ramp edge (3,) and deck direction e_deck (3,), carried frame (:func:`aircraft6`)."""
+    R_deck, _, edge, _, _ = aircraft6(t, y, cond, system, True)
+    return edge, R_deck[:, 0]
 
 
 def _segment_delta(net, seg, y, system, cond, n_bodies):
@@ -185,11 +184,12 @@ class Model6:
 
     @staticmethod
     def edge(t, y, cond, system, ctx):
-        """Ramp edge position (3,) [x, 0, z], ft, in the rolled carried frame of the state.
+        """Ramp edge position (3,), ft, in the rolled carried frame of the state ([x, 0, z] unless
+        the aircraft rolls or yaws).
 
         Arguments:
             t: time, s t-RC.
-            y: the 3-D state (only its aircraft deck angle is read).
+            y: the 3-D state (only its aircraft attitude is read).
             cond, system, ctx: the flight's conditions, the constants and the run's context.
         """
         return _edge(t, y, cond, system, ctx)[0]

@@ -193,7 +193,7 @@ def setup(
         )
     check_flight_model(fl)
     p0 = api.nominal_params_for(fl)
-    c0 = api.conditions_from_flight(fl)
+    c0 = api.conditions_from_flight(fl, dof=options.dof)
     nominal = nominal_values(p0, c0)
     check_dispersion_bounds(disp, nominal, fl.events["bag_strip_s"], ref)
     t0 = float(p0.t_inflation_s)

@@ -2,10 +2,11 @@
 lateral guide rails that keep it centred until it leaves the ramp.
 
 Frames as :mod:`cpasjax.model.rigid6`: earth (aircraft-carried) x forward, y right, z down, ft;
-the body's attitude a rotation matrix ``R`` (body -> earth). The aircraft pitches about y only
-(deck angle ``theta_ac_rad``, rate ``q_ac_rps``); its deck: ``e_deck`` = (cos, 0, -sin) of the
-deck angle (forward along the deck), ``n_deck`` = (sin, 0, cos) (into the deck), ``e_y`` the
-lateral axis.
+the body's attitude a rotation matrix ``R`` (body -> earth). The deck's attitude is a rotation
+matrix too, ``R_deck`` (deck axes -> earth: :func:`cpasjax.model.dynamics6.deck_dcm`), turning at
+``omega_deck_rps``; its columns are ``e_deck`` (forward along the deck; (cos, 0, -sin) of the
+deck angle when the aircraft only pitches), ``e_y`` (the lateral axis, along the ramp edge and
+normal to the rails) and ``n_deck`` (into the deck; (sin, 0, cos)).
 
 The contacts are MODEL.md Sec. 7's, widened to the platform's two lateral sides:
 
@@ -32,7 +33,6 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-import numpy as np
 
 from .lines import smooth_relu
 
@@ -44,9 +44,6 @@ W_SWITCH_FT = 1e-3
 """Smoothing of the "forward of the edge / between the corners" switches, ft."""
 W_N_LBF = 1.0
 """Smoothing of N >= 0, lbf."""
-#: numpy, not jnp: a jnp constant made at import, when the import happens inside a trace (the
-#: simulator imports the 6-DOF model lazily), is that trace's tracer and leaks into the next
-E_Y = np.array([0.0, 1.0, 0.0])
 
 
 class RampContact6(eqx.Module):
@@ -107,8 +104,8 @@ def ramp_contacts6(
     cg_body_ft,
     edge_ft,
     v_edge_fps,
-    theta_ac_rad,
-    q_ac_rps,
+    R_deck,
+    omega_deck_rps,
 ):
     """Total contact force (earth frame, lbf) and moment about the CG (earth frame, lbf ft).
 
@@ -119,18 +116,16 @@ def ramp_contacts6(
         omega_earth_rps: (3,) body angular velocity in the earth frame, rad/s.
         cg_body_ft: (3,) CG in the body frame (the frame the corners are given in).
         edge_ft, v_edge_fps: (3,) ramp-edge point (on the aircraft centreline) and its velocity.
-        theta_ac_rad, q_ac_rps: deck angle (rad, nose-up positive) and aircraft pitch rate.
+        R_deck: (3, 3) deck axes -> earth (columns e_deck, e_y, n_deck).
+        omega_deck_rps: (3,) the aircraft's (deck's) angular velocity, earth frame, rad/s.
 
     Returns:
         (force_earth_lbf (3,), moment_earth_lbf_ft (3,)): sums of (a) corners, (b) edge, (c)
         rails; the moment of each force about the CG.
     """
     k, c, mu, vref = contact.k_lbf_per_ft, contact.c_lbf_s_per_ft, contact.mu, contact.v_ref_fps
-    st, ct = jnp.sin(theta_ac_rad), jnp.cos(theta_ac_rad)
-    e_deck = jnp.stack([ct, 0.0 * st, -st])
-    n_deck = jnp.stack([st, 0.0 * st, ct])
-    dn = q_ac_rps * e_deck  # d n_deck / dt
-    w_ac = jnp.stack([0.0 * q_ac_rps, q_ac_rps, 0.0 * q_ac_rps])
+    e_deck, e_y, n_deck = R_deck[:, 0], R_deck[:, 1], R_deck[:, 2]
+    w_ac = omega_deck_rps
     ex_b, ey_b, ez_b = R_body_to_earth[:, 0], R_body_to_earth[:, 1], R_body_to_earth[:, 2]
 
     def at_body(points_body):
@@ -145,7 +140,7 @@ def ramp_contacts6(
     p = rel_e @ n_deck
     v_deck = v_edge_fps + jnp.cross(w_ac, rel_e)
     v_rel = v_c - v_deck
-    p_dot = v_rel @ n_deck + rel_e @ dn
+    p_dot = v_rel @ n_deck  # d p / dt: the corner's velocity relative to the deck point under it
     on_ramp = _gate(along, W_SWITCH_FT)
     n_a = 0.5 * _normal(k, c, p, p_dot) * on_ramp  # the declared law, shared by the two sides
     slip = v_rel - (v_rel @ n_deck)[:, None] * n_deck
@@ -153,19 +148,19 @@ def ramp_contacts6(
 
     # (c) the guide rails: each corner against the rail on its side (left corners y < 0)
     side = jnp.array([-1.0, 1.0, -1.0, 1.0])
-    y_lat = rel_e @ E_Y
+    y_lat = rel_e @ e_y
     p_r = side * y_lat - (contact.half_width_ft + contact.rail_gap_ft)
-    p_r_dot = side * (v_rel @ E_Y)
+    p_r_dot = side * (v_rel @ e_y)
     # gated by the penetration switch itself: exactly 0 when clear (no smoothing floor of N)
     n_r = _normal(k, c, p_r, p_r_dot) * _gate(p_r, W_PEN_FT) * on_ramp
-    slip_r = v_rel - (v_rel @ E_Y)[:, None] * E_Y
-    f_r = -(side * n_r)[:, None] * E_Y + _friction(n_r, slip_r, mu, vref)
+    slip_r = v_rel - (v_rel @ e_y)[:, None] * e_y
+    f_r = -(side * n_r)[:, None] * e_y + _friction(n_r, slip_r, mu, vref)
 
     # (b) the ramp edge line against the platform bottom, at each lateral side, between the
     # corners: the point of the edge line in the side's vertical plane (y_body = +-half width)
     r_o, _, _ = at_body(corners[:2])
-    u = ((r_o - edge_ft) @ ey_b) / jnp.dot(E_Y, ey_b)
-    edge_pts = edge_ft + u[:, None] * E_Y
+    u = ((r_o - edge_ft) @ ey_b) / jnp.dot(e_y, ey_b)
+    edge_pts = edge_ft + u[:, None] * e_y
     rel_o = edge_pts - r_o
     s_b = rel_o @ ex_b
     p_b = -(rel_o @ ez_b)
