@@ -86,6 +86,7 @@ from .inference.problem import (  # noqa: F401
     CHANNELS,
     EVENTS,
     INVALID_PENALTY,
+    LATERAL_CHANNELS,
     N_FRAMES_PAD,
     Evaluation,
     Problem,
@@ -102,6 +103,7 @@ from .inference.problem import (  # noqa: F401
     target_from_evaluation,
     target_from_flight,
     trace_count,
+    with_lateral_channels,
 )
 from .inference.space import (  # noqa: F401
     BOUND_EPS,
@@ -125,6 +127,8 @@ __all__ = [
     "JOINT_ONLY",
     "add_noise",
     "CHANNELS",
+    "LATERAL_CHANNELS",
+    "with_lateral_channels",
     "AERO_STAGE",
     "DEFAULT_STAGES",
     "INFLATION_STAGE",
@@ -188,7 +192,16 @@ CHANNEL_WEIGHTS = {
     "vx_fps": 0.3,
     "vz_fps": 0.3,
     "line_load_lbf": 0.5,
+    # the lateral channels of a 6-DOF fit as their in-plane counterparts
+    "roll_deg": 1.0,
+    "yaw_deg": 1.0,
+    "p_dps": 1.0,
+    "r_dps": 1.0,
+    "ay_g": 0.3,
+    "vy_fps": 0.3,
 }
+#: Channels whose weight takes ATTITUDE_PHASE_WEIGHTS (attitudes and body rates).
+ATTITUDE_CHANNELS = ("pitch_deg", "q_dps", "roll_deg", "yaw_deg", "p_dps", "r_dps")
 #: Phase weights of pitch and pitch rate: tip-off motion on the deck is a lower priority (VI.G).
 ATTITUDE_PHASE_WEIGHTS = {"locked": 0.5, "deck": 0.5, "mated": 1.0, "separated": 1.0}
 #: Event weights: the command and the physical separation carry the same information (+60 ms).
@@ -207,9 +220,9 @@ RAMP_EVENTS = ("first_motion_s", "aft_edge_off_s", "cg_over_edge_s", "ramp_clear
 #: the simulated jump moves with the simulated event, and a frame crossing it makes the cost
 #: discontinuous (seen as cost jumps of ~2 % for 1e-4 steps on CDT310).
 JUMP_CHANNELS = {
-    "first_motion_s": ("ax_g", "az_g"),
-    "ramp_clear_s": ("ax_g", "az_g", "line_load_lbf"),
-    "physical_separation_s": ("ax_g", "az_g", "vx_fps", "vz_fps"),
+    "first_motion_s": ("ax_g", "az_g", "ay_g"),
+    "ramp_clear_s": ("ax_g", "az_g", "ay_g", "line_load_lbf"),
+    "physical_separation_s": ("ax_g", "az_g", "ay_g", "vx_fps", "vz_fps", "vy_fps"),
 }
 JUMP_MASK_S = 0.04
 
@@ -386,19 +399,20 @@ def _phase_of(target: Target) -> np.ndarray:
 
 def stage_weights(target: Target, weighting: str = "joint") -> np.ndarray:
     """Weights multiplying the standardized residual (frames then events) for a stage."""
-    C, N, E = len(CHANNELS), t_len(target), len(EVENTS)
+    C, N, E = len(target.channels), t_len(target), len(EVENTS)
     ph = _phase_of(target)
     w = np.zeros((C, N))
     we = np.zeros(E)
     after_rc = target.t_s >= target.phase_times_s["ramp_clear_s"]
     on_ramp = ~after_rc
-    ci = {c: i for i, c in enumerate(CHANNELS)}
+    ci = {c: i for i, c in enumerate(target.channels)}
     if weighting == "joint":
         for c, i in ci.items():
             w[i] = CHANNEL_WEIGHTS[c]
         att = np.array([ATTITUDE_PHASE_WEIGHTS[p] for p in ph])
-        w[ci["pitch_deg"]] *= att
-        w[ci["q_dps"]] *= att
+        for c in ATTITUDE_CHANNELS:
+            if c in ci:
+                w[ci[c]] *= att
         we[:] = [EVENT_WEIGHTS[k] for k in EVENTS]
     elif weighting == "ramp":
         w[ci["ax_g"]] = np.where(on_ramp, 1.0, 0.0)
@@ -417,7 +431,8 @@ def stage_weights(target: Target, weighting: str = "joint") -> np.ndarray:
     for event, channels in JUMP_CHANNELS.items():
         near = np.abs(target.t_s - target.phase_times_s[event]) <= JUMP_MASK_S + 1e-9
         for c in channels:
-            w[ci[c], near] = 0.0
+            if c in ci:
+                w[ci[c], near] = 0.0
     w = np.where(target.present, w, 0.0)
     we = np.where(target.event_present, we, 0.0)
     return np.concatenate([w.reshape(-1), we])
@@ -438,6 +453,9 @@ class FitOptions:
     """Options of :func:`fit` (plain data; the simulator options derive from them)."""
 
     line: str = "lumped"
+    dof: int = 3
+    """The body model: 3 the planar one (the default for pitch-plane BETs), 6 the 6-DOF one
+    (its target has the lateral BET columns where the flight has them; no effects)."""
     max_iter: int = 25
     """Maximum LM iterations per stage (times the stage's iter_factor: 2 for the joint stage)."""
     ftol: float = 1e-5
@@ -515,6 +533,7 @@ class FitOptions:
         tol = {k: v for k, v in (("rtol", self.rtol), ("atol", self.atol)) if v is not None}
         return api.sim_options(
             self.line,
+            dof=self.dof,
             adjoint="forward",
             quantize_command=self.quantize_command,
             command_derivative="frame",
@@ -778,6 +797,7 @@ def model_form_error_scale(
     residual_with: Callable[[dict], np.ndarray],
     e0: np.ndarray,
     forms: Sequence[ModelForm],
+    channels: Sequence[str] | None = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Per residual entry, how much larger than the sensor noise the residual's standard
     deviation is once the model-form terms' output spread is counted: a = sqrt(1 + sum_f de_f^2),
@@ -792,6 +812,7 @@ def model_form_error_scale(
         residual_with: the standardized residual of the model with an alternative, at the point.
         e0: (n_res,) the model's standardized residual at the point.
         forms: the model-form terms (:func:`model_forms_for`).
+        channels: the target's channel names (the residual's blocks); None: :data:`CHANNELS`.
 
     Returns:
         (a, doc): ``a`` (n_res,) >= 1 (1 where an alternative did not solve); ``doc``: per
@@ -805,7 +826,7 @@ def model_form_error_scale(
         spread2 += np.nan_to_num(de, nan=0.0, posinf=0.0, neginf=0.0) ** 2
     a = np.sqrt(1.0 + spread2)
     per = {}
-    for lo, hi, name in residual_blocks(a.size):
+    for lo, hi, name in residual_blocks(a.size, channels):
         f = 1.0 / a[lo:hi]
         per[name] = {"mean_weight_factor": float(f.mean()), "min_weight_factor": float(f.min())}
     return a, {"terms_solved": solved, "channels": per}
@@ -1067,7 +1088,7 @@ def _target_and_problem(flight_or_target, opt: FitOptions, problem: Problem | No
     target = (
         flight_or_target
         if isinstance(flight_or_target, Target)
-        else target_from_flight(flight_or_target)
+        else target_from_flight(flight_or_target, dof=opt.dof)
     )
     return target, problem or make_problem(target, opt)
 
@@ -1335,7 +1356,10 @@ def fit(
         forms = model_forms_for(opt.line)
         opt.say("model-form weights: " + ", ".join(f.name for f in forms))
         err_scale, mf_weights = model_form_error_scale(
-            lambda alt: _variant_residual(problem, alt, u), np.asarray(cur.e), forms
+            lambda alt: _variant_residual(problem, alt, u),
+            np.asarray(cur.e),
+            forms,
+            target.channels,
         )
         n_eval += sum(len(f.alternatives) for f in forms)
         w = w / err_scale
@@ -1406,7 +1430,7 @@ def fit(
             message += " (earlier: " + "; ".join(notes) + ")"
     elif len(notes) > 1:
         message = "; ".join(notes)
-    cov = covariance(cur, w, u, last_free, target.bounds, err_scale)
+    cov = covariance(cur, w, u, last_free, target.bounds, err_scale, target.channels)
     mf = None
     if opt.model_form and cov["names"] and cur.finite() and int(cur.status) == 0:
         opt.say("model-form terms: " + ", ".join(f.name for f in model_forms_for(opt.line)))

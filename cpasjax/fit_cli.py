@@ -27,8 +27,17 @@ from pathlib import Path
 import numpy as np
 
 from .io.atomic import atomic_savefig, atomic_write_json, atomic_write_text
-from .io.inputs import EXIT_BAD_INPUT, EXIT_OK, EXIT_TEXT, ascii_int, run_guarded, short
+from .io.inputs import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    EXIT_TEXT,
+    add_dof_argument,
+    ascii_int,
+    run_guarded,
+    short,
+)
 from .io.inputs import EXIT_FAILED as EXIT_NOT_CONVERGED  # 1: a result that did not converge
+from .sim_cli import _roll_deg, _vector3
 
 FIT_HELP = "fit the nine reconstruction parameters of a flight (staged Levenberg-Marquardt)"
 
@@ -56,6 +65,29 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         help="line model (default auto = lumped: the declared lumped-mass lines; massless, "
         "the paper's simple model, is 2-3x cheaper on standard flights but biased by many "
         "sigma (README 'Coverage') and unstable on backstop_reposition flights)",
+    )
+    add_dof_argument(
+        parser,
+        "the nine parameters fitted to the pitch-plane channels and the lateral columns the "
+        "BET has (roll_deg, yaw_deg, p_dps, r_dps, ay_g, vy_fps), with meta.json's aircraft roll "
+        "and yaw rates and the environment of --wind-fps / --aircraft-roll-deg held; the "
+        "declared model only: --effect none",
+    )
+    parser.add_argument(
+        "--wind-fps",
+        type=_vector3,
+        default=None,
+        metavar="X,Y,Z",
+        help="known steady wind (air-mass velocity over the ground), ft/s, aircraft-carried "
+        "axes x forward, y right, z down, held in the fit (default none; a lateral y needs "
+        "--dof 6)",
+    )
+    parser.add_argument(
+        "--aircraft-roll-deg",
+        type=_roll_deg,
+        default=0.0,
+        metavar="PHI",
+        help="known aircraft roll at release, deg, + right wing down (default 0; needs --dof 6)",
     )
     parser.add_argument(
         "--max-iter",
@@ -146,14 +178,49 @@ def add_data_selection_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def target_of(args: argparse.Namespace, flight):
-    """The fit target of ``flight`` under ``--stride`` / ``--t-range``."""
-    from cpasjax import fit as F
+    """The fit target of ``flight`` under ``--stride`` / ``--t-range`` and, with ``--dof``,
+    ``--wind-fps`` / ``--aircraft-roll-deg`` (the known environment, held in the fit).
 
-    return F.target_from_flight(
+    Arguments:
+        args: the parsed command line.
+        flight: the loaded :class:`~cpasjax.io.flight.Flight`.
+
+    Returns:
+        The :class:`~cpasjax.inference.problem.Target`.
+
+    Raises:
+        DataError: a lateral wind or an aircraft roll with ``--dof 3``, naming the option.
+    """
+    import dataclasses
+
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from cpasjax import config
+    from cpasjax import fit as F
+    from cpasjax.errors import DataError
+
+    dof = int(getattr(args, "dof", 3) or 3)
+    target = F.target_from_flight(
         flight,
         stride=int(getattr(args, "stride", 1) or 1),
         t_range_s=getattr(args, "t_range", None),
+        dof=dof,
     )
+    wind = getattr(args, "wind_fps", None)
+    roll = float(getattr(args, "aircraft_roll_deg", 0.0) or 0.0)
+    if wind is None and not roll:
+        return target
+    cond = config.with_wind(target.conditions, wind_fps=wind)
+    if roll:
+        cond = eqx.tree_at(lambda c: c.aircraft_roll_deg, cond, jnp.asarray(roll))
+    if dof == 3:
+        try:
+            config.check_planar(cond)
+        except ValueError as exc:
+            opt = "--aircraft-roll-deg" if "roll" in str(exc) else "--wind-fps"
+            raise DataError(opt, None, str(exc), "--dof 6, or no lateral input") from None
+    return dataclasses.replace(target, conditions=cond)
 
 
 def data_selection(args: argparse.Namespace, target) -> dict:
@@ -250,6 +317,12 @@ _LABELS = {
     "vx_fps": "vx, ft/s",
     "vz_fps": "vz, ft/s",
     "line_load_lbf": "line load, lbf",
+    "roll_deg": "roll, deg",
+    "yaw_deg": "yaw, deg",
+    "p_dps": "roll rate, deg/s",
+    "r_dps": "yaw rate, deg/s",
+    "ay_g": "ay, g",
+    "vy_fps": "vy, ft/s",
 }
 _EVENT_SHORT = {
     "first_motion_s": "FM",
@@ -314,6 +387,7 @@ def make_plots(
     chans = ["pitch_deg", "q_dps", "ax_g", "az_g"]
     if tg.line_load_instrumented:
         chans.append("line_load_lbf")
+    chans += [c for c in tg.channels if c in F.LATERAL_CHANNELS]
     # an overlay per channel with its residual (model - BET, channel units) in a panel under it
     fig, axes = plt.subplots(
         2 * len(chans),
@@ -324,7 +398,7 @@ def make_plots(
     )
     for k, c in enumerate(chans):
         ax, rax = axes[2 * k], axes[2 * k + 1]
-        i = F.CHANNELS.index(c)
+        i = tg.channels.index(c)
         m = tg.present[i, :n]
         ax.plot(t[m], tg.values[i, :n][m], ".", ms=2, color="0.3", label="BET")
         if st is not None:
@@ -355,7 +429,7 @@ def make_plots(
     sysm = api.system()
     pb = np.asarray(sysm.pitch_box_deg, dtype=float)
     rb = np.asarray(sysm.rate_box_dps, dtype=float)
-    ip, iq = F.CHANNELS.index("pitch_deg"), F.CHANNELS.index("q_dps")
+    ip, iq = tg.channels.index("pitch_deg"), tg.channels.index("q_dps")
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
     m = tg.present[ip, :n] & tg.present[iq, :n]
     ax.plot(tg.values[ip, :n][m], tg.values[iq, :n][m], ".", ms=2, color="0.3", label="BET")
@@ -393,11 +467,12 @@ def make_plots(
     plt.close(fig)
     files.append(("Pitch vs pitch rate with the separation logic window", "phase.png"))
 
-    fit_chans = [c for c in F.CHANNELS if c != "line_load_lbf" or tg.line_load_instrumented]
-    wj = F.stage_weights(tg, "joint")[: len(F.CHANNELS) * len(tg.t_s)].reshape(len(F.CHANNELS), -1)
+    fit_chans = [c for c in tg.channels if c != "line_load_lbf" or tg.line_load_instrumented]
+    n_ch = len(tg.channels)
+    wj = F.stage_weights(tg, "joint")[: n_ch * len(tg.t_s)].reshape(n_ch, -1)
     fig, axes = plt.subplots(len(fit_chans), 1, figsize=(9, 1.7 * len(fit_chans)), sharex=True)
     for ax, c in zip(axes, fit_chans, strict=True):
-        i = F.CHANNELS.index(c)
+        i = tg.channels.index(c)
         m = tg.present[i, :n] & fin.valid[:n]
         r = (fin.channels[i, :n] - tg.values[i, :n]) / tg.sigma[i, :n]
         used = m & (wj[i, :n] > 0)
@@ -706,6 +781,13 @@ def run_fit(args: argparse.Namespace) -> int:
         raise cj.DataError("--max-iter", None, f"is {args.max_iter}", "an integer >= 0")
     line = cj.api.resolve_line(args.line, flight.configuration)
     effect = args.effect
+    dof = int(getattr(args, "dof", 3) or 3)
+    if dof == 6 and effect not in ("auto", "none"):
+        raise cj.DataError(
+            "--effect", None, f"{short(effect)} with --dof 6 (effects are planar)", "--effect none"
+        )
+    if dof == 6:
+        effect = "none"
     if effect == "auto":
         from cpasjax.close_loop import EVIDENCE_EFFECT
 
@@ -727,7 +809,7 @@ def run_fit(args: argparse.Namespace) -> int:
         if free is not None:
             raise cj.DataError("--free", None, "cannot be combined with --effect", "one of them")
         return run_effect_fit(args, target, start, line)
-    opt = F.FitOptions(**_option_kwargs(args, line))
+    opt = F.FitOptions(**_option_kwargs(args, line), dof=dof)
     multi = None
     if starts > 1:
         multi = F.multistart(
@@ -738,7 +820,19 @@ def run_fit(args: argparse.Namespace) -> int:
         result = F.fit(target, start=start, free=free, options=opt)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = result.to_dict() | {"line": line, "data_selection": data_selection(args, target)}
+    doc = result.to_dict() | {
+        "line": line,
+        "dof": dof,
+        "channels": list(target.channels),
+        "data_selection": data_selection(args, target),
+    }
+    if dof == 6 or args.wind_fps or args.aircraft_roll_deg:
+        doc["environment"] = {
+            "wind_fps": [float(v) for v in np.asarray(target.conditions.wind_fps)],
+            "aircraft_roll_deg": float(target.conditions.aircraft_roll_deg),
+            "aircraft_roll_rate": flight.aircraft_roll_rate is not None and dof == 6,
+            "aircraft_yaw_rate": flight.aircraft_yaw_rate is not None and dof == 6,
+        }
     if multi is not None:
         doc["multistart"] = multi.to_dict()
     profile = None
@@ -758,6 +852,9 @@ def run_fit(args: argparse.Namespace) -> int:
             + (["--params", args.params] if args.params else [])
             + (["--free", args.free] if args.free else [])
             + ["--line", args.line, "--max-iter", args.max_iter]
+            + (["--dof", dof] if dof != 3 else [])
+            + (["--wind-fps", ",".join(f"{v:g}" for v in args.wind_fps)] if args.wind_fps else [])
+            + (["--aircraft-roll-deg", args.aircraft_roll_deg] if args.aircraft_roll_deg else [])
         )
     )
     write_text_atomic(

@@ -90,12 +90,12 @@ class FinerModel:
 
         Returns:
             (sol, ev): the simulator's Solution and a ``fit.Evaluation`` with ``e`` and ``jac``
-            None, ``channels`` (C, N) in ``fit.CHANNELS`` order, ``valid`` (N,), ``events``
+            None, ``channels`` (C, N) in ``target.channels`` order, ``valid`` (N,), ``events``
             (E,) s t-RC in ``fit.EVENTS`` order, ``status`` and ``steps`` (ints).
         """
         sim = self.simulator(target.configuration)
         sol = jax.block_until_ready(sim(truth, target.conditions, target.t_s, effects=effects))
-        channels = np.stack([np.asarray(sol.channels[c], dtype=float) for c in fit.CHANNELS])
+        channels = np.stack([np.asarray(sol.channels[c], dtype=float) for c in target.channels])
         events = np.array([float(sol.events[k]) for k in fit.EVENTS])
         return sol, fit.Evaluation(
             e=None,

@@ -37,6 +37,7 @@ def covariance(
     free: np.ndarray,
     bounds: Bounds,
     error_scale: np.ndarray | None = None,
+    channels: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Covariance of the free parameters at ``u``, in physical units.
 
@@ -60,6 +61,8 @@ def covariance(
         bounds: the physical bounds that map ``u`` to the parameters
             (:func:`~cpasjax.inference.space.to_physical`).
         error_scale: (n_res,) >= 1, or None (the weights are the stage weights).
+        channels: the target's channel names (:attr:`~cpasjax.inference.problem.Target.channels`,
+            the residual's blocks); None: the planar :data:`~cpasjax.inference.problem.CHANNELS`.
 
     Returns:
         dict: :func:`covariance_of`'s entries over the p free parameters (``names``, ``cov``
@@ -93,7 +96,7 @@ def covariance(
         return out
     D = dphysical_du(u, bounds)[idx]
     Jx = (w[:, None] * ev.jac[:, idx]) / D[None, :]  # d(w e)/dx
-    core = covariance_of(Jx, w, ev.e, names, error_scale)
+    core = covariance_of(Jx, w, ev.e, names, error_scale, channels)
     corr = core["corr"]
     sig = np.array([core["sigma"][k] for k in names])
     scale = np.linalg.norm(Jx, axis=0)
@@ -133,6 +136,7 @@ def covariance_of(
     e: np.ndarray,
     names: Sequence[str],
     error_scale: np.ndarray | None = None,
+    channels: Sequence[str] | None = None,
 ) -> dict:
     """The one covariance of a fit's coordinates (reconstruction and close-the-loop alike).
 
@@ -150,6 +154,7 @@ def covariance_of(
             events: :func:`cpasjax.inference.problem.residual_blocks`).
         names: (p,) the coordinates' names, column order of ``Jx``.
         error_scale: (n_res,) ``a`` >= 1 as above, or None (the weights are the stage weights).
+        channels: the residual's channel blocks, as :func:`covariance`.
 
     Returns:
         dict: ``names`` (list); ``cov`` (p, p) / ``sigma`` (name -> float): the output-error
@@ -165,7 +170,8 @@ def covariance_of(
     if error_scale is not None:
         a = np.asarray(error_scale, dtype=float)
         w, e = w * a, np.asarray(e, dtype=float) / a
-    oe = uncertainty.output_error_covariance(Jx, w, e, residual_blocks(e.size), len(names))
+    blocks = residual_blocks(e.size, channels)
+    oe = uncertainty.output_error_covariance(Jx, w, e, blocks, len(names))
     cov, cov_white = oe["cov"], oe["cov_white"]
     sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
     sig_white = np.sqrt(np.maximum(np.diag(cov_white), 0.0))

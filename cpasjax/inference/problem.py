@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,7 +19,7 @@ from .. import api
 from ..config import Conditions, Params
 from ..errors import DataError
 from ..exported import cached_jit
-from ..io.flight import Flight
+from ..io.flight import BET_LATERAL_COLUMNS, LATERAL_SIGMA_LIKE, Flight
 from ..model.simulate import FRAME_S, SimOptions, Simulator
 from .space import (
     Bounds,
@@ -28,8 +28,17 @@ from .space import (
     to_physical,
 )
 
-#: Fitted BET channels, in residual order.
+#: Fitted BET channels, in residual order (the planar fit's; a 6-DOF target appends the lateral
+#: columns its BET has: :data:`LATERAL_CHANNELS`, :attr:`Target.channels`).
 CHANNELS = ("pitch_deg", "q_dps", "ax_g", "az_g", "vx_fps", "vz_fps", "line_load_lbf")
+
+#: The optional lateral BET columns a 6-DOF fit uses where the flight has them, in residual
+#: order after :data:`CHANNELS` (io.flight.BET_LATERAL_COLUMNS).
+LATERAL_CHANNELS = BET_LATERAL_COLUMNS
+
+#: The in-plane channel whose meta.json sigma a lateral column takes where meta.json gives it
+#: none (``sensors.<column>.sigma`` is optional for the lateral columns).
+LATERAL_SIGMA_FROM = LATERAL_SIGMA_LIKE
 
 
 #: Fitted event times (meta.json names), in residual order. ramp_clear_s is 0 by definition.
@@ -64,8 +73,9 @@ def trace_count() -> int:
 class Target:
     """What a fit matches: BET-like channels on a fixed padded grid plus event times.
 
-    Arrays are ``(len(CHANNELS), N_FRAMES_PAD)`` / ``(len(EVENTS),)``; ``present`` is False where
+    Arrays are ``(len(channels), N_FRAMES_PAD)`` / ``(len(EVENTS),)``; ``present`` is False where
     a value is missing, outside the window, in the padding, or a channel is not fitted.
+    ``channels`` is :data:`CHANNELS` (then, for a 6-DOF target, the lateral columns of its BET).
     """
 
     test_id: str
@@ -104,10 +114,26 @@ class Target:
     """Physical bounds of the nine parameters (t_inflation_s around the observed bag strip)."""
     synthetic: bool = False
     """Made by :func:`target_from_evaluation` / :func:`synthetic_target` (not measured)."""
+    channels: tuple[str, ...] = CHANNELS
+    """Channel names of the rows of ``values`` / ``sigma`` / ``present``: :data:`CHANNELS`,
+    then on a 6-DOF target the lateral ones (:data:`LATERAL_CHANNELS`) its BET has."""
+    dof: int = 3
+    """The model the target is for: 3 (planar) or 6 (its conditions carry the aircraft's roll
+    and yaw rates; its channels may include lateral ones)."""
 
     def channel(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(time, values, present) of a channel on the real (unpadded) frames."""
-        i = CHANNELS.index(name)
+        """(time, values, present) of a channel on the real (unpadded) frames.
+
+        Arguments:
+            name: a channel of :attr:`channels`.
+
+        Returns:
+            (t_s (n,), values (n,), present (n,)), on the target's real frames.
+
+        Raises:
+            ValueError: ``name`` is not one of the target's channels.
+        """
+        i = self.channels.index(name)
         n = self.n_frames
         return self.t_s[:n], self.values[i, :n], self.present[i, :n]
 
@@ -124,12 +150,19 @@ def target_from_flight(
     window_end_margin_s: float = 0.2,
     line_load_floor_lbf: float = 100.0,
     event_sigma_s: float = 0.01,
+    dof: int = 3,
 ) -> Target:
     """The fit target of a flight folder: BET channels, meta.json sigmas, observed events.
 
     ``stride``: every stride-th BET frame; ``t_range_s`` (A, B): only frames with A <= t <= B
     (s, t-RC; the observed event times stay in the target, the simulation still starts at
-    first motion). A BET of more than :data:`N_FRAMES_PAD` frames needs one of them."""
+    first motion). A BET of more than :data:`N_FRAMES_PAD` frames needs one of them.
+    ``dof`` 6: the target of a 6-DOF fit: the conditions with the aircraft's roll and yaw rates
+    (:func:`cpasjax.api.conditions_from_flight`) and, after :data:`CHANNELS`, the lateral
+    columns the BET has (their sigma ``sensors.<column>.sigma``, or the in-plane one of
+    :data:`LATERAL_SIGMA_FROM`)."""
+    if dof not in (3, 6):
+        raise DataError("--dof", None, f"is {dof!r}", "3 (planar) or 6")
     fl = api.as_flight(flight)
     bet = fl.bet
     if int(stride) < 1:
@@ -169,11 +202,14 @@ def target_from_flight(
     window = (float(t[0]), float(t_hi))
     in_win = np.zeros(N_FRAMES_PAD, dtype=bool)
     in_win[:n] = t <= t_hi + 1e-9
-    C = len(CHANNELS)
+    channels = CHANNELS
+    if dof == 6:
+        channels = CHANNELS + tuple(c for c in LATERAL_CHANNELS if c in bet.columns)
+    C = len(channels)
     values = np.full((C, N_FRAMES_PAD), np.nan)
     sigma = np.ones((C, N_FRAMES_PAD))
     present = np.zeros((C, N_FRAMES_PAD), dtype=bool)
-    for i, name in enumerate(CHANNELS):
+    for i, name in enumerate(channels):
         v = np.asarray(bet.values[name], dtype=float)[sel]
         m = np.asarray(bet.mask[name], dtype=bool)[sel]
         if name == "line_load_lbf":
@@ -182,7 +218,8 @@ def target_from_flight(
             frac = float(fl.sensors.get("line_load_lbf_sigma_fraction", 0.01))
             s = _line_load_sigma(v, frac, line_load_floor_lbf)
         else:
-            s = np.full(n, float(fl.sensors[name]))
+            own = fl.sensors.get(name)
+            s = np.full(n, float(fl.sensors[LATERAL_SIGMA_FROM[name]] if own is None else own))
         values[i, :n] = v
         sigma[i, :n] = np.where(s > 0, s, 1.0)
         present[i, :n] = m & in_win[:n] & (s > 0)
@@ -193,7 +230,8 @@ def target_from_flight(
         if name in ev and np.isfinite(ev[name]):
             ev_obs[j] = ev[name]
             ev_present[j] = True
-    cond = api.conditions_from_flight(fl)  # fixed table lengths (config.DENSITY_ROWS, RATE_ROWS)
+    # fixed table lengths (config.DENSITY_ROWS, RATE_ROWS)
+    cond = api.conditions_from_flight(fl, dof=dof)
     return Target(
         test_id=fl.test_id,
         configuration=fl.configuration,
@@ -215,6 +253,52 @@ def target_from_flight(
         conditions=cond,
         nominal=api.nominal_params_for(fl),
         bounds=default_bounds(float(ev["bag_strip_s"])),
+        channels=channels,
+        dof=dof,
+    )
+
+
+def with_lateral_channels(
+    target: Target, channels: Sequence[str] = LATERAL_CHANNELS, sigma: Mapping | None = None
+) -> Target:
+    """A 6-DOF target with lateral channels that the flight's BET does not have, as a template
+    for a synthetic 6-DOF flight (:func:`cpasjax.fit.synthetic_target` fills in the data).
+
+    Arguments:
+        target: a target made with ``dof=6`` (:func:`target_from_flight`).
+        channels: lateral channels to add (of :data:`LATERAL_CHANNELS`, not already there).
+        sigma: channel -> 1-sigma noise in its unit; default the in-plane channel's of
+            :data:`LATERAL_SIGMA_FROM` (frame by frame).
+
+    Returns:
+        The target with ``channels`` appended: no data (NaN), present on the frames where
+        ``pitch_deg`` is.
+
+    Raises:
+        ValueError: a planar target, or a channel that is not lateral or is already there.
+    """
+    if target.dof != 6:
+        raise ValueError("lateral channels need a 6-DOF target: target_from_flight(..., dof=6)")
+    sigma = dict(sigma or {})
+    add = [c for c in channels]
+    for c in add:
+        if c not in LATERAL_CHANNELS or c in target.channels:
+            raise ValueError(
+                f"{c!r} is not a lateral channel the target lacks ({', '.join(LATERAL_CHANNELS)})"
+            )
+    ip = target.channels.index("pitch_deg")
+    rows_v, rows_s, rows_p = [], [], []
+    for c in add:
+        like = target.sigma[target.channels.index(LATERAL_SIGMA_FROM[c])]
+        rows_s.append(np.full_like(like, float(sigma[c])) if c in sigma else like.copy())
+        rows_v.append(np.full(target.t_s.shape, np.nan))
+        rows_p.append(target.present[ip].copy())
+    return dataclasses.replace(
+        target,
+        channels=tuple(target.channels) + tuple(add),
+        values=np.vstack([target.values, *rows_v]),
+        sigma=np.vstack([target.sigma, *rows_s]),
+        present=np.vstack([target.present, *rows_p]),
     )
 
 
@@ -243,6 +327,8 @@ class Problem(eqx.Module):
     """(9,) lower physical bounds of the parameters (PARAM_NAMES order, PARAM_UNITS)."""
     hi: Any
     """(9,) upper physical bounds."""
+    channels: tuple[str, ...] = eqx.field(static=True, default=CHANNELS)
+    """The target's channel names, residual order (:attr:`Target.channels`)."""
 
     @property
     def bounds(self) -> Bounds:
@@ -253,6 +339,12 @@ class Problem(eqx.Module):
 def make_problem(target: Target, sim_options: SimOptions) -> Problem:
     """Bind a target to the shared simulator of its configuration (``sim_options``: the
     simulator's options; :func:`cpasjax.fit.make_problem` takes them from FitOptions)."""
+    if sim_options.dof != target.dof:
+        raise ValueError(
+            f"the target of {target.test_id} is for dof {target.dof}, the simulator options "
+            f"for dof {sim_options.dof}: make the target with target_from_flight(..., "
+            f"dof={sim_options.dof})"
+        )
     sim = api.make_simulator(target.configuration, sim_options)
     f = lambda a: jnp.asarray(a)  # noqa: E731
     return Problem(
@@ -267,6 +359,7 @@ def make_problem(target: Target, sim_options: SimOptions) -> Problem:
         event_present=f(target.event_present),
         lo=f(target.bounds.lo),
         hi=f(target.bounds.hi),
+        channels=tuple(target.channels),
     )
 
 
@@ -303,7 +396,7 @@ def residual_of_solution(sol, problem: Problem):
     (sim - data) / sigma, INVALID_PENALTY where the simulation is not valid there; then the
     observed events: (t_sim - t_obs) / sigma_t [s / s]. Used by the reconstruction fit and by
     close-the-loop's extended residual alike."""
-    sim = jnp.stack([sol.channels[c] for c in CHANNELS])
+    sim = jnp.stack([sol.channels[c] for c in problem.channels])
     ok = problem.present & sol.valid[None, :] & jnp.isfinite(sim)
     sim0 = jnp.where(ok, sim, 0.0)
     e = jnp.where(
@@ -370,11 +463,30 @@ def evaluate(problem: Problem, u) -> Evaluation:
     return jax.tree_util.tree_map(np.asarray, out)
 
 
-def residual_blocks(n_rows: int) -> list[tuple[int, int, str]]:
-    """Row blocks of a residual vector: each channel's frames (time order), then the events."""
+def residual_blocks(
+    n_rows: int, channels: Sequence[str] | None = None
+) -> list[tuple[int, int, str]]:
+    """Row blocks of a residual vector: each channel's frames (time order), then the events.
+
+    Arguments:
+        n_rows: length of the residual vector (frames channel-major, then :data:`EVENTS`).
+        channels: the target's channel names (:attr:`Target.channels`); None: :data:`CHANNELS`.
+
+    Returns:
+        list of (start, stop, name): one block per channel, then ``"events"``.
+
+    Raises:
+        ValueError: ``n_rows`` is not a whole number of frames per channel plus the events.
+    """
+    channels = tuple(CHANNELS if channels is None else channels)
     n_ev = len(EVENTS)
-    n_t = (n_rows - n_ev) // len(CHANNELS)
-    blocks = [(i * n_t, (i + 1) * n_t, c) for i, c in enumerate(CHANNELS)]
+    n_t, rest = divmod(n_rows - n_ev, len(channels))
+    if rest or n_t < 1:
+        raise ValueError(
+            f"a residual of {n_rows} rows is not {len(channels)} channels of equal length plus "
+            f"{n_ev} events: pass the target's channels ({', '.join(channels)} given)"
+        )
+    blocks = [(i * n_t, (i + 1) * n_t, c) for i, c in enumerate(channels)]
     return blocks + [(n_rows - n_ev, n_rows, "events")]
 
 

@@ -86,12 +86,12 @@ def rms(target: Target, ev: Evaluation) -> dict[str, float]:
         ev: an evaluation on the same grid (``channels`` (C, N_FRAMES_PAD), ``valid``).
 
     Returns:
-        dict: channel name (:data:`CHANNELS`; ``line_load_lbf`` only where
+        dict: channel name (``target.channels``; ``line_load_lbf`` only where
         ``target.line_load_instrumented``) -> RMS in its unit over the frames where the data
         are present and the simulation is valid and finite (NaN where there is none).
     """
     out = {}
-    for i, c in enumerate(CHANNELS):
+    for i, c in enumerate(target.channels):
         if c == "line_load_lbf" and not target.line_load_instrumented:
             continue
         ok = target.present[i] & ev.valid & np.isfinite(ev.channels[i])

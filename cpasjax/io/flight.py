@@ -141,6 +141,16 @@ SIGMA_RANGES = {
     "x_ft": (0.0, 500.0),
     "alt_ft": (0.0, 500.0),
 }
+#: The optional sigmas of the lateral columns (``sensors.<column>.sigma``) take the range of
+#: the in-plane column named here (and, where absent, a 6-DOF fit uses that column's sigma).
+LATERAL_SIGMA_LIKE = {
+    "roll_deg": "pitch_deg",
+    "yaw_deg": "pitch_deg",
+    "p_dps": "q_dps",
+    "r_dps": "q_dps",
+    "ay_g": "az_g",
+    "vy_fps": "vz_fps",
+}
 #: Noise as a fraction of reading (line load, loads.csv): (0, 0.5] [0.01].
 SIGMA_FRACTION_MAX = 0.5
 #: Plausible range of each CSV column (lo, hi, unit) [shipped min .. max in the comments].
@@ -853,6 +863,12 @@ def _parse_sensors(s: _Obj, line_load: bool, has_loads: bool) -> dict[str, float
         sigma = s.obj(col).number("sigma", unit)
         _in_range(f, s.key(f"{col}.sigma"), sigma, *SIGMA_RANGES[col], unit, lo_open=True)
         out[col] = sigma
+    for col, like in LATERAL_SIGMA_LIKE.items():  # optional: a 6-DOF fit's lateral columns
+        if col in s.raw:
+            unit = _unit_of(col)
+            sigma = s.obj(col).number("sigma", unit)
+            _in_range(f, s.key(f"{col}.sigma"), sigma, *SIGMA_RANGES[like], unit, lo_open=True)
+            out[col] = sigma
     if line_load or "line_load_lbf" in s.raw:
         key = s.key("line_load_lbf.sigma_fraction_of_reading")
         frac = s.obj("line_load_lbf").number("sigma_fraction_of_reading", "fraction of reading")

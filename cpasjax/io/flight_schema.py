@@ -148,6 +148,18 @@ def meta_json_schema() -> dict[str, Any]:
                 }
                 for col, (lo, hi) in F.SIGMA_RANGES.items()
             },
+            **{
+                col: {
+                    "type": "object",
+                    "description": f"optional (6-DOF fits; default the {like} sigma)",
+                    "properties": {
+                        "sigma": _num(*F.SIGMA_RANGES[like], lo_open=True, unit=F._unit_of(col)),
+                        "source": {"type": "string"},
+                    },
+                    "required": ["sigma"],
+                }
+                for col, like in F.LATERAL_SIGMA_LIKE.items()
+            },
             "line_load_lbf": {
                 "type": "object",
                 "properties": {"sigma_fraction_of_reading": frac, "source": {"type": "string"}},
