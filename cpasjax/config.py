@@ -28,7 +28,18 @@ IN_PER_FT = 12.0
 
 
 def load_reference(path=None) -> dict[str, Any]:
-    """The reference configuration (package data copy of cpas_reference.json) as a dict."""
+    """The reference configuration (package data copy of cpas_reference.json) as a dict.
+
+    Arguments:
+        path: a reference JSON file to read instead; None (default): the package's copy.
+
+    Returns:
+        dict: the parsed JSON (a new dict on every call).
+
+    Raises:
+        DataError: the text is not valid JSON.
+        OSError: ``path`` cannot be opened or read (e.g. FileNotFoundError).
+    """
     if path is None:
         text = resources.files("cpasjax").joinpath("data/cpas_reference.json").read_text()
         name = "cpasjax/data/cpas_reference.json"
@@ -68,11 +79,22 @@ class Params(eqx.Module):
 
     def to_dict(self) -> dict[str, float]:
         """The parameters as {name: float}, in :data:`PARAM_NAMES` order and their units
-        (:data:`PARAM_UNITS`)."""
+        (:data:`PARAM_UNITS`).
+
+        Returns:
+            dict: parameter name -> Python float (the parameters must be concrete scalars).
+        """
         return {k: float(getattr(self, k)) for k in PARAM_NAMES}
 
     def replace(self, **kw) -> Params:
         """A copy with the parameters given by keyword replaced (values as float arrays).
+
+        Arguments:
+            kw: parameter name (:data:`PARAM_NAMES`) -> new value in its unit
+                (:data:`PARAM_UNITS`): a number or array.
+
+        Returns:
+            A new :class:`Params`, every leaf (replaced or kept) as a float jnp array.
 
         Raises:
             KeyError: a name that is not one of :data:`PARAM_NAMES`.
@@ -91,6 +113,9 @@ class Params(eqx.Module):
             d: parameter name -> value, in the parameter's unit (:data:`PARAM_UNITS`).
             base: the values of the parameters not in ``d``.
             source: the file or option named in errors.
+
+        Returns:
+            A new :class:`Params` (:meth:`replace`).
 
         Raises:
             DataError: an unknown name, or a value that is not a finite number (bools refused).
@@ -248,6 +273,17 @@ class System(eqx.Module):
         slug ft^2; line constants by Eqs. 13-14, 16, 19-21, per ft) and sets the constants the file
         does not hold (lumped-mass damping ratio 0.3, friction reference speed 0.5 ft/s, hand-over
         duration 1.2 s, release at 0.5 x weight).
+
+        Arguments:
+            ref: the reference dict (as :func:`load_reference` returns it); None (default):
+                :func:`load_reference` of the package's copy.
+
+        Returns:
+            The :class:`System`.
+
+        Raises:
+            DataError: an optional yaw-plane table (``aerodynamics.<body>_yaw_plane``) that is
+                unreadable or not a table over -180..180 deg.
         """
         ref = load_reference() if ref is None else ref
         mp, geo, aero = ref["mass_properties"], ref["geometry"], ref["aerodynamics"]
@@ -384,12 +420,23 @@ class Conditions(eqx.Module):
     configuration: str = eqx.field(static=True, default="standard")
 
     def mated_mass_slug(self):
-        """Mated mass, slug."""
+        """Mated mass, slug.
+
+        Returns:
+            ``mated_mass_lbm`` / 32.174, same shape (slug).
+        """
         return self.mated_mass_lbm / LBM_PER_SLUG
 
     def density(self, alt_ft):
         """Air density at altitude ``alt_ft`` (ft), slug/ft^3: linear in the day-of-flight table
-        (its end values outside it)."""
+        (its end values outside it).
+
+        Arguments:
+            alt_ft: altitude(s) MSL, ft, any shape.
+
+        Returns:
+            Density, slug/ft^3, the shape of ``alt_ft``.
+        """
         return jnp.interp(alt_ft, self.density_alt_ft, self.density_slug_per_ft3)
 
     def wind_at(self, t_s):
@@ -413,7 +460,14 @@ class Conditions(eqx.Module):
 
     def aircraft_rate_rps(self, t_s):
         """Aircraft pitch rate at ``t_s`` (s, t-RC axis), rad/s: linear in the ``ac_rate_*``
-        table (deg/s), 0 outside it."""
+        table (deg/s), 0 outside it.
+
+        Arguments:
+            t_s: time(s), s t-RC, any shape.
+
+        Returns:
+            Pitch rate q, rad/s (nose up +), the shape of ``t_s``.
+        """
         q = jnp.interp(t_s, self.ac_rate_t_rc_s, self.ac_rate_dps, left=0.0, right=0.0)
         return jnp.radians(q)
 
@@ -458,7 +512,20 @@ def conditions_from_table1(
     aircraft_rate=None,
     bag_strip_s: float = -2.5,
 ) -> Conditions:
-    """Conditions for a reference test (Table 1 row) with optional day-of-flight tables."""
+    """Conditions for a reference test (Table 1 row) with optional day-of-flight tables.
+
+    Arguments:
+        ref: the reference dict (:func:`load_reference`).
+        test_id: a key of ``ref["tests"]`` (e.g. "CDT39").
+        density_table, aircraft_rate, bag_strip_s: as :func:`make_conditions`.
+
+    Returns:
+        The :class:`Conditions` of the test's Table 1 values and configuration.
+
+    Raises:
+        DataError: ``test_id`` is not a test of ``ref``, or its configuration is unknown
+            (:func:`make_conditions`).
+    """
     if test_id not in ref["tests"]:
         raise DataError(
             "cpas_reference.json", f"tests.{test_id}", "unknown test id", ", ".join(ref["tests"])
@@ -483,6 +550,17 @@ def mean_aircraft_rate(ref: dict, altitude_ft: float, first_motion_s: float, fac
     motion.
 
     Returned on the t-RC axis of a flight whose first motion is at ``first_motion_s``.
+
+    Arguments:
+        ref: the reference dict (:func:`load_reference`).
+        altitude_ft: the flight's altitude, ft: above 30000 ft the 35 kft first-motion anchor of
+            the profile, else the 25 kft one.
+        first_motion_s: the flight's first motion, s t-RC (the profile's anchor is moved there).
+        factor: scale of the profile's rates (default 1).
+
+    Returns:
+        (t_rc_s, q_dps): numpy arrays (n,), s t-RC and deg/s: a 0 knot 1e-6 s before first
+        motion, the profile's value at first motion, then the profile's knots after it.
     """
     prof = ref["aircraft"]["mean_pitch_rate_profile"]
     anchor = prof["first_motion_anchor_t_rc_s"]["35kft" if altitude_ft > 30000.0 else "25kft"]
@@ -609,6 +687,10 @@ def make_conditions(
             :func:`mean_aircraft_rate` with first motion 0.3 s after ``bag_strip_s``.
         bag_strip_s: bag strip (inflation start), s t-RC.
 
+    Returns:
+        The :class:`Conditions` (float jnp arrays; no wind, no lateral offsets, no aircraft
+        roll or roll / yaw rates).
+
     Raises:
         DataError: an unknown ``configuration``.
     """
@@ -674,6 +756,9 @@ def with_wind(
         gust_start_s: gust start, s t-RC.
         gust_length_s: gust duration, s (>= 0).
 
+    Returns:
+        The new :class:`Conditions` (``cond`` itself where every argument is None).
+
     Raises:
         ValueError: a vector that is not of shape (3,), a non-finite value or a negative gust
             length, naming the field.
@@ -702,7 +787,14 @@ def check_planar(cond: Conditions) -> None:
     (concrete values) has a lateral (y) steady wind or gust, a lateral CPSS CG shift, a lateral
     line-attach offset, an aircraft roll or a non-zero aircraft roll or yaw rate table (the
     planar model takes the wind's x and z components and the aircraft's pitch rate, and ignores
-    the lateral fields; the 6-DOF model takes them all)."""
+    the lateral fields; the 6-DOF model takes them all).
+
+    Arguments:
+        cond: the conditions to check (concrete, not traced, values).
+
+    Raises:
+        ValueError: one of those fields is non-zero, naming it.
+    """
     for name in ("wind_fps", "gust_fps"):
         v = np.asarray(getattr(cond, name), dtype=float)
         if np.any(v[..., 1] != 0.0):
@@ -726,7 +818,19 @@ def check_planar(cond: Conditions) -> None:
 
 
 def nominal_params(ref: dict, altitude_ft: float, test_id: str | None = None, bag_strip_s=-2.5):
-    """Reference nominal parameters: inflation nominals by altitude band, Table 2 aero if known."""
+    """Reference nominal parameters: inflation nominals by altitude band, Table 2 aero if known.
+
+    Arguments:
+        ref: the reference dict (:func:`load_reference`).
+        altitude_ft: the flight's altitude, ft: above 30000 ft the 35 kft inflation nominals
+            (``extraction_parachute.nominal_35kft``), else the 25 kft ones.
+        test_id: a test of ``ref["tests"]`` whose Table 2 aero values are taken; None or an
+            unknown id: the mean over the reference's tests.
+        bag_strip_s: the inflation start ``t_inflation_s``, s t-RC (default -2.5).
+
+    Returns:
+        The :class:`Params` (float jnp scalars).
+    """
     ch = ref["extraction_parachute"]["nominal_35kft" if altitude_ft > 30000.0 else "nominal_25kft"]
     t2 = ref["tests"].get(test_id) if test_id else None
     if t2 is None:  # mean of Table 2 when the test is not one of the seven
@@ -765,7 +869,17 @@ class MassSplit:
 
 
 def mass_split(system: System, cond: Conditions) -> MassSplit:
-    """MODEL.md Sec. 2: PTV fixed; CPSS = Table 1 - PTV; CPSS Iyy by the parallel-axis rule."""
+    """MODEL.md Sec. 2: PTV fixed; CPSS = Table 1 - PTV; CPSS Iyy by the parallel-axis rule.
+
+    Arguments:
+        system: the reference-file constants (PTV mass, Iyy and CG, nominal CPSS CG).
+        cond: the flight's conditions (Table 1 mated mass and Iyy, ``cpss_cg_offset_ft``; the
+            lateral ``cpss_cg_y_ft`` is not taken here).
+
+    Returns:
+        The :class:`MassSplit`: masses slug, pitch inertias about each body's own CG slug ft^2,
+        CGs body-frame [x, z] ft from the CPSS origin (the mated CG the mass-weighted mean).
+    """
     m = cond.mated_mass_lbm / LBM_PER_SLUG
     iyy = cond.mated_iyy_lbm_in2 / LBM_PER_SLUG / IN_PER_FT**2
     m_p = system.ptv_mass_slug

@@ -26,6 +26,15 @@ class DataError(CpasError, ValueError):
         expected: str,
         row: int | None = None,
     ):
+        """The error of ``problem`` at ``file`` / ``field`` / ``row`` (message as above).
+
+        Arguments:
+            file: the file (str or path) the problem is in.
+            field: the field or column, or None.
+            problem: what is wrong.
+            expected: what was expected.
+            row: 1-based line number in the file (header = line 1), or None.
+        """
         self.file = str(file)
         self.field = field
         self.row = row

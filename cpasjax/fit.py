@@ -234,13 +234,35 @@ JUMP_MASK_S = 0.04
 
 def default_line(configuration: str) -> str:
     """Line model the fit uses by default (:func:`cpasjax.api.default_line`, the one rule of
-    every command's ``--line auto``: the declared lumped-mass lines)."""
+    every command's ``--line auto``: the declared lumped-mass lines).
+
+    Arguments:
+        configuration: the flight's configuration ("standard" or "backstop_reposition"); the rule
+            is the same for both.
+
+    Returns:
+        str: the line model name, "lumped".
+    """
     return api.default_line(configuration)
 
 
 def make_problem(target: Target, options: FitOptions | None = None) -> Problem:
     """Bind a target to the shared simulator of its configuration with ``options``' simulator
-    settings (:meth:`FitOptions.sim_options`; default FitOptions())."""
+    settings (:meth:`FitOptions.sim_options`; default FitOptions()).
+
+    Arguments:
+        target: the fit :class:`Target` (data, sigmas, masks, conditions, bounds).
+        options: the fit options whose line model, dof, tolerances and command quantisation set up
+            the simulator (None: ``FitOptions()``).
+
+    Returns:
+        :class:`Problem`: the simulator and the target's data as jax arrays (the argument of
+        :func:`evaluate`).
+
+    Raises:
+        ValueError: the options' ``dof`` is not the target's, or their ``line`` is not "auto",
+            "lumped" or "massless".
+    """
     return _problem.make_problem(target, (options or FitOptions()).sim_options())
 
 
@@ -339,7 +361,15 @@ def _run_cost(r: _StageRun, w_joint: np.ndarray) -> float:
 
 def choose_sequence(costs: Sequence[float]) -> int:
     """Index of the stage sequence to keep from their end costs (inf: failed): the lowest, a
-    later one only where it beats the best so far by :data:`PIPELINE_RTOL` of its cost."""
+    later one only where it beats the best so far by :data:`PIPELINE_RTOL` of its cost.
+
+    Arguments:
+        costs: the joint-weighted end cost of each stage sequence, in run order (inf: the
+            sequence failed).
+
+    Returns:
+        int: the index into ``costs`` of the sequence kept (0 where no later one beats the first).
+    """
     best = 0
     for i, c in enumerate(costs[1:], start=1):
         b = costs[best]
@@ -355,7 +385,16 @@ def _choose_run(runs: Sequence[_StageRun], w_joint: np.ndarray) -> int:
 def sequences_to_run(
     first: Sequence[Stage], alternatives: Sequence[Sequence[Stage]]
 ) -> list[tuple[Stage, ...]]:
-    """``first``, then each alternative sequence not already in the list."""
+    """``first``, then each alternative sequence not already in the list.
+
+    Arguments:
+        first: the main stage sequence (:attr:`FitOptions.stages`).
+        alternatives: further stage sequences (:attr:`FitOptions.alternative_stages`).
+
+    Returns:
+        list of tuples of :class:`Stage`: ``first``, then each alternative that differs from every
+        sequence before it, in the given order.
+    """
     seqs = [tuple(first)]
     for seq in alternatives:
         if tuple(seq) not in seqs:
@@ -370,7 +409,17 @@ def run_sequences(
     say: Callable[[str], None] | None = None,
 ) -> list[Any]:
     """The end state of each stage sequence run from ``start`` by ``step(state, stage)``; a
-    leading run of stages that several sequences share is stepped once."""
+    leading run of stages that several sequences share is stepped once.
+
+    Arguments:
+        sequences: the stage sequences (:func:`sequences_to_run`).
+        start: the state every sequence starts from.
+        step: ``step(state, stage)`` -> the state after running ``stage`` from ``state``.
+        say: takes a line announcing each sequence, when there is more than one (None: silent).
+
+    Returns:
+        list: the end state of each sequence, in the order of ``sequences``.
+    """
     memo: dict[tuple[Stage, ...], Any] = {}
     ends = []
     for k, seq in enumerate(sequences):
@@ -398,7 +447,27 @@ def _phase_of(target: Target) -> np.ndarray:
 
 
 def stage_weights(target: Target, weighting: str = "joint") -> np.ndarray:
-    """Weights multiplying the standardized residual (frames then events) for a stage."""
+    """Weights multiplying the standardized residual (frames then events) for a stage.
+
+    "joint": :data:`CHANNEL_WEIGHTS` per channel (attitudes and body rates times the
+    :data:`ATTITUDE_PHASE_WEIGHTS` of each frame's phase) and :data:`EVENT_WEIGHTS`; "ramp": ax
+    (1), vx (0.5) and line load (1) before the observed ramp clear, and the on-ramp events
+    (:data:`RAMP_EVENTS`); "pitch": pitch and q (1) and az (its channel weight) from the observed
+    ramp clear on, and the confluence release, separation command and physical separation. In
+    every weighting the :data:`JUMP_CHANNELS` frames within :data:`JUMP_MASK_S` of their observed
+    event and the entries not present get 0.
+
+    Arguments:
+        target: the fit :class:`Target` (its channels, frame times, phase times, present masks).
+        weighting: "joint", "ramp" or "pitch" (:attr:`Stage.weighting`).
+
+    Returns:
+        numpy array (len(target.channels) * N_FRAMES_PAD + len(EVENTS),): the weights in residual
+        order (frames channel-major, then the events; :class:`Evaluation`).
+
+    Raises:
+        ValueError: ``weighting`` is not "ramp", "pitch" or "joint".
+    """
     C, N, E = len(target.channels), t_len(target), len(EVENTS)
     ph = _phase_of(target)
     w = np.zeros((C, N))
@@ -439,7 +508,15 @@ def stage_weights(target: Target, weighting: str = "joint") -> np.ndarray:
 
 
 def t_len(target: Target) -> int:
-    """Number of frames of the target's (padded) grid."""
+    """Number of frames of the target's (padded) grid.
+
+    Arguments:
+        target: the fit :class:`Target`.
+
+    Returns:
+        int: the length of ``target.t_s`` (:data:`N_FRAMES_PAD` for a target of
+        :func:`target_from_flight`).
+    """
     return int(target.t_s.shape[0])
 
 
@@ -629,7 +706,29 @@ def levenberg_marquardt(
     only when the scaled gradient and the remaining Gauss-Newton step are below
     ``options.gradient_sigma`` / ``options.step_sigma``).
 
-    ``fun(u)`` returns residual and Jacobian together. Returns (u, evaluation at u, StageResult).
+    ``fun(u)`` returns residual and Jacobian together. Each step is capped at
+    ``options.max_step_u`` per coordinate. An evaluation with a simulator status other than 0, a
+    non-finite residual or Jacobian, or a Jacobian entry above :data:`JAC_MAX` is unusable: a
+    trial there is rejected, a start there ends the stage.
+
+    Arguments:
+        fun: ``fun(u)`` -> the :class:`Evaluation` at the (9,) unconstrained parameters ``u``,
+            PARAM_NAMES order (e.g. :func:`evaluate` of a problem).
+        u0: (9,) the start, unconstrained coordinates of all nine parameters.
+        free: (9,) bool, the parameters moved (the others stay at ``u0``).
+        w: (n_res,) weights of the standardized residual (:func:`stage_weights`).
+        options: the fit options (tolerances, step cap, lambda, progress output).
+        name: the stage's label in the progress lines and the StageResult.
+        start: the evaluation already made at ``u0`` (None: ``fun(u0)`` is called).
+        ftol: the stall threshold, relative cost decrease (None: ``options.ftol``).
+        max_iter: most iterations (None: ``options.max_iter``).
+        strict: hold the end point to the convergence criteria (False: a preparatory stage that
+            stops at the first stall).
+
+    Returns:
+        (u, ev, sr): ``u`` (9,) the end point, unconstrained (the fixed entries as in ``u0``);
+        ``ev`` the :class:`Evaluation` at ``u``; ``sr`` the :class:`StageResult` (costs,
+        iterations, evaluations, convergence, what stopped it).
     """
     ftol = options.ftol if ftol is None else ftol
     max_iter = options.max_iter if max_iter is None else max_iter
@@ -653,7 +752,7 @@ def levenberg_marquardt(
                 "sensitivities"
                 + (
                     " (massless line on a backstop flight: use the lumped line)"
-                    if "lumped" not in str(options.line)
+                    if options.line == "massless"
                     else ""
                 )
             )
@@ -744,7 +843,15 @@ MASSLESS_FORM = ModelForm(
 
 
 def model_forms_for(line: str) -> tuple[ModelForm, ...]:
-    """The model-form terms of a fit with this line model."""
+    """The model-form terms of a fit with this line model.
+
+    Arguments:
+        line: the fit's line model, "lumped" or "massless".
+
+    Returns:
+        tuple of :class:`ModelForm`: :data:`MODEL_FORMS` for "lumped"; for any other value the two
+        contact terms and :data:`MASSLESS_FORM` (the difference to the lumped line).
+    """
     if line == "lumped":
         return MODEL_FORMS
     return (MODEL_FORMS[0], MODEL_FORMS[1], MASSLESS_FORM)
@@ -753,7 +860,22 @@ def model_forms_for(line: str) -> tuple[ModelForm, ...]:
 def variant_problem(problem: Problem, alt: dict) -> tuple[Problem, bool]:
     """``problem`` with its simulator's model replaced by the alternative ``alt`` (a
     :class:`ModelForm` alternative); also whether the state layout (so the compiled function) is
-    unchanged."""
+    unchanged.
+
+    Arguments:
+        problem: the fit's :class:`Problem`.
+        alt: one alternative of a :class:`ModelForm`: :func:`cpasjax.api.variant_system` keyword
+            arguments (``line_nodes_factor``, ``contact_stiffness_factor``,
+            ``contact_damping_factor``) and/or ``line`` (a line model name).
+
+    Returns:
+        (problem, same_layout): the problem with a new simulator of the alternative model (a
+        changed line model gets at least 65,536 solver steps), and True where neither ``line``
+        changes nor ``line_nodes_factor`` is given (the fit's compiled function serves it).
+
+    Raises:
+        ValueError: a factor out of range (:func:`cpasjax.api.variant_system`).
+    """
     alt = dict(alt)
     base = problem.simulator
     line = alt.pop("line", base.options.line)
@@ -834,7 +956,16 @@ def model_form_error_scale(
 
 def consider_shift(J: np.ndarray, dr: np.ndarray, Ainv: np.ndarray | None = None) -> np.ndarray:
     """First-order change of the least-squares estimate when the weighted residual changes by
-    ``dr`` at fixed parameters (J: weighted Jacobian): -(J'J)^-1 J' dr."""
+    ``dr`` at fixed parameters (J: weighted Jacobian): -(J'J)^-1 J' dr.
+
+    Arguments:
+        J: (n, p) the weighted Jacobian of the residual in the fit's coordinates.
+        dr: (n,) the change of the weighted residual.
+        Ainv: (p, p) (J'J)^-1 where already computed (None: the pseudo-inverse, rcond 1e-12).
+
+    Returns:
+        numpy array (p,): the shift of the estimate, in the coordinates of ``J``'s columns.
+    """
     if Ainv is None:
         Ainv = np.linalg.pinv(J.T @ J, rcond=1e-12)
     return -(Ainv @ (J.T @ dr))
@@ -852,7 +983,21 @@ def model_form_covariance(
     """The parameter shift each model-form choice causes at 1 sigma, to first order (the
     least-squares projection of the residual change onto the Jacobian: dx = -(J'J)^-1 J' w de),
     and their sum of outer products, the covariance to add to the data's (a "consider"
-    covariance). One evaluation per alternative at the fit's end point."""
+    covariance). One evaluation per alternative at the fit's end point.
+
+    Arguments:
+        problem: the fit's :class:`Problem`.
+        ev: the :class:`Evaluation` at ``u`` (``e`` (n_res,), ``jac`` (n_res, 9) d e / d u).
+        u: (9,) the end point, unconstrained coordinates, PARAM_NAMES order.
+        free: (9,) bool, the fitted parameters.
+        w: (n_res,) the fit's weights of the residual.
+        bounds: the physical bounds of the reparametrisation.
+        forms: the model-form terms (:func:`model_forms_for`).
+
+    Returns:
+        dict as :func:`model_form_terms` over the free parameters: ``names``, ``cov`` (p, p) in
+        physical units (PARAM_UNITS products) and ``terms``.
+    """
     idx = np.flatnonzero(free)
     return model_form_terms(
         lambda alt: _variant_residual(problem, alt, u),
@@ -876,7 +1021,24 @@ def model_form_terms(
 ) -> dict[str, Any]:
     """:func:`model_form_covariance` for any coordinates z of a fit: ``residual_with(alt)`` the
     standardized residual of the alternative model at the end point, ``J`` the weighted
-    Jacobian in z, ``dx_dz`` the physical scale of each coordinate."""
+    Jacobian in z, ``dx_dz`` the physical scale of each coordinate.
+
+    Arguments:
+        residual_with: ``residual_with(alt)`` -> (n_res,) the standardized residual of the model
+            with the alternative ``alt`` at the end point.
+        e0: (n_res,) the model's standardized residual at the end point.
+        J: (n_res, p) the weighted Jacobian d(w e)/dz.
+        w: (n_res,) the fit's weights of the residual.
+        dx_dz: (p,) d x / d z of each coordinate (physical unit per unit of z).
+        names: (p,) the coordinates' names.
+        forms: the model-form terms.
+
+    Returns:
+        dict: ``names`` (list), ``cov`` (p, p) the sum of the outer products of the 1-sigma
+        physical shifts, and ``terms``: per term its ``description`` and ``shift_at_1_sigma``
+        (name -> float, physical units) or, where a residual change is not finite everywhere (an
+        alternative did not solve), ``error`` (the term left out of ``cov``).
+    """
     Ainv = np.linalg.pinv(J.T @ J, rcond=1e-12)
     cov = np.zeros((len(names), len(names)))
     terms = {}
@@ -896,7 +1058,20 @@ def model_form_terms(
 
 def with_model_form(cov: dict[str, Any], mf: dict[str, Any]) -> dict[str, Any]:
     """``cov`` (from :func:`covariance`) with the model-form covariance added to ``cov`` /
-    ``sigma`` / ``corr``; the data-only output-error sigma kept as ``sigma_output_error``."""
+    ``sigma`` / ``corr``; the data-only output-error sigma kept as ``sigma_output_error``.
+
+    Arguments:
+        cov: the :func:`covariance` dict (``names``, ``cov``, ``sigma``, ``method``, ...).
+        mf: the :func:`model_form_covariance` dict, over the same names.
+
+    Returns:
+        dict: ``cov`` with ``cov`` the sum (p, p), ``sigma`` (name -> float) and ``corr`` (p, p;
+        0 where not finite, diagonal 1) from it, ``sigma_output_error`` the input's ``sigma``, and
+        ``method`` naming the model-form terms; its other entries unchanged.
+
+    Raises:
+        AssertionError: the names of ``mf`` are not those of ``cov``.
+    """
     assert list(mf["names"]) == list(cov["names"])
     total = cov["cov"] + mf["cov"]
     sig = np.sqrt(np.maximum(np.diag(total), 0.0))
@@ -936,7 +1111,27 @@ def synthetic_target(
     reading, floored as in the fit).
 
     Uses the fit's compiled function (no extra compile). Frames where the truth simulation is not
-    valid become missing; events not simulated become absent.
+    valid become missing; events not simulated become absent. ``truth`` is taken through the
+    target's bounds (:func:`to_unconstrained`: a value at or beyond a bound is pulled inside).
+
+    Arguments:
+        target: the template :class:`Target` (grid, sigmas, masks, conditions, bounds).
+        truth: the :class:`Params` that make the data (physical units).
+        seed: seed of the noise.
+        noise: add the noise (False: the exact simulation).
+        options: the fit options that set up the simulator where ``problem`` is None (None:
+            ``FitOptions()``).
+        problem: the problem of ``target`` to simulate with (None: :func:`make_problem`).
+        line_load_fraction: line-load sigma as a fraction of the true reading.
+        line_load_floor_lbf: smallest line-load sigma, lbf.
+
+    Returns:
+        :class:`Target`: the synthetic target (``synthetic`` True, its phase times those of the
+        simulated events).
+
+    Raises:
+        ValueError: the simulation at ``truth`` fails (simulator status not 0), or the options do
+            not fit the target (:func:`make_problem`).
     """
     problem = problem or make_problem(target, options)
     ev = evaluate(problem, to_unconstrained(params_to_vector(truth), target.bounds))
@@ -958,7 +1153,17 @@ def synthetic_target(
 
 
 def uncertainty_doc(unc: Mapping[str, Any]) -> dict[str, Any]:
-    """fit.json "uncertainty" of a fit's uncertainty record (method, lags, model form)."""
+    """fit.json "uncertainty" of a fit's uncertainty record (method, lags, model form).
+
+    Arguments:
+        unc: :attr:`FitResult.uncertainty` (``method``, ``lags``, ``sigma_output_error``,
+            ``model_form``, ``model_form_weights``; a missing key gives None, ``lags`` {}).
+
+    Returns:
+        dict: ``sigma`` (the method), ``sigma_white`` (its definition),
+        ``residual_correlation_lag_frames``, ``sigma_output_error``, ``model_form`` and
+        ``model_form_weights``.
+    """
     return {
         "sigma": unc.get("method"),
         "sigma_white": "s^2 (J^T W J)^-1, residuals assumed independent (a lower bound)",
@@ -1095,7 +1300,16 @@ def _target_and_problem(flight_or_target, opt: FitOptions, problem: Problem | No
 
 def frame_consistent(ev: Evaluation) -> bool:
     """Whether the command frame of ``ev`` is the logic's: its window entry falls in the frame
-    before it (always, unless the frame was held)."""
+    before it (always, unless the frame was held).
+
+    Arguments:
+        ev: an :class:`Evaluation` (its ``frames``: (2,) the command and window-entry times in
+            avionics frames after ramp clear).
+
+    Returns:
+        bool: True where the command frame is the first frame at or after the window entry, or
+        where ``ev`` has no ``frames``; False where the entry is not finite or falls elsewhere.
+    """
     if ev.frames is None:
         return True
     n_cmd, rel = (float(x) for x in np.asarray(ev.frames))
@@ -1104,7 +1318,16 @@ def frame_consistent(ev: Evaluation) -> bool:
 
 def with_command_frame(problem, frame: float | None):
     """``problem`` (anything with ``.conditions``) with the separation command held at
-    ``frame`` (frames after ramp clear; None: the logic's). Same compiled functions."""
+    ``frame`` (frames after ramp clear; None: the logic's). Same compiled functions.
+
+    Arguments:
+        problem: a :class:`Problem` (or any pytree with ``conditions.command_frame``).
+        frame: the held command frame, 100 Hz avionics frames after ramp clear (None: NaN, the
+            separation logic's own frame).
+
+    Returns:
+        a copy of ``problem`` with ``conditions.command_frame`` set.
+    """
     val = jnp.asarray(np.nan if frame is None else float(frame), dtype=float)
     return eqx.tree_at(lambda p: p.conditions.command_frame, problem, val)
 
@@ -1126,7 +1349,15 @@ class FrameSearch:
 
 def command_frame(ev: Evaluation) -> int | None:
     """The separation command's avionics frame after ramp clear of ``ev`` (None where unknown):
-    the piece of the piecewise-smooth cost the evaluation lies on."""
+    the piece of the piecewise-smooth cost the evaluation lies on.
+
+    Arguments:
+        ev: an :class:`Evaluation`.
+
+    Returns:
+        int or None: ``ev.frames[0]`` rounded; None where ``ev`` has no ``frames`` or it is not
+        finite.
+    """
     if ev.frames is None or not np.isfinite(float(np.asarray(ev.frames)[0])):
         return None
     return int(round(float(np.asarray(ev.frames)[0])))
@@ -1134,7 +1365,16 @@ def command_frame(ev: Evaluation) -> int | None:
 
 def observed_command_frame(ev: Evaluation, observed_command_s: float | None) -> int | None:
     """The avionics frame of the observed separation command (s t-RC) counted from the
-    simulated ramp clear of ``ev`` (None where either is unknown)."""
+    simulated ramp clear of ``ev`` (None where either is unknown).
+
+    Arguments:
+        ev: an :class:`Evaluation` (its simulated ``events``, :data:`EVENTS` order, s t-RC).
+        observed_command_s: the observed separation command time, s t-RC (None: not observed).
+
+    Returns:
+        int or None: round((observed - simulated ramp clear) / FRAME_S); None where the observed
+        time is None or not finite, ``ev`` has no events, or its ramp clear is not finite.
+    """
     if observed_command_s is None or ev.events is None or not np.isfinite(observed_command_s):
         return None
     rc = float(np.asarray(ev.events)[EVENTS.index("ramp_clear_s")])
@@ -1143,7 +1383,15 @@ def observed_command_frame(ev: Evaluation, observed_command_s: float | None) -> 
 
 def observed_command_s(target) -> float | None:
     """The observed separation command time (s t-RC; None where not observed) of a Target or
-    Problem (anything with ``event_obs_s`` / ``event_present``)."""
+    Problem (anything with ``event_obs_s`` / ``event_present``).
+
+    Arguments:
+        target: a :class:`Target` or :class:`Problem` (``event_obs_s``, s t-RC, and
+            ``event_present``, (E,) in :data:`EVENTS` order).
+
+    Returns:
+        float or None: the time, s t-RC.
+    """
     j = EVENTS.index("separation_command_s")
     return float(target.event_obs_s[j]) if bool(target.event_present[j]) else None
 
@@ -1171,8 +1419,23 @@ def frame_search(
     observed command than with its own logic's is reported, the entry frame beside it). The
     second case is what a finer truth gives: on a synthetic tip-off flight from the finer model
     the fitting model's logic, at its best fit, commands another frame than the truth's.
-    ``refit(transform, state) -> (state, ev, cost, message)``, ``transform(problem)`` holding
-    the frame. Returns (state, ev, cost, FrameSearch).
+    The observed command's frame, where within ``max_frames`` and not tried on the way, is also
+    tried.
+
+    Arguments:
+        refit: ``refit(transform, state) -> (state, ev, cost, message)``: the refit from
+            ``state`` on ``transform(problem)``, the problem with the frame held.
+        state: the converged fit's state (returned where no held frame is taken).
+        ev: the converged fit's :class:`Evaluation` (its ``frames`` give n).
+        cost: its cost.
+        max_frames: the farthest frame from n tried (0: no search).
+        say: takes a line per frame tried (None: silent).
+        observed_s: the observed separation command time, s t-RC (None: not observed).
+
+    Returns:
+        (state, ev, cost, FrameSearch): those of the frame taken (the inputs where none is);
+        ``FrameSearch(None, [])`` with the inputs where ``ev`` has no finite ``frames`` or
+        ``max_frames`` <= 0.
     """
     if ev.frames is None or max_frames <= 0 or not np.all(np.isfinite(np.asarray(ev.frames))):
         return state, ev, cost, FrameSearch(None, [])
@@ -1238,6 +1501,31 @@ def fit(
     (default all nine); every stage fits its own parameters that are in ``free``, stages left
     empty are skipped. A failure (simulator status, non-finite residual, max iterations, no
     decrease) ends the fit with ``converged=False`` and the reason in ``message``.
+
+    After the stage sequences (:attr:`FitOptions.stages`, :attr:`FitOptions.alternative_stages`),
+    optionally the model-form-weighted refit, then the command-frame search (:func:`frame_search`),
+    and the covariance (with the model-form terms where ``options.model_form``).
+
+    Arguments:
+        flight_or_target: a :class:`Flight`, a flight folder path, or a :class:`Target` (e.g. of
+            :func:`synthetic_target`); a flight becomes :func:`target_from_flight` of it (every
+            frame, ``options.dof``).
+        start: the start parameters (None: where ``options.start_search`` and one of the four
+            Table 2 aero parameters is free, the cheapest of :func:`search_start`'s candidates
+            around the target's nominal; else the target's nominal).
+        free: names of the parameters to fit (PARAM_NAMES; None: all nine).
+        options: the fit options (None: ``FitOptions()``).
+        problem: the target's :class:`Problem` to reuse (None: :func:`make_problem`).
+
+    Returns:
+        :class:`FitResult`: values and sigmas in physical units, correlation, RMS, event-time
+        errors, stages, convergence and the searches.
+
+    Raises:
+        DataError: an unknown name in ``free``, or a flight that gives no fit target
+            (:func:`target_from_flight`).
+        FileNotFoundError: a flight path that does not exist (NotADirectoryError: not a folder).
+        ValueError: options that do not fit the target (:func:`make_problem`).
     """
     t0 = time.perf_counter()
     opt = options or FitOptions()
@@ -1353,7 +1641,7 @@ def fit(
         and int(cur.status) == 0
         and cur.finite()
     ):
-        forms = model_forms_for(opt.line)
+        forms = model_forms_for(problem.simulator.options.line)
         opt.say("model-form weights: " + ", ".join(f.name for f in forms))
         err_scale, mf_weights = model_form_error_scale(
             lambda alt: _variant_residual(problem, alt, u),
@@ -1433,10 +1721,10 @@ def fit(
     cov = covariance(cur, w, u, last_free, target.bounds, err_scale, target.channels)
     mf = None
     if opt.model_form and cov["names"] and cur.finite() and int(cur.status) == 0:
-        opt.say("model-form terms: " + ", ".join(f.name for f in model_forms_for(opt.line)))
-        mf = model_form_covariance(
-            problem, cur, u, last_free, w, target.bounds, model_forms_for(opt.line)
-        )
+        # the line simulated ("auto" resolved), not the option as given
+        forms = model_forms_for(problem.simulator.options.line)
+        opt.say("model-form terms: " + ", ".join(f.name for f in forms))
+        mf = model_form_covariance(problem, cur, u, last_free, w, target.bounds, forms)
         cov = with_model_form(cov, mf)
     x = np.asarray(to_physical(jnp.asarray(u), target.bounds))
     values = {k: float(x[i]) for i, k in enumerate(PARAM_NAMES)}
@@ -1535,7 +1823,19 @@ def start_candidates(
 ) -> list[tuple[str, Params]]:
     """``base`` and, for each distinct aero row of the paper's Table 2, ``base`` with that row's
     Mated_cmq_wake, Mated_cmq, D and KCm_ptv (those of them in ``free``, default all; clipped
-    into ``bounds``)."""
+    into ``bounds``).
+
+    Arguments:
+        base: the base start :class:`Params` (physical units).
+        bounds: the bounds to clip the Table 2 values into, 2 % of each range inside either bound
+            (None: no clipping).
+        free: names of the parameters the candidates may change (None: all four aero ones).
+
+    Returns:
+        list of (label, Params): ``("base", base)``, then ``("Table 2 <test id>", ...)`` per
+        reference test with all four values, in test-id order; a row that equals ``base`` or an
+        earlier row in the changed parameters is left out.
+    """
     keys = [k for k in START_AERO_KEYS if free is None or k in free]
     out = [("base", base)]
     if not keys:
@@ -1575,7 +1875,19 @@ def search_start(
     the wake and free-stream damping have opposite signs (Table 2's CDT33/CDT35 against the
     others): on a synthetic CDT311 made with CDT35-like aero the fit from the CDT311 row stopped
     in a local minimum (cost 7,203 against 4,461 at the truth, a ridge of 29,000 between), D +14
-    sigma and Mated_cmq_wake +10."""
+    sigma and Mated_cmq_wake +10.
+
+    Arguments:
+        cost_of: ``cost_of(params)`` -> the candidate's cost (non-finite: failed).
+        base: the base start :class:`Params` (as :func:`start_candidates`).
+        bounds: as :func:`start_candidates`.
+        free: as :func:`start_candidates`.
+        say: takes a line per candidate with its cost (None: silent).
+
+    Returns:
+        :class:`StartSearch`: the candidates' labels, starts and costs (non-finite as inf) and the
+        index of the cheapest (the first of equal ones).
+    """
     cands = start_candidates(base, bounds, free)
     costs = []
     for lab, p in cands:
@@ -1649,7 +1961,23 @@ def random_starts(
 ) -> list[Params]:
     """``n`` start points: ``base`` (default the target's nominal), then n - 1 with the ``free``
     parameters (default all nine) drawn uniformly inside their bounds (``margin`` of each range
-    kept off either bound) and the others kept at ``base``."""
+    kept off either bound) and the others kept at ``base``.
+
+    Arguments:
+        target: the :class:`Target` (its nominal and bounds).
+        n: the number of starts.
+        seed: the seed of the draws (``numpy.random.default_rng``).
+        free: names of the parameters drawn (None: all nine).
+        base: the first start, and the values of the parameters not drawn (None: the target's
+            nominal).
+        margin: the fraction of each parameter's range kept off either bound.
+
+    Returns:
+        list of :class:`Params`: the ``n`` starts (none for ``n`` < 1).
+
+    Raises:
+        DataError: an unknown name in ``free``.
+    """
     rng = np.random.default_rng(seed)
     base = target.nominal if base is None else base
     lo, hi = np.asarray(target.bounds.lo), np.asarray(target.bounds.hi)
@@ -1677,7 +2005,31 @@ def multistart(
     """The staged fit from ``n`` starts (:func:`random_starts` around ``start``; one compiled
     function for all):
     which fraction reaches the best cost (within ``cost_rtol``) with parameters within
-    ``sigma_frac`` of the best fit's sigma."""
+    ``sigma_frac`` of the best fit's sigma.
+
+    Every run gets its start, so none runs the start search (:attr:`FitOptions.start_search`).
+
+    Arguments:
+        flight_or_target: a :class:`Flight`, a flight folder path, or a :class:`Target` (as
+            :func:`fit`).
+        n: the number of starts (>= 1).
+        seed: the seed of :func:`random_starts`.
+        start: the first start and the base of the others (None: the target's nominal).
+        free: names of the parameters fitted and drawn (None: all nine).
+        options: the fit options of every run (None: ``FitOptions()``).
+        problem: the target's :class:`Problem` to reuse (None: :func:`make_problem`).
+        cost_rtol: relative cost tolerance of "same cost".
+        sigma_frac: tolerance of "same parameters", in the best fit's sigmas.
+
+    Returns:
+        :class:`MultiStart`: every run's :class:`FitResult`, the best one's index and the
+        verdicts.
+
+    Raises:
+        DataError: ``n`` < 1 (naming ``--starts``), or as :func:`fit`.
+        FileNotFoundError: as :func:`fit`.
+        ValueError: as :func:`fit`.
+    """
     if n < 1:
         raise DataError("--starts", None, f"is {n}", "an integer >= 1")
     opt = options or FitOptions()
@@ -1731,6 +2083,30 @@ def profile_direction(
     covariance in scaled units), its white sigma s / |G v| (G: the column-scaled Jx).
     ``cost_at(dx)`` re-simulates at the displaced point (None if that fails). A cost that rises
     slower than the white parabola is a flat valley.
+
+    Arguments:
+        ident: the identifiability dict (``names``, ``column_scale``, ``worst_directions``).
+        sigmas: name -> the 1-sigma of each parameter of ``ident["names"]``, physical units.
+        correlation_names: the names of ``correlation``'s rows and columns (``ident``'s among
+            them).
+        correlation: the parameters' correlation matrix.
+        Jx: (n_res, p) d(w e)/dx in physical units, columns in ``ident["names"]`` order.
+        s2: the standardized-residual variance s^2.
+        cost0: the cost 0.5 ||w e||^2 at the fit.
+        cost_at: ``cost_at(dx)`` -> the cost at the fit displaced by ``dx`` (name -> physical
+            displacement), None where the simulation fails.
+        direction: index into ``ident["worst_directions"]`` (0: the worst).
+        points: the displacements, in honest sigmas of the combination.
+
+    Returns:
+        dict: ``direction_index``, ``combination``, ``relative_singular_value``,
+        ``sigma_honest_scaled`` / ``sigma_white_scaled`` (the direction's sigmas in scaled units),
+        ``honest_over_white`` (None where the white sigma is 0), ``s2``, ``points`` (per point
+        ``alpha_sigma``, ``delta_cost_s2`` = (cost - cost0) / s2 or None, ``quadratic_white_s2``
+        and ``dx``) and ``definition``.
+
+    Raises:
+        ValueError: ``direction`` is not below the number of worst directions.
     """
     worst = ident.get("worst_directions") or []
     if direction >= len(worst):
@@ -1781,14 +2157,36 @@ def cost_profile(
     problem: Problem | None = None,
 ) -> dict:
     """:func:`profile_direction` of a :func:`fit` result (its compiled function; one evaluation
-    per point)."""
+    per point).
+
+    s^2 = 2 cost0 / (used residual entries - free parameters), with the result's weights (or
+    the joint stage weights); displaced points are clipped to 1e-6 of each range inside the
+    bounds.
+
+    Arguments:
+        result: the :class:`FitResult` (its identifiability, sigmas, correlation, weights, final
+            evaluation and target).
+        direction: index of the worst-determined direction (0: the worst).
+        points: the displacements, in honest sigmas of the combination.
+        options: the fit options of the problem made where ``problem`` is None (None:
+            ``FitOptions(verbose=False)`` with the result's dof: the lumped line, whatever the
+            result's own).
+        problem: the target's :class:`Problem` to re-simulate with (None: :func:`make_problem`).
+
+    Returns:
+        dict: as :func:`profile_direction`.
+
+    Raises:
+        ValueError: ``direction`` out of range (:func:`profile_direction`; a result with no free
+            parameter has none), or options that do not fit the target (:func:`make_problem`).
+    """
     ident = result.uncertainty.get("identifiability") or {}
     names = list(ident.get("names", []))
     target = result.target
     w = result.weights if result.weights is not None else stage_weights(target, "joint")
     cost0 = _cost(result.final_eval.e, w)
     s2 = 2.0 * cost0 / max(int(np.sum(w > 0)) - len(names), 1)
-    opt = options or FitOptions(verbose=False)
+    opt = options or FitOptions(verbose=False, dof=result.target.dof)
     problem = problem or make_problem(target, opt)
     x0 = np.array([result.values[k] for k in PARAM_NAMES], dtype=float)
     lo, hi = np.asarray(target.bounds.lo), np.asarray(target.bounds.hi)

@@ -43,7 +43,14 @@ FIT_HELP = "fit the nine reconstruction parameters of a flight (staged Levenberg
 
 
 def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``cpasjax fit`` (the cli.py Subcommand ``add_parser`` hook)."""
+    """Arguments of ``cpasjax fit`` (the cli.py Subcommand ``add_parser`` hook).
+
+    Arguments:
+        parser: the ``argparse`` parser that gets FLIGHT_DIR, ``--out``, ``--params``, ``--free``,
+            ``--line``, ``--dof``, ``--wind-fps``, ``--aircraft-roll-deg``, ``--max-iter``,
+            ``--starts``, ``--seed``, ``--effect``, ``--no-model-form``, ``--frame-search``,
+            ``--stride``, ``--t-range`` and ``-q`` / ``--quiet``.
+    """
     parser.add_argument(
         "flight_dir", metavar="FLIGHT_DIR", help="flight folder (meta.json, bet.csv)"
     )
@@ -143,7 +150,17 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def parse_t_range(text: str) -> tuple[float, float]:
-    """``--t-range A,B`` (s, t-RC) as (A, B), A < B (argparse type)."""
+    """``--t-range A,B`` (s, t-RC) as (A, B), A < B (argparse type).
+
+    Arguments:
+        text: the option's value, "A,B" (two numbers of seconds, t-RC).
+
+    Returns:
+        (A, B): two finite floats, s t-RC, A < B.
+
+    Raises:
+        argparse.ArgumentTypeError: not two numbers, or not finite with A < B.
+    """
     parts = [x.strip() for x in str(text).split(",")]
     try:
         a, b = (float(x) for x in parts)
@@ -157,7 +174,11 @@ def parse_t_range(text: str) -> tuple[float, float]:
 
 
 def add_data_selection_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--stride`` and ``--t-range`` (fit and close-loop)."""
+    """``--stride`` and ``--t-range`` (fit and close-loop).
+
+    Arguments:
+        parser: the command's ``argparse`` parser.
+    """
     parser.add_argument(
         "--stride",
         type=ascii_int(1, 1000),
@@ -224,7 +245,16 @@ def target_of(args: argparse.Namespace, flight):
 
 
 def data_selection(args: argparse.Namespace, target) -> dict:
-    """fit.json's record of the frames fitted."""
+    """fit.json's record of the frames fitted.
+
+    Arguments:
+        args: the parsed command line (``stride``, ``t_range``; missing: 1 / None).
+        target: the fit :class:`~cpasjax.inference.problem.Target`.
+
+    Returns:
+        dict: ``stride``, ``t_range_s`` ([A, B], s t-RC, or None), ``frames`` (the real frames),
+        ``first_frame_s`` and ``last_frame_s`` (s t-RC).
+    """
     return {
         "stride": int(getattr(args, "stride", 1) or 1),
         "t_range_s": list(args.t_range) if getattr(args, "t_range", None) else None,
@@ -236,7 +266,14 @@ def data_selection(args: argparse.Namespace, target) -> dict:
 
 def add_fit_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``fit`` subcommand to ``subparsers`` (from ``add_subparsers``); also accepts an
-    already created parser, to which it adds the arguments."""
+    already created parser, to which it adds the arguments.
+
+    Arguments:
+        subparsers: the object ``ArgumentParser.add_subparsers()`` returns, or a parser.
+
+    Returns:
+        argparse.ArgumentParser: the ``fit`` parser, its default ``run`` :func:`cmd_fit`.
+    """
     if hasattr(subparsers, "add_parser"):
         parser = subparsers.add_parser("fit", help=FIT_HELP, description=FIT_HELP)
     else:
@@ -256,7 +293,15 @@ def _error(message: str) -> None:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically."""
+    """Write ``text`` to ``path`` atomically.
+
+    Arguments:
+        path: the file (parent folders created if missing).
+        text: the whole content, written as UTF-8.
+
+    Raises:
+        OSError: the file cannot be written (``path`` is left as it was).
+    """
     atomic_write_text(path, text)
 
 
@@ -268,7 +313,22 @@ def write_text_atomic(path: Path, text: str) -> None:
 def read_start_params(path: str, base, bag_strip_s: float | None = None):
     """Start parameters from ``{"name": value}`` or a fit.json (``parameters.name.value``), each
     checked against its bounds (t_inflation_s around ``bag_strip_s``, default
-    ``base.t_inflation_s``: the observed bag strip for nominal parameters)."""
+    ``base.t_inflation_s``: the observed bag strip for nominal parameters).
+
+    Arguments:
+        path: the JSON file (``--params``).
+        base: the :class:`~cpasjax.config.Params` whose values the parameters the file lacks
+            keep.
+        bag_strip_s: the observed bag strip, s t-RC (None: ``base.t_inflation_s``).
+
+    Returns:
+        :class:`~cpasjax.config.Params`: the start parameters (an ``effect`` in the file is not
+        read).
+
+    Raises:
+        DataError: the file cannot be read or is not JSON, is not of either form, or a value is
+            unknown or out of bounds (:func:`cpasjax.io.inputs.read_params_file`).
+    """
     from cpasjax.io.inputs import read_params_file
 
     strip = float(base.t_inflation_s) if bag_strip_s is None else bag_strip_s
@@ -277,7 +337,14 @@ def read_start_params(path: str, base, bag_strip_s: float | None = None):
 
 def fit_provenance(args: argparse.Namespace) -> dict:
     """The provenance block of a command's output JSON: the flight folder's files and the
-    ``--params`` file hashed (:func:`cpasjax.provenance.provenance`)."""
+    ``--params`` file hashed (:func:`cpasjax.provenance.provenance`).
+
+    Arguments:
+        args: the parsed command line (``flight_dir``; ``params`` where given).
+
+    Returns:
+        dict: the provenance block.
+    """
     from cpasjax.provenance import flight_inputs, provenance
 
     inputs = flight_inputs(args.flight_dir)
@@ -288,7 +355,17 @@ def fit_provenance(args: argparse.Namespace) -> dict:
 
 def parse_free(text: str | None):
     """``--free a,b,...`` as a list of parameter names (None: all nine); DataError naming an
-    unknown name."""
+    unknown name.
+
+    Arguments:
+        text: the ``--free`` value (None: the option was not given).
+
+    Returns:
+        list of str (the names, in the given order) or None.
+
+    Raises:
+        DataError: naming ``--free``: no names, or a name not in PARAM_NAMES.
+    """
     from cpasjax.config import PARAM_NAMES
     from cpasjax.errors import DataError
 
@@ -341,7 +418,14 @@ def _savefig(fig, path: Path) -> None:
 
 def mark_events(ax, target, label: bool = False) -> None:
     """Dashed lines at the observed events of ``target``; with ``label`` their short names
-    above the axes, staggered on two rows where neighbours are closer than 4 % of the axis."""
+    above the axes, staggered on two rows where neighbours are closer than 4 % of the axis.
+
+    Arguments:
+        ax: the matplotlib Axes (x: t-RC, s).
+        target: the :class:`~cpasjax.inference.problem.Target` whose observed events
+            (``event_obs_s`` where ``event_present``) are drawn.
+        label: also write the events' short names (FM, AEO, CG, RC, CR, cmd, sep).
+    """
     from cpasjax import fit as F
 
     t0, t1 = float(target.t_s[0]), float(target.t_s[target.n_frames - 1])
@@ -370,7 +454,25 @@ def make_plots(
     result, out: Path, start_label: str = "start", fit_label: str = "fit"
 ) -> list[tuple[str, str]]:
     """Write the PNGs of a FitResult (or anything with ``target``, ``final_eval`` and
-    ``start_eval``) into ``out``; returns [(title, file name)]."""
+    ``start_eval``) into ``out``; returns [(title, file name)].
+
+    The PNGs: timeseries.png (BET, fit and start per channel, the residual in channel units
+    under each), phase.png (pitch vs pitch rate with the separation logic window) and
+    residuals.png (standardized residuals of the fit, zero-weight frames grey).
+
+    Arguments:
+        result: the :class:`cpasjax.fit.FitResult`, or an object with ``target``, ``final_eval``
+            and ``start_eval`` (None: no start curves).
+        out: the output folder.
+        start_label: the legend label of the start curves.
+        fit_label: the legend label of the fit curves.
+
+    Returns:
+        list of (title, file name), one per PNG.
+
+    Raises:
+        OSError: a PNG cannot be written.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -497,7 +599,19 @@ def make_plots(
 
 
 def profile_plot(profile: dict, out: Path, name: str = "profile.png") -> tuple[str, str]:
-    """Cost along the worst-determined direction vs the white parabola (one PNG)."""
+    """Cost along the worst-determined direction vs the white parabola (one PNG).
+
+    Arguments:
+        profile: the cost profile (:func:`cpasjax.fit.profile_direction`).
+        out: the output folder.
+        name: the PNG's file name.
+
+    Returns:
+        (title, file name).
+
+    Raises:
+        OSError: the PNG cannot be written.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -527,7 +641,15 @@ def profile_plot(profile: dict, out: Path, name: str = "profile.png") -> tuple[s
 
 
 def identifiability_markdown(ident: dict | None, profile: dict | None) -> list[str]:
-    """report.md lines: the worst-determined combinations, then the cost profile."""
+    """report.md lines: the worst-determined combinations, then the cost profile.
+
+    Arguments:
+        ident: the identifiability dict (its ``worst_directions``), or None.
+        profile: the cost profile (:func:`cpasjax.fit.profile_direction`), or None.
+
+    Returns:
+        list of str: the lines (none where neither is given).
+    """
     md: list[str] = []
     if ident and ident.get("worst_directions"):
         md += ["", "Worst-determined parameter combinations (scaled units):", ""]
@@ -540,15 +662,24 @@ def identifiability_markdown(ident: dict | None, profile: dict | None) -> list[s
 
 
 def profile_markdown(profile: dict) -> list[str]:
-    """report.md lines of the cost profile along the worst-determined direction."""
+    """report.md lines of the cost profile along the worst-determined direction.
+
+    Arguments:
+        profile: the cost profile (:func:`cpasjax.fit.profile_direction`).
+
+    Returns:
+        list of str: a heading, a paragraph and a table row per point.
+    """
     comb = ", ".join(f"{v:+.2f} {k}" for k, v in profile["combination"].items())
+    ratio = profile.get("honest_over_white")
+    ratio_text = "undefined (white sigma 0)" if ratio is None else f"{ratio:.2f}"
     md = [
         "",
         "## Cost along the worst-determined direction",
         "",
         f"Direction {comb} (relative singular value "
         f"{profile['relative_singular_value']:.2e}); its honest sigma is "
-        f"{profile['honest_over_white']:.2f} x its white sigma. Cost increase in units of s^2 "
+        f"{ratio_text} x its white sigma. Cost increase in units of s^2 "
         f"(s^2 = {profile['s2']:.4g}) at displacements in honest sigma; the white parabola is what "
         "the linearised, independent-residual model predicts.",
         "",
@@ -570,7 +701,15 @@ def _fmt(v, digits=4):
 
 
 def table2_reference(test_id: str) -> dict[str, float | None]:
-    """The paper's Table 2 values of a flight (reference file), by parameter name."""
+    """The paper's Table 2 values of a flight (reference file), by parameter name.
+
+    Arguments:
+        test_id: the flight's test id (e.g. "CDT39").
+
+    Returns:
+        dict: parameter name -> value (nondimensional, or in for D) for the four Table 2 aero
+        parameters; None where the reference file has no value (or no such test).
+    """
     from cpasjax import api
     from cpasjax.params import table2_values
 
@@ -578,7 +717,15 @@ def table2_reference(test_id: str) -> dict[str, float | None]:
 
 
 def frame_search_text(fs) -> str:
-    """One line on the command-frame search (fit.FrameSearch or None)."""
+    """One line on the command-frame search (fit.FrameSearch or None).
+
+    Arguments:
+        fs: the :class:`cpasjax.fit.FrameSearch`, or None.
+
+    Returns:
+        str: "not searched" (None, or no frame), else the frame after ramp clear and every frame
+        tried with its cost.
+    """
     if fs is None or fs.frame is None:
         return "not searched"
     tried = ", ".join(
@@ -589,7 +736,14 @@ def frame_search_text(fs) -> str:
 
 
 def start_search_text(ss) -> str:
-    """One line on the start search (fit.StartSearch or None)."""
+    """One line on the start search (fit.StartSearch or None).
+
+    Arguments:
+        ss: the :class:`cpasjax.fit.StartSearch`, or None (a given start).
+
+    Returns:
+        str: the chosen candidate and every candidate's cost.
+    """
     if ss is None:
         return "given start (no search)"
     tried = ", ".join(
@@ -601,7 +755,18 @@ def start_search_text(ss) -> str:
 
 def report_markdown(result, files, *, line: str, command: str = "", profile=None) -> str:
     """report.md of a reconstruction fit: the Table 2 form with honest and white sigmas, the
-    convergence criteria, the start and command-frame searches, identifiability and the figures."""
+    convergence criteria, the start and command-frame searches, identifiability and the figures.
+
+    Arguments:
+        result: the :class:`cpasjax.fit.FitResult`.
+        files: the figures, (title, file name) pairs (:func:`make_plots`).
+        line: the line model, shown in the header.
+        command: the command line shown (empty: none).
+        profile: the cost profile (:func:`cpasjax.fit.cost_profile`), or None.
+
+    Returns:
+        str: the Markdown text, ending with a newline.
+    """
     from cpasjax import fit as F
     from cpasjax.config import PARAM_NAMES, PARAM_UNITS
 
@@ -705,7 +870,15 @@ def report_markdown(result, files, *, line: str, command: str = "", profile=None
 
 
 def table2_text(result, line: str) -> str:
-    """The fit as a terminal table in the form of paper Table 2 (+ inflation parameters)."""
+    """The fit as a terminal table in the form of paper Table 2 (+ inflation parameters).
+
+    Arguments:
+        result: the :class:`cpasjax.fit.FitResult`.
+        line: the line model, shown in the title.
+
+    Returns:
+        str: the table and summary lines (RMS, event-time errors, iterations), joined by newlines.
+    """
     from cpasjax import fit as F
     from cpasjax.config import PARAM_NAMES, PARAM_UNITS
 
@@ -761,7 +934,24 @@ def table2_text(result, line: str) -> str:
 
 
 def run_fit(args: argparse.Namespace) -> int:
-    """The work of ``cpasjax fit`` (errors propagate)."""
+    """The work of ``cpasjax fit`` (errors propagate).
+
+    Writes fit.json, report.md and the plots into ``--out`` and prints the Table 2 form; with a
+    library effect (``--effect``) it runs :func:`run_effect_fit` instead.
+
+    Arguments:
+        args: the parsed command line (:func:`add_fit_arguments`).
+
+    Returns:
+        int: EXIT_OK (0) where the fit converged, EXIT_NOT_CONVERGED (1) otherwise.
+
+    Raises:
+        DataError: bad input: ``--out`` not writable, the flight's data, ``--params``,
+            ``--free``, ``--max-iter`` < 0, ``--effect`` (not a library effect, or with
+            ``--dof 6``, ``--starts`` > 1 or ``--free``), a lateral wind or roll with ``--dof 3``.
+        FileNotFoundError: FLIGHT_DIR does not exist (NotADirectoryError: not a folder).
+        OSError: an output cannot be written.
+    """
     import cpasjax as cj
     from cpasjax import fit as F
     from cpasjax.io.inputs import check_flight_model, check_out_dir
@@ -855,6 +1045,20 @@ def run_fit(args: argparse.Namespace) -> int:
             + (["--dof", dof] if dof != 3 else [])
             + (["--wind-fps", ",".join(f"{v:g}" for v in args.wind_fps)] if args.wind_fps else [])
             + (["--aircraft-roll-deg", args.aircraft_roll_deg] if args.aircraft_roll_deg else [])
+            + ["--effect", "none"]
+            + (["--starts", starts, "--seed", getattr(args, "seed", 0)] if starts > 1 else [])
+            + (["--stride", args.stride] if int(getattr(args, "stride", 1) or 1) != 1 else [])
+            + (
+                ["--t-range=" + ",".join(f"{v:g}" for v in args.t_range)]
+                if getattr(args, "t_range", None)
+                else []
+            )
+            + (
+                ["--frame-search", args.frame_search]
+                if getattr(args, "frame_search", 2) != 2
+                else []
+            )
+            + (["--no-model-form"] if getattr(args, "no_model_form", False) else [])
         )
     )
     write_text_atomic(
@@ -877,7 +1081,17 @@ def run_fit(args: argparse.Namespace) -> int:
 
 def effect_table2_text(res, doc: dict, line: str) -> str:
     """An effect fit as a terminal table in the form of paper Table 2, the declared-model fit and
-    the effect's fields beside it."""
+    the effect's fields beside it.
+
+    Arguments:
+        res: the :func:`cpasjax.close_loop.fit_with_effect` result.
+        doc: its fit.json document (``res.to_dict()``; ``effect.parameters``: field -> value,
+            sigma, unit).
+        line: the line model, shown in the title.
+
+    Returns:
+        str: the table and summary lines (RMS, BIC, event-time errors), joined by newlines.
+    """
     from cpasjax import fit as F
     from cpasjax.config import PARAM_NAMES, PARAM_UNITS
 
@@ -941,7 +1155,23 @@ def _option_kwargs(args, line: str) -> dict:
 def run_effect_fit(args: argparse.Namespace, target, start, line: str) -> int:
     """``cpasjax fit --effect NAME``: the declared-model fit, then the nine parameters and the
     effect's fields jointly (:func:`cpasjax.close_loop.fit_with_effect`); fit.json gains
-    "effect" and "declared_model". Returns the exit status (0 converged, 1 not)."""
+    "effect" and "declared_model". Returns the exit status (0 converged, 1 not).
+
+    Arguments:
+        args: the parsed command line (``effect``: a library effect name; ``out`` and the
+            options of :func:`add_fit_arguments`).
+        target: the fit :class:`~cpasjax.inference.problem.Target`.
+        start: the start :class:`~cpasjax.config.Params` of the declared-model fit (None: the
+            options' start search, else the target's nominal parameters).
+        line: the line model ("lumped" or "massless").
+
+    Returns:
+        int: EXIT_OK (0) converged, EXIT_NOT_CONVERGED (1) not.
+
+    Raises:
+        DataError: ``args.effect`` is not a library effect.
+        OSError: an output cannot be written.
+    """
     from cpasjax import close_loop as CL
 
     opt = CL.CloseLoopOptions(**_option_kwargs(args, line))
@@ -953,7 +1183,21 @@ def write_effect_fit(res, opt, args: argparse.Namespace, line: str) -> int:
     """The outputs of ``cpasjax fit --effect`` for the result ``res`` of
     :func:`cpasjax.close_loop.fit_with_effect` (run with ``opt``): fit.json, report.md with the
     cost profile along the worst-determined direction, the plots, and the Table-2 terminal table,
-    in ``args.out``. Returns the exit status (0 converged, 1 not)."""
+    in ``args.out``. Returns the exit status (0 converged, 1 not).
+
+    Arguments:
+        res: the :func:`cpasjax.close_loop.fit_with_effect` result.
+        opt: the :class:`cpasjax.close_loop.CloseLoopOptions` it ran with (its progress output).
+        args: the parsed command line (``out``, ``flight_dir``, ``params``, ``stride``,
+            ``t_range``).
+        line: the line model, recorded in fit.json and the report.
+
+    Returns:
+        int: EXIT_OK (0) converged, EXIT_NOT_CONVERGED (1) not.
+
+    Raises:
+        OSError: an output cannot be written.
+    """
     from types import SimpleNamespace
 
     from cpasjax import close_loop as CL
@@ -1017,12 +1261,28 @@ def write_effect_fit(res, opt, args: argparse.Namespace, line: str) -> int:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     """``cpasjax fit``: returns the exit status (:data:`cpasjax.io.inputs.EXIT_TEXT`): data errors
-    and unusable paths -> one line on stderr, 2; an internal error -> one line, 3."""
+    and unusable paths -> one line on stderr, 2; an internal error -> one line, 3.
+
+    Arguments:
+        args: the parsed command line (:func:`add_fit_arguments`; ``debug``: the traceback of an
+            internal error).
+
+    Returns:
+        int: 0 converged, 1 not converged, 2 bad input, 3 internal error, 130 interrupted.
+    """
     return run_guarded(lambda: run_fit(args), debug=bool(getattr(args, "debug", False)))
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry (``python -m cpasjax.fit_cli ...``) until cli.py registers ``fit``."""
+    """Stand-alone entry (``python -m cpasjax.fit_cli ...``) until cli.py registers ``fit``.
+
+    Arguments:
+        argv: the command-line arguments (None: ``sys.argv[1:]``).
+
+    Returns:
+        int: :func:`cmd_fit`'s exit status, or argparse's where it exits while parsing (0 for
+        ``--help``, 2 for a usage error).
+    """
     parser = argparse.ArgumentParser(
         prog="cpasjax fit",
         description=FIT_HELP,

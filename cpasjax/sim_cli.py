@@ -11,7 +11,13 @@ from .io.inputs import add_dof_argument
 
 
 def add_simulate_parser(p: argparse.ArgumentParser) -> None:
-    """The arguments of ``cpasjax simulate``."""
+    """The arguments of ``cpasjax simulate``.
+
+    Arguments:
+        p: the ``argparse`` parser that gets FLIGHT_DIR, ``--out``, ``--params``, ``--line``,
+            ``--dof``, ``--wind-fps``, ``--gust-fps``, ``--gust-start-s``, ``--gust-length-s`` and
+            ``--aircraft-roll-deg``.
+    """
     p.add_argument("flight_dir", metavar="FLIGHT_DIR")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument(
@@ -103,7 +109,22 @@ def _length_s(text):
 def cmd_simulate(args: argparse.Namespace) -> int:
     """``cpasjax simulate FLIGHT --out DIR``: one simulation (nominal or ``--params``) written as
     trajectory.csv, events.json and plots. Returns the exit status (1: the solve failed, with
-    why)."""
+    why).
+
+    Arguments:
+        args: the parsed command line (:func:`add_simulate_parser`).
+
+    Returns:
+        int: 0 written; 1 the simulation failed (a line on stderr naming the solver status,
+        nothing written).
+
+    Raises:
+        DataError: ``--out`` not writable, the flight's data, ``--params``, an effect with
+            ``--dof 6``, ``--gust-fps`` without ``--gust-length-s``, or an aircraft roll or a
+            lateral wind / gust component with ``--dof 3``.
+        FileNotFoundError: FLIGHT_DIR does not exist (NotADirectoryError: not a folder).
+        OSError: an output cannot be written.
+    """
     from . import api
     from .errors import DataError
     from .io.inputs import check_flight_model, check_out_dir, read_params_file

@@ -65,7 +65,11 @@ _TRACES = {"evaluate": 0}
 
 
 def trace_count() -> int:
-    """How many times the residual + Jacobian function has been traced (compiled) so far."""
+    """How many times the residual + Jacobian function has been traced (compiled) so far.
+
+    Returns:
+        int: the trace count of :func:`evaluate`'s compiled function in this process.
+    """
     return _TRACES["evaluate"]
 
 
@@ -160,7 +164,30 @@ def target_from_flight(
     ``dof`` 6: the target of a 6-DOF fit: the conditions with the aircraft's roll and yaw rates
     (:func:`cpasjax.api.conditions_from_flight`) and, after :data:`CHANNELS`, the lateral
     columns the BET has (their sigma ``sensors.<column>.sigma``, or the in-plane one of
-    :data:`LATERAL_SIGMA_FROM`)."""
+    :data:`LATERAL_SIGMA_FROM`).
+
+    Arguments:
+        flight: a :class:`Flight` or its folder.
+        stride: keep every ``stride``-th BET frame (integer >= 1; default 1, all).
+        t_range_s: (A, B), s t-RC, A < B: keep only the frames with A <= t <= B; None
+            (default): all.
+        window_end_margin_s: the fitted window ends this long (s) before meta.json's
+            ``end_of_data_s`` (default 0.2); frames after it are not present.
+        line_load_floor_lbf: floor of the line-load 1-sigma, lbf (the sigma is meta.json's
+            fraction of the reading, at least this).
+        event_sigma_s: 1-sigma of every observed event time, s (default 0.01).
+        dof: 3 (planar) or 6.
+
+    Returns:
+        The :class:`Target` on the :data:`N_FRAMES_PAD` grid (the line load present only on an
+        instrumented flight; each event of :data:`EVENTS` present where meta.json gives it).
+
+    Raises:
+        DataError: ``dof`` not 3 or 6, ``stride`` < 1, a ``t_range_s`` that is not finite with
+            A < B, fewer than 2 or more than :data:`N_FRAMES_PAD` frames selected; or a
+            problem in the flight's files (:func:`cpasjax.api.as_flight`).
+        FileNotFoundError, NotADirectoryError: as :func:`cpasjax.api.as_flight`.
+    """
     if dof not in (3, 6):
         raise DataError("--dof", None, f"is {dof!r}", "3 (planar) or 6")
     fl = api.as_flight(flight)
@@ -332,13 +359,30 @@ class Problem(eqx.Module):
 
     @property
     def bounds(self) -> Bounds:
-        """The parameters' physical bounds (``lo``, ``hi``) as a :class:`Bounds`."""
+        """The parameters' physical bounds (``lo``, ``hi``) as a :class:`Bounds`.
+
+        Returns:
+            :class:`Bounds` of (9,) arrays, PARAM_NAMES order, PARAM_UNITS.
+        """
         return Bounds(lo=self.lo, hi=self.hi)
 
 
 def make_problem(target: Target, sim_options: SimOptions) -> Problem:
     """Bind a target to the shared simulator of its configuration (``sim_options``: the
-    simulator's options; :func:`cpasjax.fit.make_problem` takes them from FitOptions)."""
+    simulator's options; :func:`cpasjax.fit.make_problem` takes them from FitOptions).
+
+    Arguments:
+        target: the :class:`Target`.
+        sim_options: the :class:`SimOptions` (its ``dof`` must be the target's).
+
+    Returns:
+        The :class:`Problem`: the simulator of :func:`cpasjax.api.make_simulator` for the
+        target's configuration and the target's data as jax arrays (values and 1 / sigma 0
+        where not present).
+
+    Raises:
+        ValueError: ``sim_options.dof`` differs from ``target.dof``.
+    """
     if sim_options.dof != target.dof:
         raise ValueError(
             f"the target of {target.test_id} is for dof {target.dof}, the simulator options "
@@ -380,7 +424,11 @@ class Evaluation(eqx.Module):
     frames: Any = None  # (2,) command and window entry, frames after ramp clear (command_frames)
 
     def finite(self) -> bool:
-        """Whether the residual and the Jacobian are finite everywhere."""
+        """Whether the residual and the Jacobian are finite everywhere.
+
+        Returns:
+            bool: every entry of ``e`` and ``jac`` is finite.
+        """
         return bool(np.all(np.isfinite(self.e)) and np.all(np.isfinite(self.jac)))
 
 
@@ -395,7 +443,20 @@ def residual_of_solution(sol, problem: Problem):
     of :func:`evaluation_from`. Frames (channel-major, (C * N,)) where the data are present:
     (sim - data) / sigma, INVALID_PENALTY where the simulation is not valid there; then the
     observed events: (t_sim - t_obs) / sigma_t [s / s]. Used by the reconstruction fit and by
-    close-the-loop's extended residual alike."""
+    close-the-loop's extended residual alike.
+
+    Arguments:
+        sol: the :class:`~cpasjax.model.simulate.Solution` of ``problem.simulator`` on
+            ``problem.t_s`` (N = :data:`N_FRAMES_PAD` frames; traced values allowed).
+        problem: the :class:`Problem` (data, 1 / sigma, present masks, channel names).
+
+    Returns:
+        (res, aux): ``res`` (C * N + E,) the standardized residual (dimensionless; 0 where a
+        value or event is not present, INVALID_PENALTY where it is present but the simulation
+        has no finite valid value for it); ``aux`` the tuple (res, channels (C, N) simulated,
+        valid (N,), events (E,) simulated times s t-RC, status, steps, :func:`command_frames`
+        (2,)) that :func:`evaluation_from` takes.
+    """
     sim = jnp.stack([sol.channels[c] for c in problem.channels])
     ok = problem.present & sol.valid[None, :] & jnp.isfinite(sim)
     sim0 = jnp.where(ok, sim, 0.0)
@@ -418,7 +479,15 @@ def residual_of_solution(sol, problem: Problem):
 
 def command_frames(sol):
     """(separation command, window entry) in avionics frames after ramp clear (NaN entry: a
-    held command frame came first)."""
+    held command frame came first).
+
+    Arguments:
+        sol: a :class:`~cpasjax.model.simulate.Solution` (its ``events``).
+
+    Returns:
+        (2,) array: (t_command - t_rc, t_entry - t_rc) / FRAME_S (0.01 s frames; the entry is
+        not a whole number in general), gradient stopped.
+    """
     rc = sol.events["ramp_clear_s"]
     f = jnp.stack([sol.events["separation_command_s"] - rc, sol.events["window_entry_s"] - rc])
     return jax.lax.stop_gradient(f / FRAME_S)
@@ -426,7 +495,16 @@ def command_frames(sol):
 
 def evaluation_from(jac, aux) -> Evaluation:
     """An Evaluation from a Jacobian and the aux tuple of a residual function (this module's
-    and close-the-loop's: res, channels, valid, events, status, steps, command frames)."""
+    and close-the-loop's: res, channels, valid, events, status, steps, command frames).
+
+    Arguments:
+        jac: (n_res, 9) Jacobian of the residual in the unconstrained parameters u.
+        aux: the aux tuple (res, channels, valid, events, status, steps, frames), as
+            :func:`residual_of_solution` returns it.
+
+    Returns:
+        The :class:`Evaluation` (arrays as given: jax arrays inside a transformation).
+    """
     res, sim, valid, ev, status, steps, frames = aux
     return Evaluation(
         e=res,
@@ -453,12 +531,29 @@ def _residual_only(problem: Problem, u):
 
 def residual(problem: Problem, u) -> np.ndarray:
     """The standardized residual alone (primal simulation only; a separate compiled function,
-    for derivative-free comparisons)."""
+    for derivative-free comparisons).
+
+    Arguments:
+        problem: the :class:`Problem`.
+        u: (9,) unconstrained parameters, PARAM_NAMES order (physical values
+            :func:`~cpasjax.inference.space.to_physical` of them within ``problem.bounds``).
+
+    Returns:
+        numpy array (C * N_FRAMES_PAD + E,): the residual of :func:`residual_of_solution`.
+    """
     return np.asarray(_residual_only(problem, jnp.asarray(u, dtype=float)))
 
 
 def evaluate(problem: Problem, u) -> Evaluation:
-    """Standardized residual, its Jacobian in ``u`` and the simulation, as numpy (one call)."""
+    """Standardized residual, its Jacobian in ``u`` and the simulation, as numpy (one call).
+
+    Arguments:
+        problem: the :class:`Problem`.
+        u: (9,) unconstrained parameters, as :func:`residual`.
+
+    Returns:
+        The :class:`Evaluation` with numpy arrays (Jacobian by forward mode, (n_res, 9)).
+    """
     out = _evaluate(problem, jnp.asarray(u, dtype=float))
     return jax.tree_util.tree_map(np.asarray, out)
 
@@ -501,7 +596,21 @@ def target_from_evaluation(
 ) -> Target:
     """``target`` with the simulated channels and events of ``ev`` as its data (the synthetic
     flight of :func:`synthetic_target` and of close_loop.synthetic_with_effect), its phase times
-    those of the simulated events."""
+    those of the simulated events.
+
+    Arguments:
+        target: the template :class:`Target` (its grid, sigmas and present masks).
+        ev: an :class:`Evaluation` (numpy, :func:`evaluate`) of a problem made from ``target``.
+        seed: seed of the noise (:func:`add_noise`).
+        noise: add Gaussian noise at the sigmas (default True); False: the exact simulation.
+        line_load_fraction: line-load 1-sigma as a fraction of the simulated load.
+        line_load_floor_lbf: floor of the line-load 1-sigma, lbf.
+
+    Returns:
+        The synthetic :class:`Target` (``synthetic`` True): values present where the template's
+        are and the simulation is valid and finite (NaN elsewhere, sigma 1 there), events
+        present where the template's are and the simulated time is finite.
+    """
     sim = np.asarray(ev.channels, dtype=float)
     sigma = target.sigma.copy()
     il = CHANNELS.index("line_load_lbf")
@@ -535,6 +644,15 @@ def add_noise(target: Target, seed: int, correlation_s: float = 0.0) -> Target:
     ``correlation_s`` > 0: coloured frame noise, a first-order Gauss-Markov process per channel
     (autocorrelation exp(-|dt| / correlation_s), same marginal sigma), the kind of residual that
     model error leaves; 0: white.
+
+    Arguments:
+        target: the :class:`Target` (its values, sigmas, present masks and frame times).
+        seed: seed of numpy's default random generator.
+        correlation_s: correlation time of the frame noise, s (default 0: white).
+
+    Returns:
+        A new :class:`Target` with the noisy values (NaN where not present) and event times
+        (0 where not present); sigmas and masks unchanged.
     """
     rng = np.random.default_rng(seed)
     z = rng.standard_normal(target.values.shape)
@@ -558,6 +676,18 @@ def restandardize(ev: Evaluation, old: Target, new: Target) -> Evaluation:
     Only the data may differ (e.g. two :func:`add_noise` realisations): the sigmas and the
     present masks must be the same, so the Jacobian is unchanged. Same formula as the compiled
     residual (penalty where data exist but the simulation is not valid).
+
+    Arguments:
+        ev: an :class:`Evaluation` (numpy) against ``old``.
+        old: the target ``ev`` was computed against.
+        new: the target to re-express it against.
+
+    Returns:
+        ``ev`` with ``e`` recomputed against ``new`` (numpy; the Jacobian and the simulation
+        unchanged).
+
+    Raises:
+        ValueError: the two targets' sigmas or present masks (frames or events) differ.
     """
     same = (
         np.array_equal(old.sigma, new.sigma)

@@ -313,7 +313,11 @@ class Channels:
 
     @property
     def columns(self) -> tuple[str, ...]:
-        """Data column names in file order."""
+        """Data column names in file order.
+
+        Returns:
+            tuple of str: the keys of ``values`` (without ``time_s`` and the ``extra`` columns).
+        """
         return tuple(self.values)
 
     def __len__(self) -> int:
@@ -321,7 +325,18 @@ class Channels:
         return int(self.time_s.shape[0])
 
     def present(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """Times (s t-RC) and values of the samples of ``name`` that are present."""
+        """Times (s t-RC) and values of the samples of ``name`` that are present.
+
+        Arguments:
+            name: a column of :attr:`columns`.
+
+        Returns:
+            (time_s (k,), values (k,)): float64 arrays, the k frames where ``mask[name]`` is
+            True; values in the column's unit.
+
+        Raises:
+            KeyError: ``name`` is not a column.
+        """
         m = self.mask[name]
         return self.time_s[m], self.values[name][m]
 
@@ -363,7 +378,16 @@ class Flight:
     def channel(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(time_s, values, mask)`` of a bet.csv or loads.csv column (bet.csv first).
 
-        Raises KeyError naming the known columns where ``name`` is in neither file.
+        Arguments:
+            name: a column name with its unit suffix (e.g. ``"pitch_deg"``,
+                ``"extraction_line_lbf"``).
+
+        Returns:
+            (time_s (n,), values (n,), mask (n,)): the file's times (s t-RC), the values in the
+            column's unit (NaN where missing) and the bool present mask.
+
+        Raises:
+            KeyError: ``name`` is in neither file (the message names the known columns).
         """
         for ch in (self.bet, self.loads):
             if ch is not None and name in ch.values:
@@ -380,8 +404,18 @@ class Flight:
 def load_flight(path: str | Path) -> Flight:
     """Read and validate a flight folder.
 
-    Raises FileNotFoundError / NotADirectoryError where ``path`` is not an existing folder, and
-    :class:`DataError` for the first problem found in its files.
+    Arguments:
+        path: the flight folder (holding meta.json, bet.csv and, where meta.json names it,
+            loads.csv).
+
+    Returns:
+        The validated :class:`Flight`.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        NotADirectoryError: ``path`` is not a folder.
+        DataError: the folder cannot be accessed or listed, or the first problem found in its
+            files (meta.json, then bet.csv, then loads.csv).
     """
     folder = Path(path)
     try:

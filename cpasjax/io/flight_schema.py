@@ -49,7 +49,11 @@ def _ident(desc: str) -> dict[str, Any]:
 
 
 def meta_json_schema() -> dict[str, Any]:
-    """The JSON Schema of meta.json (format_version :data:`cpasjax.io.flight.FORMAT_VERSION`)."""
+    """The JSON Schema of meta.json (format_version :data:`cpasjax.io.flight.FORMAT_VERSION`).
+
+    Returns:
+        dict: the draft 2020-12 schema (JSON-serialisable; a new dict on every call).
+    """
     ev_lo, ev_hi = F.EVENT_RANGE_S
     event = _num(ev_lo, ev_hi, unit="s, t - ramp clear")
     events = {
@@ -250,7 +254,11 @@ def meta_json_schema() -> dict[str, Any]:
 
 
 def main() -> int:
-    """Write :func:`meta_json_schema` to stdout as indented JSON; returns the exit status 0."""
+    """Write :func:`meta_json_schema` to stdout as indented JSON; returns the exit status 0.
+
+    Returns:
+        int: 0.
+    """
     sys.stdout.write(json.dumps(meta_json_schema(), indent=2) + "\n")
     return 0
 

@@ -100,7 +100,20 @@ class System6(eqx.Module):
         izz_over_iyy: float = 1.0,
     ) -> System6:
         """The 3-D additions for ``system``: platform width (in, default the standard airdrop
-        platform's 108 in), rail clearance a side (in), Ixx/Iyy and Izz/Iyy."""
+        platform's 108 in), rail clearance a side (in), Ixx/Iyy and Izz/Iyy.
+
+        Arguments:
+            system: the reference-file constants (contact stiffness, damping and friction, aft
+                bottom corner, platform length).
+            platform_width_in: platform width, in (default 108).
+            rail_gap_in: lateral clearance between each platform side and its guide rail, in
+                (default 0.5).
+            ixx_over_iyy: roll inertia as a ratio to the pitch inertia Iyy (default 1).
+            izz_over_iyy: yaw inertia as a ratio to Iyy (default 1).
+
+        Returns:
+            The :class:`System6` (contact geometry in ft, the aft corner on the centreline).
+        """
         a = jnp.asarray(system.aft_corner_ft)
         contact = RampContact6(
             k_lbf_per_ft=system.contact_k_lbf_per_ft,
@@ -130,6 +143,12 @@ def body_cgs6(n_bodies: int, system: System, cond: Conditions):
     ``cond.cpss_cg_y_ft`` (the CPSS by all of it, the mated body by the CPSS mass fraction, the
     PTV not).
 
+    Arguments:
+        n_bodies: 1 (the mated body) or 2 (PTV and CPSS).
+        system: the reference-file constants.
+        cond: the flight's conditions (mass properties, ``cpss_cg_offset_ft``,
+            ``cpss_cg_y_ft``).
+
     Returns:
         (nb, 3): the mated body, or the PTV (index 0) and the CPSS (index 1).
     """
@@ -146,14 +165,30 @@ def body_cgs6(n_bodies: int, system: System, cond: Conditions):
 
 def attach_points6(net, cond: Conditions):
     """Body-frame attach points [x, y, z] (ft) of ``net``: the planar ones, those of
-    :data:`LATERAL_ATTACH` shifted laterally by ``cond.attach_y_ft``."""
+    :data:`LATERAL_ATTACH` shifted laterally by ``cond.attach_y_ft``.
+
+    Arguments:
+        net: the line network (its attach points and their names).
+        cond: the flight's conditions (``attach_y_ft``, ft, + right).
+
+    Returns:
+        (nA, 3) attach points, body frame, ft from the CPSS origin.
+    """
     pts = _xz(attach_points(net, None))
     lateral = np.array([n in LATERAL_ATTACH for n in net.attach_names], dtype=float)
     return pts.at[:, 1].add(jnp.asarray(lateral) * cond.attach_y_ft)
 
 
 def lift(y: State) -> State6:
-    """The 6-DOF state of a planar one: y = 0, no roll or yaw, p = r = 0."""
+    """The 6-DOF state of a planar one: y = 0, no roll or yaw, p = r = 0.
+
+    Arguments:
+        y: the planar :class:`~cpasjax.model.dynamics.State`.
+
+    Returns:
+        The :class:`State6`: positions and velocities [x, 0, z], the pitch as a quaternion
+        about +y, body rates (0, q, 0), the aircraft's roll and yaw 0.
+    """
     b = r6.from_planar(
         y.body_pos_ft[:, 0],
         y.body_pos_ft[:, 1],
@@ -235,7 +270,14 @@ def aircraft6(t, y: State6, cond: Conditions, system: System, rate_on: bool):
 
 def roll_dcm(cond: Conditions):
     """(3, 3) rotation from the aircraft's rolled carried frame to the level one: about x by the
-    aircraft roll phi (``Conditions.aircraft_roll_deg``, + right wing down)."""
+    aircraft roll phi (``Conditions.aircraft_roll_deg``, + right wing down).
+
+    Arguments:
+        cond: the flight's conditions (``aircraft_roll_deg``, deg).
+
+    Returns:
+        (3, 3) array Rx(phi): v_level = R v_rolled (the identity at zero roll).
+    """
     phi = jnp.radians(jnp.asarray(cond.aircraft_roll_deg, dtype=float))
     c, s, one, zero = jnp.cos(phi), jnp.sin(phi), jnp.ones_like(phi), jnp.zeros_like(phi)
     return jnp.stack(
@@ -244,18 +286,44 @@ def roll_dcm(cond: Conditions):
 
 
 def gravity_fps2(cond: Conditions, g_fps2):
-    """(3,) gravitational acceleration in the rolled carried frame, ft/s^2: R^T (0, 0, g)."""
+    """(3,) gravitational acceleration in the rolled carried frame, ft/s^2: R^T (0, 0, g).
+
+    Arguments:
+        cond: the flight's conditions (``aircraft_roll_deg``).
+        g_fps2: gravitational acceleration, ft/s^2 (a scalar).
+
+    Returns:
+        (3,) array g (0, sin phi, cos phi), ft/s^2.
+    """
     return g_fps2 * roll_dcm(cond)[2]
 
 
 def level_z_ft(cond: Conditions, pos_ft):
-    """Level-frame z (ft, down) of rolled-frame positions ``pos_ft`` (..., 3): (R pos)_z."""
+    """Level-frame z (ft, down) of rolled-frame positions ``pos_ft`` (..., 3): (R pos)_z.
+
+    Arguments:
+        cond: the flight's conditions (``aircraft_roll_deg``).
+        pos_ft: (..., 3) positions in the rolled carried frame, ft.
+
+    Returns:
+        (...) level-frame z, ft (down; relative to the aircraft CG, the carried frame's
+        origin).
+    """
     return jnp.einsum("j,...j->...", roll_dcm(cond)[2], pos_ft)
 
 
 def to_level(y: State6, cond: Conditions) -> State6:
     """``y`` (rolled carried frame) in the level carried frame: positions, velocities and the
-    attitude quaternions rotated by :func:`roll_dcm` (body rates, in body axes, unchanged)."""
+    attitude quaternions rotated by :func:`roll_dcm` (body rates, in body axes, unchanged).
+
+    Arguments:
+        y: the 3-D state, rolled carried frame.
+        cond: the flight's conditions (``aircraft_roll_deg``).
+
+    Returns:
+        The :class:`State6` in the level carried frame (body and node positions and
+        velocities, body attitudes; the aircraft angles as they are).
+    """
     R = roll_dcm(cond)
     half = 0.5 * jnp.radians(jnp.asarray(cond.aircraft_roll_deg, dtype=float))
     q_roll = jnp.stack([jnp.cos(half), jnp.sin(half), 0.0 * half, 0.0 * half])
@@ -275,7 +343,17 @@ def to_level(y: State6, cond: Conditions) -> State6:
 
 def project(y6: State6) -> tuple[State, dict[str, Any]]:
     """The planar projection of a 6-DOF state and its out-of-plane residue (lateral node and body
-    positions and velocities, roll, yaw, p, r), which a planar run keeps at zero."""
+    positions and velocities, roll, yaw, p, r), which a planar run keeps at zero.
+
+    Arguments:
+        y6: the 3-D state.
+
+    Returns:
+        (state, residue): ``state`` the planar :class:`~cpasjax.model.dynamics.State` (x and z
+        components, the pitch :func:`cpasjax.model.rigid6.to_planar` takes, q); ``residue`` a
+        dict of ``y_ft``, ``vy_fps``, ``p_rps``, ``r_rps``, ``roll_rad``, ``yaw_rad`` (nb,),
+        ``phi_ac_rad``, ``psi_ac_rad`` () and ``node_y_ft``, ``node_vy_fps`` (nn,).
+    """
     b = r6.to_planar(r6.Body6(y6.body_pos_ft, y6.body_vel_fps, y6.body_quat, y6.body_omega_rps))
     planar = State(
         body_pos_ft=jnp.stack([b["x_ft"], b["z_ft"]], -1),
@@ -296,7 +374,16 @@ def project(y6: State6) -> tuple[State, dict[str, Any]]:
 
 def planar_view(y: State6) -> State:
     """The in-plane part of a 3-D state as a planar State (what ``dynamics.aircraft`` reads:
-    the deck angle; bodies at zero pitch)."""
+    the deck angle; bodies at zero pitch).
+
+    Arguments:
+        y: the 3-D state.
+
+    Returns:
+        The planar :class:`~cpasjax.model.dynamics.State`: x and z components of the body and
+        node positions and velocities, the deck angle; body pitch and pitch rate 0 (not the
+        bodies' attitude).
+    """
     nb = y.body_pos_ft.shape[0]
     return State(
         body_pos_ft=y.body_pos_ft[:, [0, 2]],

@@ -97,6 +97,9 @@ class Model6:
 
         Arguments:
             system: the reference-file constants.
+
+        Returns:
+            The :class:`System6`.
         """
         return System6.from_system(system)
 
@@ -146,7 +149,16 @@ class Model6:
     @staticmethod
     def pitch_rad(y: State6, cond):
         """Lead body's pitch relative to the level frame, rad (the aircraft roll undone): the
-        angle of its x axis in the vertical x-z plane (the 3-2-1 pitch at zero yaw)."""
+        angle of its x axis in the vertical x-z plane (the 3-2-1 pitch at zero yaw).
+
+        Arguments:
+            y: the 3-D state (rolled carried frame).
+            cond: the flight's conditions (``aircraft_roll_deg``).
+
+        Returns:
+            () pitch, rad, atan2(-R_zx, R_xx) of the level-frame attitude (continuous through
+            +-90 deg).
+        """
         return _pitch_rad(to_level(y, cond).body_quat[0])
 
     @staticmethod
@@ -155,7 +167,17 @@ class Model6:
         angle of attack (deg, 0..180), lateral position y (ft, level carried frame, + right:
         the lateral miss), the body x axis' angle out of the vertical pitch plane and the body y
         axis' angle from the horizontal (deg; asin of the level components, defined at every
-        attitude)."""
+        attitude).
+
+        Arguments:
+            y_end: the 3-D state at hand-over (PTV = body 0).
+            aux_end: the aux dict of :func:`evaluate6` at that state (its ``alpha_total_deg``).
+            cond: the flight's conditions (``aircraft_roll_deg``).
+
+        Returns:
+            dict of () values: handover_roll_deg, handover_yaw_deg, handover_alpha_total_deg,
+            handover_y_ft, handover_x_axis_out_of_plane_deg, handover_y_axis_bank_deg.
+        """
         lv = to_level(y_end, cond)
         euler = r6.euler_deg(lv.body_quat[0])
         R = r6.dcm(lv.body_quat[0])  # body -> level: column 0 the body x axis, 1 the y axis
@@ -179,6 +201,9 @@ class Model6:
 
         Arguments:
             y: the 3-D state.
+
+        Returns:
+            () q, rad/s.
         """
         return y.body_omega_rps[0, 1]
 
@@ -191,6 +216,9 @@ class Model6:
             t: time, s t-RC.
             y: the 3-D state (only its aircraft attitude is read).
             cond, system, ctx: the flight's conditions, the constants and the run's context.
+
+        Returns:
+            (3,) edge position, ft.
         """
         return _edge(t, y, cond, system, ctx)[0]
 
@@ -218,6 +246,9 @@ class Model6:
             y: the 3-D state.
             args: (params, cond, system, ctx, _), the solver's arguments.
             kw: ignored (diffrax's event keywords).
+
+        Returns:
+            () value, ft.
         """
         params, cond, system, ctx, _ = args
         edge, e_deck = _edge(t, y, cond, system, ctx)
@@ -248,6 +279,9 @@ class Model6:
             y: the 3-D state.
             args: (params, cond, system, ctx, _), the solver's arguments.
             kw: ignored (diffrax's event keywords).
+
+        Returns:
+            () value (:func:`window_margin`).
         """
         params, cond, system, ctx, _ = args
         th = jnp.degrees(Model6.pitch_rad(y, cond))
@@ -295,7 +329,18 @@ class Model6:
 
     @staticmethod
     def separate(y: State6, system, cond):
-        """PTV and CPSS keep the mated rigid-body velocity field and attitude."""
+        """PTV and CPSS keep the mated rigid-body velocity field and attitude.
+
+        Arguments:
+            y: the 3-D state of the mated body at physical separation.
+            system, cond: the constants and the flight's conditions (the body CGs,
+                :func:`body_cgs6`).
+
+        Returns:
+            The :class:`State6` with two bodies, the PTV (0) and the CPSS (1): each at its CG
+            with the mated body's velocity there, the mated attitude and body rates; the nodes
+            unchanged.
+        """
         pts = _cgs(system, cond, 2)
         r, v, _ = _point(y, _cgs(system, cond, 1), jnp.array([0, 0]), pts)
         return eqx.tree_at(

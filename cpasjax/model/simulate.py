@@ -79,7 +79,7 @@ class SimOptions(eqx.Module):
 
     line: str = eqx.field(static=True, default="lumped")
     solver: str = eqx.field(static=True, default="tsit5")
-    """"tsit5" (default), "dopri5", "kvaerno5", "kencarp4" (diffrax) or "rodas4" (the Rosenbrock
+    """"tsit5" (default), "dopri5", "kvaerno5", "kvaerno4" (diffrax) or "rodas4" (the Rosenbrock
     method of :mod:`cpasjax.model.rosenbrock`: 3-4x fewer steps on the lumped lines, each ~3x
     dearer on CPU; 5x slower under forward-mode differentiation, docs/performance.md)."""
     rtol: float = eqx.field(static=True, default=1e-6)
@@ -121,7 +121,8 @@ class Solution(eqx.Module):
     t_s: Any
     """(N,) output grid, s t-RC (as given)."""
     valid: Any
-    """(N,) bool: the frame lies inside the simulated span (inflation start to hand-over)."""
+    """(N,) bool: the frame lies at or before the end of the simulation (the hand-over); frames
+    before the inflation start are valid too and hold the initial (locked) state."""
     channels: dict
     """name -> (N,) or (N, n_segments): pitch_deg, q_dps (measured rate where a sensor effect
     is on), ax_g / az_g (body-axis specific force, g), vx_fps / vz_fps (earth frame, x forward,
@@ -136,8 +137,9 @@ class Solution(eqx.Module):
     outputs: dict
     """name -> () derived scalars: min_pitch_deg, max_q_dps, window_entry_pitch_deg / _q_dps,
     handover_alpha_deg / _pitch_deg / _q_dps, peak_*_lbf; a 6-DOF run adds handover_roll_deg,
-    handover_yaw_deg, handover_alpha_total_deg and handover_y_ft (the lateral miss: the PTV's
-    lateral position in the carried frame, + right)."""
+    handover_yaw_deg, handover_alpha_total_deg, handover_y_ft (the lateral miss: the PTV's
+    lateral position in the carried frame, + right), handover_x_axis_out_of_plane_deg and
+    handover_y_axis_bank_deg (:meth:`cpasjax.model.sequence6.Model6.handover_outputs`)."""
     status: Any
     """() int: :class:`Status` (0 ok)."""
     window_entered: Any
@@ -146,13 +148,24 @@ class Solution(eqx.Module):
     """() int: solver steps (accepted + rejected) over all phases."""
 
     def status_message(self) -> str:
-        """The text of ``status`` (:data:`STATUS`; "unknown" for a code it lacks; a single run)."""
+        """The text of ``status`` (:data:`STATUS`; "unknown" for a code it lacks; a single run).
+
+        Returns:
+            str: e.g. "ok" or "max_steps reached".
+        """
         return STATUS.get(int(self.status), "unknown")
 
     def to_xarray(self):
         """The channels as an xarray Dataset over time_s (and case, for a vmapped batch; segment
         tensions get a segment axis), NaN where not valid, units as attributes; the events,
-        outputs and status as attributes (a single run) or case variables (a batch)."""
+        outputs and status as attributes (a single run) or case variables (a batch).
+
+        Returns:
+            ``xarray.Dataset`` with coordinate ``time_s`` (s t-RC; and ``case`` for a batch).
+
+        Raises:
+            ImportError: xarray is not installed.
+        """
         from ..io.results import _need, unit_of_channel
 
         xr = _need("xarray")
@@ -186,7 +199,17 @@ class Solution(eqx.Module):
         return xr.Dataset(data, coords=coords, attrs=attrs)
 
     def trim(self, n_frames: int, n_loads: int | None = None) -> Solution:
-        """Drop padding frames appended to the output grids (see ``api.pad_grid``)."""
+        """Drop padding frames appended to the output grids (see ``api.pad_grid``).
+
+        Arguments:
+            n_frames: number of real frames at the start of the output grid (kept).
+            n_loads: the same for the loads grid; None: keep all of it.
+
+        Returns:
+            A new :class:`Solution` with ``t_s``, ``valid``, ``channels``, ``loads_t_s`` and
+            ``loads`` cut along the time axis (axis 1 of a vmapped batch); events, outputs and
+            status unchanged.
+        """
         ax = jnp.ndim(self.t_s) - 1  # time axis (0, or 1 for a vmapped batch)
 
         def cut(d, n):
@@ -215,7 +238,7 @@ def _solver(name):
         return diffrax.Kvaerno5()
     if name == "rodas4":
         return Rodas4()
-    if name == "kencarp4":
+    if name == "kvaerno4":  # named "kencarp4" before 2026-12-22, which it never was
         return diffrax.Kvaerno4()
     raise ValueError(f"unknown solver {name!r}")
 
@@ -302,7 +325,19 @@ def _remap_nodes(old_net, y: State, new_net, new_nodes: dict):
 def backstop_nodes(net_new, system, pt) -> dict:
     """The nodes that appear at ramp clear on a backstop flight: the EPJD at the EFTC, slack
     Kevlar and sling masses on straight lines between their ends; ``pt(body-frame point [x, z]
-    ft)`` -> (position, velocity) of the point on the mated body (planar or 3-D)."""
+    ft)`` -> (position, velocity) of the point on the mated body (planar or 3-D).
+
+    Arguments:
+        net_new: the stowed (backstop) network (its ``kev*`` and ``sling*`` node names).
+        system: the reference-file constants (EFTC, stowed confluence, backstop attach points).
+        pt: function of a body-frame point [x, z] ft (2,) -> (position ft, velocity ft/s) of
+            that point of the mated body, carried frame.
+
+    Returns:
+        dict: node name -> (position, velocity) for "epjd" (at the EFTC), the Kevlar nodes
+        evenly spaced from the EFTC to the stowed confluence and the sling nodes from the stowed
+        confluence to the backstop attach.
+    """
     new = {"epjd": pt(system.eftc_ft)}
     kev = [n for n in net_new.node_names if n.startswith("kev")]
     sl = [n for n in net_new.node_names if n.startswith("sling")]
@@ -361,7 +396,19 @@ def _segment_delta(net, seg, y, system, cond, n_bodies):
 
 
 def segment_stretch(net, seg, node_pos_ft, node_vel_fps, r_att_ft, v_att_fps):
-    """(stretch ft, stretch rate ft/s) of segment ``seg``, any dimension (planar and 3-D)."""
+    """(stretch ft, stretch rate ft/s) of segment ``seg``, any dimension (planar and 3-D).
+
+    Arguments:
+        net: the line network (``incidence`` columns: its nodes, then its attach points).
+        seg: the segment index (row of ``net.incidence``).
+        node_pos_ft, node_vel_fps: (n_nodes, d) node positions ft and velocities ft/s, carried
+            frame (d = 2 or 3).
+        r_att_ft, v_att_fps: (n_attach, d) attach-point positions and velocities, same frame.
+
+    Returns:
+        (stretch, rate): scalars, the segment length less its unstretched length
+        ``net.seg_l0_ft[seg]`` (ft, < 0 slack) and its time derivative (ft/s).
+    """
     p = jnp.concatenate([node_pos_ft, r_att_ft], 0)
     v = jnp.concatenate([node_vel_fps, v_att_fps], 0)
     row = jnp.asarray(net.incidence[seg])
@@ -426,7 +473,20 @@ def _window_cond(t, y, args, **kw):
 
 def window_margin(t, th, q, cond, ctx):
     """The logic window's event function of pitch ``th`` (deg) and rate ``q`` (deg/s): rises
-    through zero on entry into the open pitch/rate box, or at window close."""
+    through zero on entry into the open pitch/rate box, or at window close.
+
+    Arguments:
+        t: time, s t-RC.
+        th: lead body pitch, deg.
+        q: lead body pitch rate, deg/s.
+        cond: the conditions (``window_s`` relative to ramp clear, ``pitch_box_deg``,
+            ``rate_box_dps``).
+        ctx: the run's context (``t_rc_s``, the simulated ramp clear).
+
+    Returns:
+        () value: max(min(t - t_open, th - pitch_lo, pitch_hi - th, q - rate_lo, rate_hi - q),
+        t - t_close), mixed units (only its sign and zero crossing matter).
+    """
     inside = jnp.minimum(
         jnp.minimum(
             t - (ctx.t_rc_s + cond.window_s[0]),
@@ -474,7 +534,29 @@ def frame_common(t, spec, y, aux, cond, ctx, loads, segs, edge, e_deck, r_aft, x
     (component indices ``x``, ``z`` of its vectors), the line loads, the ramp edge and deck
     direction and the aft bottom corner ``r_aft`` (used while mated): vx, x (raw), altitude,
     loads, alpha, CdS, QD, deck progress (aft corner and CG past the edge; PTV-CPSS distance
-    after separation) and the edge's earth x."""
+    after separation) and the edge's earth x.
+
+    Arguments:
+        t: time, s t-RC.
+        spec: the phase (its ``n_bodies``: 1 mated, 2 separated).
+        y: the state (planar or 3-D; its ``body_pos_ft``, ``body_vel_fps``).
+        aux: the right-hand side's aux dict (``alpha_deg``, ``cds_ft2``, ``qd``).
+        cond: the conditions (``velocity_fps``).
+        ctx: the run's context (``t_start_s``, ``ac_x0_ft``, ``ac_z_ft``).
+        loads: :func:`line_loads` of the frame.
+        segs: :func:`segment_loads` of the frame (merged into the result).
+        edge: ramp-edge position, carried frame, ft (d,).
+        e_deck: unit vector along the deck, same frame (d,).
+        r_aft: position of the aft bottom corner on the centreline, ft (d,).
+        x, z: indices of the forward and down components in the state's vectors (0, 1 planar;
+            0, 2 in 3-D).
+
+    Returns:
+        dict of () values: vx_fps (earth, lead body), x_raw_ft (earth x, ft), alt_ft,
+        line_load_lbf, reposition_line_lbf, sling_lbf, alpha_deg (lead body), cds_ft2, qd,
+        s_aft_ft and s_cg_ft (past the edge along the deck, ft; 0 when separated), sep_dist_ft
+        (PTV-CPSS CG distance, ft; 0 while mated), edge_x_ft, and ``segs``.
+    """
     if spec.n_bodies == 1:
         s_aft = jnp.dot(r_aft - edge, e_deck)
         s_cg = jnp.dot(y.body_pos_ft[0] - edge, e_deck)
@@ -503,7 +585,16 @@ def frame_common(t, spec, y, aux, cond, ctx, loads, segs, edge, e_deck, r_aft, x
 
 
 def line_loads(net, tension) -> dict:
-    """The probed line loads (lbf) from the segment tensions; zero where a network has none."""
+    """The probed line loads (lbf) from the segment tensions; zero where a network has none.
+
+    Arguments:
+        net: the line network (``probes``: load name -> (segment index, divisor)).
+        tension: (S,) segment tensions, lbf.
+
+    Returns:
+        dict: load name -> () lbf, the probed segment's tension / divisor (``sling_lbf`` per
+        leg); at least extraction_line_lbf, reposition_line_lbf and sling_lbf.
+    """
     loads = {name: tension[seg] / div for name, (seg, div) in net.probes.items()}
     for name in ("extraction_line_lbf", "reposition_line_lbf", "sling_lbf"):
         loads.setdefault(name, jnp.zeros(()))
@@ -511,7 +602,18 @@ def line_loads(net, tension) -> dict:
 
 
 def segment_loads(net, tension, line_sizes: dict) -> dict:
-    """Every segment's tension per line (``<line>_segments_lbf``), zeros where absent."""
+    """Every segment's tension per line (``<line>_segments_lbf``), zeros where absent.
+
+    Arguments:
+        net: the line network.
+        tension: (S,) segment tensions, lbf.
+        line_sizes: line name ("ext", "kev", "sling") -> its number of segments.
+
+    Returns:
+        dict: ``<line>_segments_lbf`` -> (n,) tensions, lbf, in the line's segment order
+        (:meth:`~cpasjax.model.network.Network.segments_of`); zeros (n,) where ``net`` has
+        none of that line.
+    """
     segs = {}
     for line, size in line_sizes.items():
         idx = net.segments_of(line)
@@ -597,7 +699,15 @@ PLANAR = _Planar()
 
 
 def body_model(dof: int):
-    """The phase runner's body model for ``dof`` (3: planar, 6: :data:`sequence6.MODEL6`)."""
+    """The phase runner's body model for ``dof`` (3: planar, 6: :data:`sequence6.MODEL6`).
+
+    Arguments:
+        dof: 6 for the 6-DOF model; any other value gives the planar one (:class:`SimOptions`
+            validates 3 or 6).
+
+    Returns:
+        ``sequence6.MODEL6`` or ``PLANAR``.
+    """
     if dof == 6:
         from .sequence6 import MODEL6
 
@@ -624,6 +734,14 @@ class Simulator(eqx.Module):
     def __init__(
         self, system: System, configuration: str = "standard", options: SimOptions | None = None
     ):
+        """Build the phase specs of ``configuration`` (nothing is compiled yet).
+
+        Arguments:
+            system: the reference-file constants.
+            configuration: "standard" or "backstop_reposition" (any other value builds the
+                backstop phases).
+            options: the :class:`SimOptions`; None (default): ``SimOptions()``.
+        """
         opt = SimOptions() if options is None else options
         self.system = system
         self.configuration = configuration
@@ -633,14 +751,23 @@ class Simulator(eqx.Module):
 
     @property
     def options(self) -> SimOptions:
-        """The options this simulator was made with (outside a transformation)."""
+        """The options this simulator was made with (outside a transformation).
+
+        Returns:
+            The :class:`SimOptions`, tolerances included.
+        """
         r, a, d = (float(x) for x in np.asarray(self.tolerances))
         return dataclasses.replace(self.static_options, rtol=r, atol=a, deck_rtol=d)
 
     def phases(self):
         """The phase specs of the configuration: (phases before the window, the window phase,
         the separated phase); before the window: locked, deck and the first free mated phase
-        (the stowed network on a backstop flight, the window phase itself on a standard one)."""
+        (the stowed network on a backstop flight, the window phase itself on a standard one).
+
+        Returns:
+            (pre, window, separated): a tuple of three :class:`PhaseSpec`, the window phase's
+            spec and the separated phase's spec.
+        """
         return self._phases
 
     def _build_phases(self):
@@ -659,6 +786,24 @@ class Simulator(eqx.Module):
     def __call__(
         self, params: Params, cond: Conditions, ts, loads_ts=None, effects: Effects | None = None
     ) -> Solution:
+        """Run the sequence (jit-compiled: :func:`cpasjax.exported.cached_jit`).
+
+        Arguments:
+            params: the :class:`~cpasjax.config.Params`.
+            cond: the flight's :class:`~cpasjax.config.Conditions` (its configuration this
+                simulator's).
+            ts: (N,) output times, s t-RC, increasing.
+            loads_ts: (M,) loads-grid times, s t-RC; None (default): no loads grid.
+            effects: None (default, the declared model) or the
+                :class:`~cpasjax.model.effects.Effects` switched on (planar model only).
+
+        Returns:
+            The :class:`Solution`.
+
+        Raises:
+            ValueError: ``cond.configuration`` is not the simulator's, or ``effects`` with the
+                6-DOF model.
+        """
         return _simulate(self, params, cond, ts, loads_ts, effects)
 
     def _run(self, params, cond, ts, loads_ts, effects):
@@ -988,7 +1133,15 @@ class _PhaseRunner:
 
 
 def handover_class(alpha_capsule_deg: float) -> str:
-    """Paper Sec. VI.A: apex forward (< 90), heat shield forward (90-150), over-rotating (> 150)."""
+    """Paper Sec. VI.A: apex forward (< 90), heat shield forward (90-150), over-rotating (> 150).
+
+    Arguments:
+        alpha_capsule_deg: the capsule angle of attack at hand-over, deg (its magnitude is
+            classified).
+
+    Returns:
+        "apex_forward" (< 90 deg), "heat_shield_forward" (90 to 150 deg) or "over_rotating".
+    """
     a = abs(float(alpha_capsule_deg))
     if a < 90.0:
         return "apex_forward"

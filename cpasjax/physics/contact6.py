@@ -67,7 +67,12 @@ class RampContact6(eqx.Module):
     """Lateral clearance between a platform side and its guide rail, ft."""
 
     def corners(self) -> jnp.ndarray:
-        """(4, 3) bottom corners, body frame: aft-left, aft-right, forward-left, forward-right."""
+        """(4, 3) bottom corners, body frame: aft-left, aft-right, forward-left, forward-right.
+
+        Returns:
+            (4, 3) array, ft: the aft corner +-half width in y, and those moved forward by the
+            platform length.
+        """
         a = self.aft_corner_ft
         hw = self.half_width_ft
         return jnp.stack(
