@@ -411,24 +411,41 @@ class Evaluation(eqx.Module):
     """One residual + Jacobian evaluation (numpy after :func:`evaluate`).
 
     n_res = C * N_FRAMES_PAD + E: the standardized frame residuals channel-major (channel i,
-    frame k at i * N_FRAMES_PAD + k), then the E event residuals (:func:`residual_of_solution`).
+    frame k at i * N_FRAMES_PAD + k), then the E event residuals (:func:`residual_of_solution`);
+    C = len(target.channels) (:data:`CHANNELS`, plus a 6-DOF target's lateral channels).
     """
 
-    e: Any  # (n_res,) standardized residual (sim - data) / sigma, frames then events
-    jac: Any  # (n_res, 9) d e / d u (unconstrained parameters)
-    channels: Any  # (C, N) simulated channels (NaN where not valid)
-    valid: Any  # (N,) simulation valid
-    events: Any  # (E,) simulated event times
+    e: Any
+    """(n_res,) standardized residual (sim - data) / sigma, dimensionless: frames then events
+    (INVALID_PENALTY where data exist but the simulation does not reach them; 0 where no data)."""
+    jac: Any
+    """(n_res, 9) d e / d u, u the unconstrained parameters (:mod:`cpasjax.inference.space`),
+    PARAM_NAMES column order."""
+    channels: Any
+    """(C, N_FRAMES_PAD) simulated channels in BET units (pitch deg, rates deg/s, specific
+    forces g in body axes, velocities ft/s in the earth frame x forward / z down, loads lbf),
+    the target's channel order; NaN where not valid."""
+    valid: Any
+    """(N_FRAMES_PAD,) bool: the simulation covers the frame."""
+    events: Any
+    """(E,) simulated event times, s t-RC, :data:`EVENTS` order (NaN: did not happen)."""
     status: Any
+    """() int: 0, or the simulator's failure code (:data:`cpasjax.model.simulate.STATUS`)."""
     steps: Any
-    frames: Any = None  # (2,) command and window entry, frames after ramp clear (command_frames)
+    """() int: solver steps taken (accepted and rejected), all phases."""
+    frames: Any = None
+    """(2,) separation command and window entry, 100 Hz avionics frames after ramp clear
+    (:func:`command_frames`; NaN entry: a held command frame came first)."""
 
     def finite(self) -> bool:
         """Whether the residual and the Jacobian are finite everywhere.
 
         Returns:
-            bool: every entry of ``e`` and ``jac`` is finite.
+            bool: every entry of ``e`` and ``jac`` is finite (False where either is None: a
+            simulation-only evaluation, e.g. :meth:`cpasjax.synthetic.FinerModel.simulate`).
         """
+        if self.e is None or self.jac is None:
+            return False
         return bool(np.all(np.isfinite(self.e)) and np.all(np.isfinite(self.jac)))
 
 

@@ -147,13 +147,17 @@ class Solution(eqx.Module):
     steps: Any
     """() int: solver steps (accepted + rejected) over all phases."""
 
-    def status_message(self) -> str:
-        """The text of ``status`` (:data:`STATUS`; "unknown" for a code it lacks; a single run).
+    def status_message(self):
+        """The text of ``status`` (:data:`STATUS`; "unknown" for a code it lacks).
 
         Returns:
-            str: e.g. "ok" or "max_steps reached".
+            str for a single run, e.g. "ok" or "max_steps reached"; for a vmapped batch a list
+            of them, one per case.
         """
-        return STATUS.get(int(self.status), "unknown")
+        codes = np.asarray(self.status)
+        if codes.ndim:
+            return [STATUS.get(int(c), "unknown") for c in codes.reshape(-1)]
+        return STATUS.get(int(codes), "unknown")
 
     def to_xarray(self):
         """The channels as an xarray Dataset over time_s (and case, for a vmapped batch; segment
