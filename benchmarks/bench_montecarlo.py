@@ -6,6 +6,8 @@ frames). Not a test: numbers depend on the machine and its load.
     python benchmarks/bench_montecarlo.py                       # massless + lumped, 1/64/1024
     python benchmarks/bench_montecarlo.py --lines lumped --batches 1,64,256 --loop 4
     python benchmarks/bench_montecarlo.py --sharded             # + 2 forced host devices
+    python benchmarks/bench_montecarlo.py --lines lumped --batches 64 --loop 0 --frames-hz 0 \
+        --dofs 3,6                                              # 6-DOF beside planar, one run
 
 ``--sharded`` reruns the batched cases in a child process with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``: the same ``jit(vmap)`` on inputs sharded
@@ -27,12 +29,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _cases(flight: str, line: str, n: int, frames_hz: float | None):
+def _cases(flight: str, line: str, n: int, frames_hz: float | None, dof: int = 3):
     import numpy as np
 
     from cpasjax import montecarlo as mc
 
-    s = mc.setup(ROOT / "flights" / flight, None, seed=0, line=line, lanes=n)
+    s = mc.setup(ROOT / "flights" / flight, None, seed=0, line=line, lanes=n, dof=dof)
     if frames_hz is not None:
         s.grid_spec = (s.grid_spec[0], s.grid_spec[1], frames_hz)
     fm = float(s.flight.events["first_motion_s"])
@@ -111,11 +113,11 @@ def bench_loop(flight, line, k):
     }
 
 
-def bench_batch(flight, line, b, frames_hz=None, sharded=False):
+def bench_batch(flight, line, b, frames_hz=None, sharded=False, dof=3):
     import jax
     import numpy as np
 
-    s, task = _cases(flight, line, b, frames_hz)
+    s, task = _cases(flight, line, b, frames_hz, dof)
     # the Monte Carlo's lanes (montecarlo._lanes), as a plain jit to time compile and run apart
     fn = jax.jit(jax.vmap(_one_fn(task)))
     P, C = _pytrees(task, np.arange(b))
@@ -142,8 +144,11 @@ def bench_batch(flight, line, b, frames_hz=None, sharded=False):
     mode = f"jit(vmap) sharded x{len(jax.devices())} devices" if sharded else "jit(vmap)"
     if frames_hz is not None:
         mode += f", {n_frames} frames"
+    if dof == 6:
+        mode += ", 6-DOF"
     ok = np.asarray(out["status"]) == 0
     return {
+        "dof": dof,
         "line": line,
         "mode": mode,
         "cpu_ms_per_case": 1e3 * cpu / b,
@@ -205,7 +210,14 @@ def main(argv=None):
     )
     ap.add_argument("--child-sharded", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    ap.add_argument(
+        "--dofs",
+        default="3",
+        help="body models of the batched rows, e.g. 3,6: the 6-DOF lanes beside the planar ones "
+        "in the same run, the same in-plane draws (the loop and profile rows stay planar)",
+    )
     a = ap.parse_args(argv)
+    dofs = [int(x) for x in a.dofs.split(",")]
     lines = a.lines.split(",")
     batches = [int(x) for x in a.batches.split(",")]
     import jax
@@ -230,12 +242,14 @@ def main(argv=None):
     print("lane's steps) / batch.")
     print(HEADER, flush=True)
     for line in lines:
-        emit(bench_loop(a.flight, line, a.loop))
+        if a.loop:
+            emit(bench_loop(a.flight, line, a.loop))
         for b in batches:
             if line == "lumped" and b > a.lumped_max_batch:
                 print(f"| {line} | jit(vmap) | {b} | skipped (> --lumped-max-batch) |")
                 continue
-            emit(bench_batch(a.flight, line, b))
+            for dof in dofs:
+                emit(bench_batch(a.flight, line, b, dof=dof))
         if a.frames_hz:
             emit(bench_batch(a.flight, line, 64, frames_hz=a.frames_hz))
     if a.sharded:
@@ -269,6 +283,32 @@ def main(argv=None):
     print(HEADER)
     for r in rows:
         print(_row(r))
+    for line in lines:
+        for b in batches:
+            three = next(
+                (
+                    r
+                    for r in rows
+                    if r.get("dof") == 3
+                    and r["line"] == line
+                    and r["batch"] == b
+                    and r["mode"] == "jit(vmap)"
+                ),
+                None,
+            )
+            six = next(
+                (r for r in rows if r.get("dof") == 6 and r["line"] == line and r["batch"] == b),
+                None,
+            )
+            if three and six:
+                ratio = six["ms_per_case"] / three["ms_per_case"]
+                print(
+                    f"{line}, batch {b}: 6-DOF {six['ms_per_case']:.1f} ms/case against planar "
+                    f"{three['ms_per_case']:.1f} ({ratio:.2f}x; "
+                    f"CPU {six['cpu_ms_per_case'] / three['cpu_ms_per_case']:.2f}x; steps "
+                    f"{six['steps_mean']:.0f} / {three['steps_mean']:.0f}; compile "
+                    f"{six['compile_s']:.0f} / {three['compile_s']:.0f} s)"
+                )
     for line in lines:
         loop = next((r for r in rows if r["line"] == line and r["mode"] == "python loop"), None)
         best = min((r for r in rows if r["line"] == line), key=lambda r: r["ms_per_case"])
