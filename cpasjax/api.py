@@ -82,7 +82,10 @@ def conditions_from_flight(flight: Flight | str | Path, dof: int = 3) -> Conditi
 
     Raises:
         FileNotFoundError, NotADirectoryError, DataError: as :func:`as_flight`.
+        ValueError: ``dof`` is not 3 or 6.
     """
+    if dof not in (3, 6):
+        raise ValueError(f"dof must be 3 (planar) or 6, got {dof!r}")
     fl = as_flight(flight)
     t1 = fl.table1
     cond = make_conditions(

@@ -129,6 +129,7 @@ __all__ = [
     "CHANNELS",
     "LATERAL_CHANNELS",
     "with_lateral_channels",
+    "check_problem",
     "AERO_STAGE",
     "DEFAULT_STAGES",
     "INFLATION_STAGE",
@@ -1133,7 +1134,7 @@ def synthetic_target(
         ValueError: the simulation at ``truth`` fails (simulator status not 0), or the options do
             not fit the target (:func:`make_problem`).
     """
-    problem = problem or make_problem(target, options)
+    problem = problem or make_problem(target, _default_options(options, target))
     ev = evaluate(problem, to_unconstrained(params_to_vector(truth), target.bounds))
     if int(ev.status) != 0:
         raise ValueError(f"truth simulation failed: {STATUS.get(int(ev.status), 'unknown')}")
@@ -1223,6 +1224,8 @@ class FitResult:
         """The fit.json content."""
         return {
             "flight": self.test_id,
+            "dof": int(self.target.dof) if self.target is not None else 3,
+            "channels": list(self.target.channels) if self.target is not None else None,
             "parameters": {
                 k: {
                     "value": self.values[k],
@@ -1295,7 +1298,36 @@ def _target_and_problem(flight_or_target, opt: FitOptions, problem: Problem | No
         if isinstance(flight_or_target, Target)
         else target_from_flight(flight_or_target, dof=opt.dof)
     )
+    if problem is not None:
+        check_problem(problem, target)
     return target, problem or make_problem(target, opt)
+
+
+def check_problem(problem: Problem, target: Target) -> None:
+    """Refuse a :class:`Problem` made for another model than ``target`` is for.
+
+    Arguments:
+        problem: the bound problem given to a fit.
+        target: the fit's target.
+
+    Raises:
+        ValueError: the problem's simulator is for another dof, or its channels are not the
+            target's (a problem of another target layout would fit other rows).
+    """
+    dof = problem.simulator.options.dof
+    if dof != target.dof or tuple(problem.channels) != tuple(target.channels):
+        raise ValueError(
+            f"the problem (dof {dof}, channels {', '.join(problem.channels)}) was not made for "
+            f"this target (dof {target.dof}, channels {', '.join(target.channels)}): "
+            "fit.make_problem(target, options)"
+        )
+
+
+def _default_options(options: FitOptions | None, flight_or_target) -> FitOptions:
+    """``options``, or FitOptions() with a target's dof."""
+    if options is not None:
+        return options
+    return FitOptions(dof=getattr(flight_or_target, "dof", 3))
 
 
 def frame_consistent(ev: Evaluation) -> bool:
@@ -1528,7 +1560,7 @@ def fit(
         ValueError: options that do not fit the target (:func:`make_problem`).
     """
     t0 = time.perf_counter()
-    opt = options or FitOptions()
+    opt = _default_options(options, flight_or_target)
     target, problem = _target_and_problem(flight_or_target, opt, problem)
     free_all = _free_mask(PARAM_NAMES if free is None else tuple(free))
     n_eval = 0
@@ -2032,7 +2064,7 @@ def multistart(
     """
     if n < 1:
         raise DataError("--starts", None, f"is {n}", "an integer >= 1")
-    opt = options or FitOptions()
+    opt = _default_options(options, flight_or_target)
     target, problem = _target_and_problem(flight_or_target, opt, problem)
     results = []
     for i, st in enumerate(random_starts(target, n, seed, free=free, base=start)):

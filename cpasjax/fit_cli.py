@@ -244,6 +244,31 @@ def target_of(args: argparse.Namespace, flight):
     return dataclasses.replace(target, conditions=cond)
 
 
+def environment_doc(args: argparse.Namespace, target) -> dict:
+    """fit.json's record of the model's dof and channels and, where given, the environment held
+    in the fit (wind, aircraft roll, the aircraft's measured roll / yaw rate tables).
+
+    Arguments:
+        args: the parsed command line (``--wind-fps``, ``--aircraft-roll-deg``).
+        target: the fitted target (its ``dof``, ``channels`` and ``conditions``).
+
+    Returns:
+        dict: ``dof``, ``channels`` and, with ``--dof 6`` or a wind / roll given,
+        ``environment`` {wind_fps (3,) ft/s, aircraft_roll_deg, aircraft_roll_rate,
+        aircraft_yaw_rate (bool: a non-zero table was used)}.
+    """
+    out = {"dof": int(target.dof), "channels": list(target.channels)}
+    c = target.conditions
+    if target.dof == 6 or getattr(args, "wind_fps", None) or getattr(args, "aircraft_roll_deg", 0):
+        out["environment"] = {
+            "wind_fps": [float(v) for v in np.asarray(c.wind_fps)],
+            "aircraft_roll_deg": float(c.aircraft_roll_deg),
+            "aircraft_roll_rate": bool(np.any(np.asarray(c.ac_roll_rate_dps) != 0.0)),
+            "aircraft_yaw_rate": bool(np.any(np.asarray(c.ac_yaw_rate_dps) != 0.0)),
+        }
+    return out
+
+
 def data_selection(args: argparse.Namespace, target) -> dict:
     """fit.json's record of the frames fitted.
 
@@ -1010,19 +1035,8 @@ def run_fit(args: argparse.Namespace) -> int:
         result = F.fit(target, start=start, free=free, options=opt)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = result.to_dict() | {
-        "line": line,
-        "dof": dof,
-        "channels": list(target.channels),
-        "data_selection": data_selection(args, target),
-    }
-    if dof == 6 or args.wind_fps or args.aircraft_roll_deg:
-        doc["environment"] = {
-            "wind_fps": [float(v) for v in np.asarray(target.conditions.wind_fps)],
-            "aircraft_roll_deg": float(target.conditions.aircraft_roll_deg),
-            "aircraft_roll_rate": flight.aircraft_roll_rate is not None and dof == 6,
-            "aircraft_yaw_rate": flight.aircraft_yaw_rate is not None and dof == 6,
-        }
+    doc = result.to_dict() | {"line": line, "data_selection": data_selection(args, target)}
+    doc |= environment_doc(args, target)
     if multi is not None:
         doc["multistart"] = multi.to_dict()
     profile = None
@@ -1206,6 +1220,7 @@ def write_effect_fit(res, opt, args: argparse.Namespace, line: str) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     doc = res.to_dict() | {"line": line, "data_selection": data_selection(args, res.target)}
+    doc |= environment_doc(args, res.target)
     profile = None
     if int(res.fitted.ev.status) == 0 and doc.get("identifiability"):
         opt.say("cost profile along the worst-determined direction")

@@ -75,6 +75,16 @@ def test_six_dof_target_channels_sigmas_and_weights(tmp_path):
     assert np.array_equal(tmpl.present[-1], tmpl.present[ip]) and np.isnan(tmpl.values[-1]).all()
     with pytest.raises(ValueError, match="6-DOF target"):
         fit.with_lateral_channels(t3)
+    more = fit.with_lateral_channels(t6)  # the ones its BET lacks
+    assert more.channels == t6.channels + ("roll_deg", "yaw_deg", "p_dps", "ay_g")
+    with pytest.raises(ValueError, match="named twice"):
+        fit.with_lateral_channels(fit.target_from_flight(FLIGHTS / "CDT39", dof=6), ["ay_g"] * 2)
+    # a problem bound to another layout is refused by the fit, before anything is compiled
+    p3 = fit.make_problem(t3, fit.FitOptions(dof=3))
+    with pytest.raises(ValueError, match="was not made for this target"):
+        fit.check_problem(p3, t6)
+    with pytest.raises(ValueError, match="dof must be 3"):
+        cj.conditions_from_flight(d, dof=5)
 
 
 def test_fit_cli_refuses_what_the_model_cannot_take(tmp_path, capsys):

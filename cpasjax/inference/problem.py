@@ -286,14 +286,15 @@ def target_from_flight(
 
 
 def with_lateral_channels(
-    target: Target, channels: Sequence[str] = LATERAL_CHANNELS, sigma: Mapping | None = None
+    target: Target, channels: Sequence[str] | None = None, sigma: Mapping | None = None
 ) -> Target:
     """A 6-DOF target with lateral channels that the flight's BET does not have, as a template
     for a synthetic 6-DOF flight (:func:`cpasjax.fit.synthetic_target` fills in the data).
 
     Arguments:
         target: a target made with ``dof=6`` (:func:`target_from_flight`).
-        channels: lateral channels to add (of :data:`LATERAL_CHANNELS`, not already there).
+        channels: lateral channels to add (of :data:`LATERAL_CHANNELS`, not already there);
+            None: every lateral channel the target lacks.
         sigma: channel -> 1-sigma noise in its unit; default the in-plane channel's of
             :data:`LATERAL_SIGMA_FROM` (frame by frame).
 
@@ -302,12 +303,17 @@ def with_lateral_channels(
         ``pitch_deg`` is.
 
     Raises:
-        ValueError: a planar target, or a channel that is not lateral or is already there.
+        ValueError: a planar target, or a channel that is not lateral, is already there or is
+            named twice.
     """
     if target.dof != 6:
         raise ValueError("lateral channels need a 6-DOF target: target_from_flight(..., dof=6)")
     sigma = dict(sigma or {})
-    add = [c for c in channels]
+    if channels is None:
+        channels = [c for c in LATERAL_CHANNELS if c not in target.channels]
+    add = list(channels)
+    if len(set(add)) != len(add):
+        raise ValueError(f"a channel named twice in {add}")
     for c in add:
         if c not in LATERAL_CHANNELS or c in target.channels:
             raise ValueError(
@@ -386,8 +392,8 @@ def make_problem(target: Target, sim_options: SimOptions) -> Problem:
     if sim_options.dof != target.dof:
         raise ValueError(
             f"the target of {target.test_id} is for dof {target.dof}, the simulator options "
-            f"for dof {sim_options.dof}: make the target with target_from_flight(..., "
-            f"dof={sim_options.dof})"
+            f"for dof {sim_options.dof}: FitOptions(dof={target.dof}) for this target, or a "
+            f"target made with target_from_flight(..., dof={sim_options.dof})"
         )
     sim = api.make_simulator(target.configuration, sim_options)
     f = lambda a: jnp.asarray(a)  # noqa: E731

@@ -242,8 +242,12 @@ def _solver(name):
         return diffrax.Kvaerno5()
     if name == "rodas4":
         return Rodas4()
-    if name == "kvaerno4":  # named "kencarp4" before 2026-12-22, which it never was
+    if name == "kvaerno4":
         return diffrax.Kvaerno4()
+    if name == "kencarp4":
+        raise ValueError(
+            'solver "kencarp4" is now "kvaerno4" (it always was diffrax.Kvaerno4, not KenCarp4)'
+        )
     raise ValueError(f"unknown solver {name!r}")
 
 

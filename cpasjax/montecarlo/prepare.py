@@ -193,7 +193,10 @@ def setup(
         )
     check_flight_model(fl)
     p0 = api.nominal_params_for(fl)
-    c0 = api.conditions_from_flight(fl, dof=options.dof)
+    # planar conditions in either dof: every case's pitch rate is the reference profile
+    # re-anchored at its first motion, and a flight's measured roll / yaw rate tables would not
+    # follow it (lateral inputs come from the dispersions)
+    c0 = api.conditions_from_flight(fl)
     nominal = nominal_values(p0, c0)
     check_dispersion_bounds(disp, nominal, fl.events["bag_strip_s"], ref)
     t0 = float(p0.t_inflation_s)
