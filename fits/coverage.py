@@ -114,7 +114,7 @@ def run_case(i, key, args, truth_model, templates, problems, say):
     t0 = time.perf_counter()
     if effect == "none":
         opt = fit.FitOptions(
-            line=line, verbose=False, model_form_weights=not args.no_model_form_weights
+            line=line, verbose=False, model_form_weights=bool(args.model_form_weights)
         )
         if pkey not in problems:
             problems[pkey] = fit.make_problem(target, opt)
@@ -258,7 +258,9 @@ def markdown(summary: dict, cases: list[dict], args) -> str:
         "# Coverage of the fit's sigmas on synthetic flights",
         "",
         f"`python fits/coverage.py --n {args.n} --line {args.line} --effect {args.effect} "
-        f"--configurations {args.configurations} --seed {args.seed}`",
+        f"--configurations {args.configurations} --seed {args.seed}"
+        + (" --model-form-weights" if getattr(args, "model_form_weights", False) else "")
+        + "`",
         "",
         f"- {summary['n_cases']} synthetic flights (templates: "
         + ", ".join(sorted({c["template"] for c in cases}))
@@ -349,9 +351,15 @@ def main(argv=None) -> int:
         "residual, weights, model-form shifts) as case_NNN.npz",
     )
     ap.add_argument(
+        "--model-form-weights",
+        action="store_true",
+        help="declared-model fits with the model-form weights (FitOptions.model_form_weights, "
+        "off in the CLI's defaults; for comparison)",
+    )
+    ap.add_argument(
         "--no-model-form-weights",
         action="store_true",
-        help="declared-model fits without the model-form weights (for comparison)",
+        help="the default (kept so that earlier runs' commands still work)",
     )
     ap.add_argument("--summary-only", action="store_true", help="tabulate cases.jsonl only")
     ap.add_argument(

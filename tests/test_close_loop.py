@@ -219,6 +219,7 @@ def test_fit_with_effect_recovers_the_tipoff_moment(base, tmp_path, capsys):
     assert "with tipoff_moment" in capsys.readouterr().out
 
 
+@pytest.mark.extended  # an option, off by default (87 s on the CI machine): in make test-full
 def test_fit_with_effect_model_form_weights(base, monkeypatch):
     """With model_form and model_form_weights on (fit --effect's model form, and the weights
     asked for), the baseline is refitted with the model-form
