@@ -1428,6 +1428,11 @@ def observed_command_s(target) -> float | None:
     return float(target.event_obs_s[j]) if bool(target.event_present[j]) else None
 
 
+#: Farthest command frame from the fit's own that the frame search goes to while the cost still
+#: falls, frames (0.1 s; the ``max_frames`` of :func:`frame_search` is where it stops otherwise).
+FRAME_SEARCH_LIMIT = 10
+
+
 def frame_search(
     refit,
     state,
@@ -1443,7 +1448,8 @@ def frame_search(
     The command is the first 100 Hz frame at or after window entry, so the cost is piecewise
     smooth in the parameters and a gradient fit stays in the frame it started in. From the fit
     at frame n, ``refit`` refits with the command held at n - 1 and at n + 1, then on in the
-    better one's direction while the cost falls (up to ``max_frames`` frames away). A
+    better one's direction while the cost falls (up to ``max_frames`` frames away, and beyond,
+    up to :data:`FRAME_SEARCH_LIMIT`, while each step still lowers the cost). A
     held-frame fit is taken only when it is cheaper and either consistent (its window entry
     falls in the frame before the held one, so the logic commands that frame too: a point of
     the declared model) or the frame of the observed avionics command (``observed_s``, s t-RC:
@@ -1460,7 +1466,8 @@ def frame_search(
         state: the converged fit's state (returned where no held frame is taken).
         ev: the converged fit's :class:`Evaluation` (its ``frames`` give n).
         cost: its cost.
-        max_frames: the farthest frame from n tried (0: no search).
+        max_frames: the farthest frame from n tried unless the cost still falls there (0: no
+            search).
         say: takes a line per frame tried (None: silent).
         observed_s: the observed separation command time, s t-RC (None: not observed).
 
@@ -1503,7 +1510,12 @@ def frame_search(
     if tried:
         best = min(tried, key=lambda r: r[2])
         direction = best[3] - n0
-        for k in range(2, max_frames + 1):
+        # on while the cost falls: past max_frames too (up to FRAME_SEARCH_LIMIT), since a
+        # search that stops where the cost still falls leaves a fit at the wrong frame, and the
+        # wrong frame biases the aero parameters by many sigmas
+        for k in range(2, max(max_frames, FRAME_SEARCH_LIMIT) + 1):
+            if k > max_frames and best[3] != n0 + direction * (k - 1):
+                break
             r = attempt(n0 + direction * k, best[0])
             if r is None or r[2] >= best[2]:
                 break

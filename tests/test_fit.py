@@ -1054,3 +1054,11 @@ def test_frame_search_takes_the_cheaper_consistent_neighbour() -> None:
     # without the observation the same search keeps the fit
     _, _, cost, fs = fit.frame_search(refit_rc, ("state", 229), ev_rc(229, 228.3), 10.0)
     assert fs.frame == 229 and cost == 10.0
+    # a cost still falling at max_frames: the search goes on (a seed-1 coverage flight stopped
+    # at the edge of +-2 frames with Mated_cmq 12 sigma off)
+    costs.clear()
+    costs.update({228: (11.0, 227.5), 230: (8.0, 229.4), 231: (7.0, 230.4), 232: (6.0, 231.4)})
+    costs.update({233: (6.5, 232.4)})
+    _, _, cost, fs = fit.frame_search(refit, ("state", 229), ev_at(229, 228.3), 10.0, max_frames=2)
+    assert fs.frame == 232 and cost == 6.0
+    assert {h["frame"] for h in fs.history} == {228, 229, 230, 231, 232, 233}
