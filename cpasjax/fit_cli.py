@@ -142,8 +142,9 @@ def add_fit_arguments(parser: argparse.ArgumentParser) -> None:
         default=2,
         metavar="N",
         help="after the last stage, refit with the separation command held up to N frames "
-        "earlier / later and keep a consistent cheaper one (the cost is piecewise smooth in the "
-        "100 Hz command frame; README 'Convergence'); 0 = off (default 2)",
+        "earlier / later (further, up to 10, while each frame is cheaper) and keep a consistent "
+        "cheaper one (the cost is piecewise smooth in the 100 Hz command frame; README "
+        "'Convergence'); 0 = off (default 2)",
     )
     add_data_selection_arguments(parser)
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
