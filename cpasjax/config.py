@@ -585,15 +585,6 @@ def _zero_rate_table():
     return jnp.arange(RATE_ROWS, dtype=float) * 1e-6, jnp.zeros(RATE_ROWS)
 
 
-#: The aircraft's lateral rate tables of :class:`Conditions` (:func:`with_aircraft_rates`).
-AIRCRAFT_LATERAL_RATE_FIELDS = (
-    "ac_roll_rate_t_rc_s",
-    "ac_roll_rate_dps",
-    "ac_yaw_rate_t_rc_s",
-    "ac_yaw_rate_dps",
-)
-
-
 def with_aircraft_rates(cond: Conditions, roll_rate=None, yaw_rate=None) -> Conditions:
     """``cond`` with the aircraft's roll and / or yaw rate tables replaced (6-DOF only; the
     planar model refuses a non-zero one: :func:`check_planar`).

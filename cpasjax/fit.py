@@ -1510,12 +1510,10 @@ def frame_search(
     if tried:
         best = min(tried, key=lambda r: r[2])
         direction = best[3] - n0
-        # on while the cost falls: past max_frames too (up to FRAME_SEARCH_LIMIT), since a
-        # search that stops where the cost still falls leaves a fit at the wrong frame, and the
-        # wrong frame biases the aero parameters by many sigmas
+        # on while the cost falls, past max_frames too (up to FRAME_SEARCH_LIMIT): a search that
+        # stops where the cost still falls leaves a fit at the wrong frame, and the wrong frame
+        # biases the aero parameters by many sigmas
         for k in range(2, max(max_frames, FRAME_SEARCH_LIMIT) + 1):
-            if k > max_frames and best[3] != n0 + direction * (k - 1):
-                break
             r = attempt(n0 + direction * k, best[0])
             if r is None or r[2] >= best[2]:
                 break

@@ -36,10 +36,6 @@ CHANNELS = ("pitch_deg", "q_dps", "ax_g", "az_g", "vx_fps", "vz_fps", "line_load
 #: order after :data:`CHANNELS` (io.flight.BET_LATERAL_COLUMNS).
 LATERAL_CHANNELS = BET_LATERAL_COLUMNS
 
-#: The in-plane channel whose meta.json sigma a lateral column takes where meta.json gives it
-#: none (``sensors.<column>.sigma`` is optional for the lateral columns).
-LATERAL_SIGMA_FROM = LATERAL_SIGMA_LIKE
-
 
 #: Fitted event times (meta.json names), in residual order. ramp_clear_s is 0 by definition.
 EVENTS = (
@@ -164,7 +160,7 @@ def target_from_flight(
     ``dof`` 6: the target of a 6-DOF fit: the conditions with the aircraft's roll and yaw rates
     (:func:`cpasjax.api.conditions_from_flight`) and, after :data:`CHANNELS`, the lateral
     columns the BET has (their sigma ``sensors.<column>.sigma``, or the in-plane one of
-    :data:`LATERAL_SIGMA_FROM`).
+    :data:`cpasjax.io.flight.LATERAL_SIGMA_LIKE`).
 
     Arguments:
         flight: a :class:`Flight` or its folder.
@@ -246,7 +242,7 @@ def target_from_flight(
             s = _line_load_sigma(v, frac, line_load_floor_lbf)
         else:
             own = fl.sensors.get(name)
-            s = np.full(n, float(fl.sensors[LATERAL_SIGMA_FROM[name]] if own is None else own))
+            s = np.full(n, float(fl.sensors[LATERAL_SIGMA_LIKE[name]] if own is None else own))
         values[i, :n] = v
         sigma[i, :n] = np.where(s > 0, s, 1.0)
         present[i, :n] = m & in_win[:n] & (s > 0)
@@ -296,7 +292,7 @@ def with_lateral_channels(
         channels: lateral channels to add (of :data:`LATERAL_CHANNELS`, not already there);
             None: every lateral channel the target lacks.
         sigma: channel -> 1-sigma noise in its unit; default the in-plane channel's of
-            :data:`LATERAL_SIGMA_FROM` (frame by frame).
+            :data:`cpasjax.io.flight.LATERAL_SIGMA_LIKE` (frame by frame).
 
     Returns:
         The target with ``channels`` appended: no data (NaN), present on the frames where
@@ -322,7 +318,7 @@ def with_lateral_channels(
     ip = target.channels.index("pitch_deg")
     rows_v, rows_s, rows_p = [], [], []
     for c in add:
-        like = target.sigma[target.channels.index(LATERAL_SIGMA_FROM[c])]
+        like = target.sigma[target.channels.index(LATERAL_SIGMA_LIKE[c])]
         rows_s.append(np.full_like(like, float(sigma[c])) if c in sigma else like.copy())
         rows_v.append(np.full(target.t_s.shape, np.nan))
         rows_p.append(target.present[ip].copy())

@@ -372,30 +372,6 @@ def project(y6: State6) -> tuple[State, dict[str, Any]]:
     return planar, residue
 
 
-def planar_view(y: State6) -> State:
-    """The in-plane part of a 3-D state as a planar State (what ``dynamics.aircraft`` reads:
-    the deck angle; bodies at zero pitch).
-
-    Arguments:
-        y: the 3-D state.
-
-    Returns:
-        The planar :class:`~cpasjax.model.dynamics.State`: x and z components of the body and
-        node positions and velocities, the deck angle; body pitch and pitch rate 0 (not the
-        bodies' attitude).
-    """
-    nb = y.body_pos_ft.shape[0]
-    return State(
-        body_pos_ft=y.body_pos_ft[:, [0, 2]],
-        body_theta_rad=jnp.zeros(nb),
-        body_vel_fps=y.body_vel_fps[:, [0, 2]],
-        body_q_rps=jnp.zeros(nb),
-        node_pos_ft=y.node_pos_ft[:, [0, 2]],
-        node_vel_fps=y.node_vel_fps[:, [0, 2]],
-        theta_ac_rad=y.theta_ac_rad,
-    )
-
-
 def evaluate6(
     spec: PhaseSpec,
     t,
